@@ -1,0 +1,222 @@
+"""Command-line interface: ``scatterscan simulate | reconstruct | evaluate | report | demo``.
+
+Thin: every command parses its options and calls the Python API. Errors in the
+input are one line on stderr and exit code 2; a reconstruction where some shot
+failed exits 1.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="3D points on occluded surfaces from scattered laser light.")
+err = Console(stderr=True)
+out = Console()
+
+
+def _fail(msg: str, code: int = 2) -> None:
+    err.print(f"[bold red]error:[/] {msg}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def _progress(quiet: bool) -> Progress:
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TimeElapsedColumn(), console=err, disable=quiet, transient=False)
+
+
+def _parse_resolution(res: str | None) -> tuple[int, int] | None:
+    if res is None:
+        return None
+    m = re.fullmatch(r"(\d+)[xX](\d+)", res.strip())
+    if not m:
+        _fail(f"--resolution: expected WxH, e.g. 1024x768, got {res!r}")
+    w, h = int(m.group(1)), int(m.group(2))
+    if w <= 0 or h <= 0:
+        _fail(f"--resolution: width and height must be positive, got {res!r}")
+    return w, h
+
+
+def _load_scene(scene: str, resolution, shots):
+    from .simulate.scene import SceneError, load_scene
+    from .simulate.scenes import BUILTIN_SCENES, builtin_scene
+
+    w, h = resolution or (None, None)
+    if scene in BUILTIN_SCENES:
+        kw = {}
+        if w:
+            kw = dict(width=w, height=h)
+        return builtin_scene(scene, shots=shots, **kw)
+    p = Path(scene)
+    if not p.exists():
+        raise SceneError(f"{scene}: not a built-in scene ({', '.join(BUILTIN_SCENES)}) "
+                         "and no such scene file")
+    sc = load_scene(p)
+    if w or shots:
+        data = sc.model_dump()
+        if w:
+            for c in data["cameras"]:
+                sx, sy = w / c["width"], h / c["height"]
+                K = c["K"]
+                K[0][0] *= sx
+                K[0][1] *= sx
+                K[0][2] = (K[0][2] + 0.5) * sx - 0.5
+                K[1][1] *= sy
+                K[1][2] = (K[1][2] + 0.5) * sy - 0.5
+                c["width"], c["height"] = w, h
+        if shots:
+            data["shots"] = data["shots"][:shots]
+        from .simulate.scene import scene_from_dict
+
+        sc = scene_from_dict(data, str(p))
+    return sc
+
+
+@app.command()
+def simulate(
+    scene: Annotated[str, typer.Argument(help="Built-in scene name or a scene TOML file.")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Scan folder to write.")],
+    resolution: Annotated[str | None, typer.Option(help="WxH, e.g. 4948x3280 (same field).")] = None,
+    shots: Annotated[int | None, typer.Option(min=1, help="Only the first N shots.")] = None,
+    noise: Annotated[bool, typer.Option("--noise/--no-noise", help="Photon + read noise.")] = True,
+    bracket: Annotated[bool, typer.Option(help="Write 7-exposure brackets (16-bit).")] = False,
+    seed: Annotated[int, typer.Option(help="Noise seed.")] = 0,
+    known_beam: Annotated[bool, typer.Option(help="Write each shot's beam as `laser`.")] = False,
+    force: Annotated[bool, typer.Option(help="Replace an existing output folder.")] = False,
+    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+) -> None:
+    """Render a scene into a scan folder OUTPUT/ and its truth OUTPUT.truth.csv."""
+    from .simulate.scene import SceneError
+    from .simulate.writer import simulate_scan
+
+    res = _parse_resolution(resolution)
+    try:
+        sc = _load_scene(scene, res, shots)
+        with _progress(quiet) as prog:
+            task = prog.add_task(f"simulate {sc.name}", total=len(sc.shots) * len(sc.cameras))
+            r = simulate_scan(sc, output, noise=noise, bracket=bracket, seed=seed, force=force,
+                              known_beam=known_beam,
+                              progress=lambda stage, d, t: prog.update(task, completed=d))
+    except SceneError as e:
+        _fail(str(e))
+    except ValueError as e:
+        _fail(f"{scene}: {e}")
+    if not quiet:
+        out.print(f"wrote {r.scan_dir} and {r.truth_csv}")
+
+
+@app.command()
+def reconstruct(
+    scan: Annotated[Path, typer.Argument(help="Scan folder (with scan.toml).")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Results folder.")],
+    model: Annotated[str, typer.Option(help="Estimator: 'fit' (default) or 'paper'.")] = "fit",
+    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+) -> None:
+    """Find the occluded reflecting point of every shot: OUTPUT/points.csv, .ply, report.json."""
+    from .pipeline import reconstruct_scan
+    from .scan import ScanError
+
+    if model not in ("fit", "paper"):
+        _fail(f"--model: must be 'fit' or 'paper', got {model!r}")
+    try:
+        with _progress(quiet) as prog:
+            task = prog.add_task("reconstruct", total=None)
+            res = reconstruct_scan(
+                scan, output, model=model,
+                progress=lambda d, t: prog.update(task, completed=d, total=t))
+    except ScanError as e:
+        _fail(str(e))
+    n_ok = sum(r.status == "ok" for r in res.rows)
+    if json_out:
+        out.print_json(json.dumps({"shots": len(res.rows), "ok": n_ok,
+                                   "failed": {r.shot: r.status for r in res.rows
+                                              if r.status != "ok"}}))
+    elif not quiet:
+        out.print(f"{n_ok}/{len(res.rows)} shots ok -> {output}")
+        for r in res.rows:
+            if r.status != "ok":
+                err.print(f"  {r.shot}: {r.status}", highlight=False)
+    raise typer.Exit(0 if n_ok == len(res.rows) else 1)
+
+
+@app.command()
+def evaluate(
+    points: Annotated[Path, typer.Argument(help="OUT/points.csv")],
+    truth: Annotated[Path, typer.Argument(help="NAME.truth.csv")],
+    json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
+) -> None:
+    """Per-shot and summary errors (3D mm, 2D px per camera) against the truth."""
+    from .evaluate import evaluate as _evaluate
+    from .evaluate import format_table
+    from .results import ResultsError
+
+    try:
+        res = _evaluate(points, truth)
+    except (ResultsError, OSError, ValueError) as e:
+        _fail(str(e))
+    if json_out:
+        out.print_json(json.dumps(res, default=float))
+    else:
+        out.print(format_table(res))
+
+
+@app.command()
+def report(
+    results: Annotated[Path, typer.Argument(help="Results folder of `reconstruct`.")],
+    truth: Annotated[Path | None, typer.Option(help="NAME.truth.csv for the error table.")] = None,
+) -> None:
+    """Write RESULTS/report.html (self-contained) with the figures of every shot."""
+    from .report.html import write_report_html
+
+    try:
+        p = write_report_html(results, truth=truth)
+    except (OSError, ValueError) as e:
+        _fail(str(e))
+    out.print(f"wrote {p}")
+
+
+@app.command()
+def demo(
+    directory: Annotated[Path, typer.Option("-d", "--dir", help="Where to work.")] = Path("."),
+    shots: Annotated[int | None, typer.Option(min=1, help="Only the first N shots.")] = None,
+    quiet: Annotated[bool, typer.Option(help="No progress bars.")] = False,
+) -> None:
+    """Simulate `white-plate` into ./scatterscan-demo/, reconstruct it and evaluate it."""
+    from .evaluate import evaluate as _evaluate
+    from .evaluate import format_table
+    from .pipeline import reconstruct_scan
+    from .simulate.scenes import builtin_scene
+    from .simulate.writer import simulate_scan
+
+    scan_dir = directory / "scatterscan-demo"
+    res_dir = directory / "scatterscan-demo-results"
+    sc = builtin_scene("white-plate", shots=shots)
+    with _progress(quiet) as prog:
+        task = prog.add_task("simulate white-plate", total=len(sc.shots) * len(sc.cameras))
+        sim = simulate_scan(sc, scan_dir, force=True,
+                            progress=lambda s, d, t: prog.update(task, completed=d))
+        task2 = prog.add_task("reconstruct", total=len(sc.shots))
+        reconstruct_scan(scan_dir, res_dir,
+                         progress=lambda d, t: prog.update(task2, completed=d, total=t))
+    res = _evaluate(res_dir / "points.csv", sim.truth_csv)
+    out.print(format_table(res))
+    s = res["summary"]
+    out.print(f"scan: {scan_dir}  results: {res_dir}  "
+              f"median 3D error {s['median_3d_mm']:.3f} mm over {s['n_ok']}/{s['n']} shots")
+
+
+def main() -> None:  # pragma: no cover
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

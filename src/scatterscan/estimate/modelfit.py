@@ -1,0 +1,308 @@
+"""The default estimator: analysis by synthesis with the single-scattering forward model.
+
+Model (see ``docs/estimator-fit.md``). For a hypothesised reflecting point
+``P(t) = B + t b`` on the 3D beam, the spot is a one-sided Lambertian point
+source of unknown intensity vector ``m = E rho / pi * n`` (W/sr; its direction
+is the surface normal). The radiance of pixel ``i`` of camera ``c`` is
+
+    y_i ~ G_i(t) . m + c_c,     G_i(t) = int_{near}^{far} sigma_s p(theta) e^{-sigma(d_s + s - s_n)} / d_s^2 omega(s) ds
+
+(:func:`scatterscan.physics.halo.halo_basis`, the simulator's own kernel),
+integrated along the view ray between the tank walls, clamped to ``m . omega > 0``,
+plus a constant ``c_c`` per camera (dark level, stray light). With ``m`` the model
+is linear, so for each ``t`` the unknowns ``(m, c)`` are solved by weighted least
+squares; the clamp is an active set taken from the previous solution.
+
+Residual: ``chi2(t) = sum_i (y_i - yhat_i)^2 / var_i`` with the noise model
+``var_i = a yhat_i + (r yhat_i)^2 + v0``: Poisson with gain ``a`` measured from the
+image itself (local residual variance against the local mean), a relative floor
+``r`` for model error, and a small floor ``v0``; the weights are iterated
+(IRLS) with the prediction. The lowest ``chi2`` along the beam wins: a 1 mm scan,
+then 0.25 mm around the best, then a parabola through the neighbourhood of the
+minimum.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from ..geometry.camera import Camera
+from ..geometry.lines import Line3D
+from ..geometry.primitives import Surfaces, empty_surfaces
+from ..physics.halo import halo_basis
+from ..physics.medium import Medium
+
+__all__ = ["FitView", "FitSettings", "FitResult", "fit_point", "noise_gain"]
+
+
+@dataclass
+class FitView:
+    """One camera's data for the fit.
+
+    Parameters
+    ----------
+    camera : Camera
+    image : (H, W) ndarray
+        Linear radiance.
+    excluded : (H, W) bool ndarray
+        Pixels not to fit (object mask, trail band, invalid pixels).
+    """
+
+    camera: Camera
+    image: NDArray[np.float64]
+    excluded: NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """Settings of the model fit (defaults documented in ``docs/estimator-fit.md``)."""
+
+    coarse_step_mm: float = 1.0
+    fine_step_mm: float = 0.25
+    fine_halfwidth_mm: float = 2.0
+    n_pixels: int = 3000
+    radius_mm: float = 90.0
+    n_nodes: int = 32
+    rel_floor: float = 0.03
+    irls: int = 2
+    seed: int = 0
+
+
+@dataclass
+class FitResult:
+    """Outcome of :func:`fit_point`."""
+
+    t: float
+    point: NDArray[np.float64]
+    m: NDArray[np.float64]
+    normal: NDArray[np.float64]
+    chi2: float
+    dof: int
+    t_grid: NDArray[np.float64]
+    chi2_grid: NDArray[np.float64]
+    per_camera_t: dict[str, float] = field(default_factory=dict)
+    n_pixels: dict[str, int] = field(default_factory=dict)
+    noise_gain: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def reduced_chi2(self) -> float:
+        return self.chi2 / max(self.dof, 1)
+
+
+def _box_interval(o, d, lo, hi):
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = (lo - o) / d
+        b = (hi - o) / d
+    a = np.where(np.isnan(a), -np.inf, a)
+    b = np.where(np.isnan(b), np.inf, b)
+    return np.maximum(np.max(np.minimum(a, b), -1), 0.0), np.min(np.maximum(a, b), -1)
+
+
+def noise_gain(image: NDArray, valid: NDArray) -> float:
+    """Poisson gain ``a`` (variance = a * mean) measured from the image.
+
+    The residual of the image against its local mean (normalised Gaussian
+    convolution over valid pixels, sigma 1.5 px) has variance ``a * I * c`` for a
+    Poisson image, ``c`` the kernel's variance factor; ``a`` is the median of
+    ``r^2 / (c I)`` divided by the median of a chi-square with one degree of
+    freedom (0.455).
+    """
+    img = np.where(valid, image, 0.0).astype(np.float64)
+    w = valid.astype(np.float64)
+    k = cv2.getGaussianKernel(9, 1.5)
+    k2 = k @ k.T
+    num = cv2.sepFilter2D(img, -1, k, k, borderType=cv2.BORDER_REFLECT)
+    den = cv2.sepFilter2D(w, -1, k, k, borderType=cv2.BORDER_REFLECT)
+    mean = num / np.maximum(den, 1e-12)
+    c = 1.0 - 2.0 * k2[4, 4] + np.sum(k2**2)
+    good = valid & (den > 0.9) & (mean > 0)
+    if good.sum() < 50:
+        return 0.0
+    r2 = (img - mean)[good] ** 2
+    ratio = r2 / (c * mean[good])
+    return float(np.median(ratio) / 0.455)
+
+
+def _select_pixels(view: FitView, seg: NDArray, radius_mm: float, n: int,
+                   rng: np.random.Generator) -> NDArray:
+    cam = view.camera
+    uv = cam.project(seg)
+    if not np.isfinite(uv).all():
+        return np.zeros((0, 2))
+    mid = seg.mean(axis=0)
+    side = cam.project(mid + radius_mm * cam.R[0])
+    r_px = float(np.linalg.norm(side - cam.project(mid)))
+    H, W = view.image.shape
+    a, b = uv
+    vv, uu = np.mgrid[0:H, 0:W]
+    p = np.stack([uu.ravel(), vv.ravel()], -1).astype(np.float64)
+    ab = b - a
+    L2 = max(float(ab @ ab), 1e-12)
+    tt = np.clip(((p - a) @ ab) / L2, 0, 1)
+    dist = np.linalg.norm(p - (a + tt[:, None] * ab), axis=1)
+    ok = (dist <= r_px) & ~view.excluded.ravel() & np.isfinite(view.image.ravel())
+    idx = np.flatnonzero(ok)
+    if idx.size > n:
+        idx = np.sort(rng.choice(idx, size=n, replace=False))
+    return p[idx]
+
+
+class _Problem:
+    """Stacked pixels of all views and the weighted least-squares solve per candidate."""
+
+    def __init__(self, views, beam, seg, medium, box, surfaces, settings):
+        rng = np.random.default_rng(settings.seed)
+        self.settings = settings
+        self.medium = medium
+        self.surfaces = surfaces
+        self.beam = beam
+        O, D, SN, SF, Y, CAM, A = [], [], [], [], [], [], []
+        self.names = []
+        self.n_pixels = {}
+        self.gains = {}
+        for ci, v in enumerate(views):
+            uv = _select_pixels(v, seg, settings.radius_mm, settings.n_pixels, rng)
+            if uv.shape[0] == 0:
+                self.n_pixels[v.camera.name] = 0
+                continue
+            o, d = v.camera.rays(uv)
+            sn, sf = _box_interval(o, d, *box)
+            keep = sf > sn
+            o, d, sn, sf, uv = o[keep], d[keep], sn[keep], sf[keep], uv[keep]
+            y = v.image[np.round(uv[:, 1]).astype(int), np.round(uv[:, 0]).astype(int)]
+            gain = noise_gain(v.image, ~v.excluded)
+            O.append(o)
+            D.append(d)
+            SN.append(sn)
+            SF.append(sf)
+            Y.append(y.astype(np.float64))
+            CAM.append(np.full(y.size, ci))
+            A.append(np.full(y.size, gain))
+            self.names.append(v.camera.name)
+            self.n_pixels[v.camera.name] = int(y.size)
+            self.gains[v.camera.name] = gain
+        if not O:
+            raise ValueError("no pixel to fit: every pixel near the beam is masked")
+        self.o = np.concatenate(O)
+        self.d = np.concatenate(D)
+        self.sn = np.concatenate(SN)
+        self.sf = np.concatenate(SF)
+        self.y = np.concatenate(Y)
+        self.cam = np.concatenate(CAM)
+        self.gain = np.concatenate(A)
+        cams = np.unique(self.cam)
+        self.onehot = (self.cam[:, None] == cams[None, :]).astype(np.float64)
+        ymax = float(np.max(np.abs(self.y))) if self.y.size else 1.0
+        self.v0 = (1e-4 * ymax) ** 2 + 1e-300
+
+    def basis(self, P, clamp):
+        return halo_basis(self.o, self.d, self.sn, self.sf, P, self.medium, self.surfaces,
+                          clamp=clamp, n_nodes=self.settings.n_nodes)
+
+    def var(self, pred):
+        p = np.maximum(pred, 0.0)
+        return self.gain * p + (self.settings.rel_floor * p) ** 2 + self.v0
+
+    def solve(self, G):
+        A = np.concatenate([G, self.onehot], axis=1)
+        var = self.var(np.maximum(self.y, 0.0))
+        x = None
+        for _ in range(self.settings.irls + 1):
+            w = 1.0 / var
+            Aw = A * w[:, None]
+            try:
+                x = np.linalg.solve(A.T @ Aw, Aw.T @ self.y)
+            except np.linalg.LinAlgError:
+                x = np.linalg.lstsq(A * np.sqrt(w)[:, None], self.y * np.sqrt(w), rcond=None)[0]
+            pred = A @ x
+            var = self.var(pred)
+        r2 = (self.y - pred) ** 2 / var
+        return x, r2
+
+    def evaluate(self, t, clamp):
+        P = self.beam.at(t)
+        G = self.basis(P, clamp)
+        x, r2 = self.solve(G)
+        m = x[:3]
+        # one more pass with the clamp of this solution
+        if clamp is None or np.dot(m, clamp) < 0.9 * np.linalg.norm(m) * np.linalg.norm(clamp):
+            G = self.basis(P, m)
+            x, r2 = self.solve(G)
+            m = x[:3]
+        return float(r2.sum()), m, r2
+
+
+def fit_point(views: list[FitView], beam: Line3D, t_range: tuple[float, float], medium: Medium,
+              box: tuple[NDArray, NDArray], surfaces: Surfaces | None = None,
+              settings: FitSettings = FitSettings()) -> FitResult:
+    """Find the reflecting point on ``beam`` by fitting the halo model to the images.
+
+    Parameters
+    ----------
+    views : list of FitView
+        Cameras with images and excluded pixels.
+    beam : Line3D
+        The 3D beam (direction of travel).
+    t_range : (float, float)
+        Beam parameters (mm) that can hold the point (inside every object mask).
+    medium : Medium
+        The medium (from the manifest, or the paper's by default).
+    box : (lo, hi)
+        The medium box (tank inner faces), mm.
+    surfaces : Surfaces, optional
+        Known blockers of reflected light (e.g. screens).
+    settings : FitSettings
+
+    Returns
+    -------
+    FitResult
+    """
+    surfaces = empty_surfaces() if surfaces is None else surfaces
+    t0, t1 = float(t_range[0]), float(t_range[1])
+    if not t1 > t0:
+        t1 = t0 + settings.coarse_step_mm
+    seg = beam.at(np.array([t0, t1]))
+    prob = _Problem(views, beam, seg, medium, (np.asarray(box[0]), np.asarray(box[1])),
+                    surfaces, settings)
+    n = max(2, int(np.ceil((t1 - t0) / settings.coarse_step_mm)) + 1)
+    grid = np.linspace(t0, t1, n)
+    chi = np.empty(n)
+    percam = np.zeros((n, len(prob.names)))
+    ms = np.zeros((n, 3))
+    clamp = None
+    for i, t in enumerate(grid):
+        chi[i], m, r2 = prob.evaluate(t, clamp)
+        ms[i] = m
+        clamp = m if np.linalg.norm(m) > 0 else None
+        for k in range(len(prob.names)):
+            percam[i, k] = r2[prob.cam == np.unique(prob.cam)[k]].sum()
+    ib = int(np.argmin(chi))
+    # fine scan around the best
+    h = settings.fine_halfwidth_mm
+    fine = np.arange(max(t0, grid[ib] - h), min(t1, grid[ib] + h) + 1e-9, settings.fine_step_mm)
+    fchi = np.empty(fine.size)
+    fms = np.zeros((fine.size, 3))
+    for i, t in enumerate(fine):
+        fchi[i], fms[i], _ = prob.evaluate(t, ms[ib])
+    jb = int(np.argmin(fchi))
+    t_best = float(fine[jb])
+    if 0 < jb < fine.size - 1:
+        sl = slice(max(0, jb - 2), min(fine.size, jb + 3))
+        c2, c1, _ = np.polyfit(fine[sl] - fine[jb], fchi[sl], 2)
+        if c2 > 0:
+            t_best = float(np.clip(fine[jb] - c1 / (2 * c2), fine[jb] - settings.fine_step_mm,
+                                   fine[jb] + settings.fine_step_mm))
+    chi_best, m_best, _ = prob.evaluate(t_best, fms[jb])
+    nm = np.linalg.norm(m_best)
+    normal = m_best / nm if nm > 0 else np.zeros(3)
+    per_cam = {name: float(grid[int(np.argmin(percam[:, k]))]) for k, name in enumerate(prob.names)}
+    all_t = np.concatenate([grid, fine])
+    all_chi = np.concatenate([chi, fchi])
+    order = np.argsort(all_t)
+    dof = int(prob.y.size - 3 - prob.onehot.shape[1])
+    return FitResult(t_best, beam.at(t_best), m_best, normal, chi_best, dof, all_t[order],
+                     all_chi[order], per_cam, prob.n_pixels, prob.gains)

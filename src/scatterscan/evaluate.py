@@ -1,0 +1,173 @@
+"""Errors of reconstructed points against the ground truth (``NAME.truth.csv``).
+
+:func:`evaluate` compares a ``points.csv`` with a truth file shot by shot: the
+3D distance (mm) of each ``ok`` point to the true point, and for every camera
+that both files have ``u,v`` for, the 2D distance (px) of the reported pixel to
+the exact projection. The truth file is the reference set: ``n`` counts its
+shots, and a truth shot missing from ``points.csv`` counts as not ok (status
+``"missing"``). Shots of ``points.csv`` that the truth lacks are listed but not
+counted.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+import numpy as np
+from rich.table import Table
+
+from scatterscan.results import PointRow, TruthRow, read_points_csv, read_truth_csv
+
+__all__ = ["evaluate", "format_table"]
+
+
+def _stats(errors: list[float]) -> dict[str, float | None]:
+    if not errors:
+        return {"median": None, "mean": None, "max": None, "p95": None, "rms": None}
+    e = np.asarray(errors, dtype=np.float64)
+    return {
+        "median": float(np.median(e)),
+        "mean": float(e.mean()),
+        "max": float(e.max()),
+        "p95": float(np.percentile(e, 95)),
+        "rms": float(np.sqrt(np.mean(e * e))),
+    }
+
+
+def _shot_entry(
+    shot: str, p: PointRow | None, t: TruthRow | None, cams: list[str]
+) -> dict[str, Any]:
+    status = p.status if p is not None else "missing"
+    entry: dict[str, Any] = {
+        "shot": shot,
+        "status": status,
+        "in_points": p is not None,
+        "in_truth": t is not None,
+        "xyz": list(p.xyz) if p is not None and p.xyz is not None else None,
+        "truth_xyz": list(t.xyz) if t is not None else None,
+        "error_3d_mm": None,
+        "error_2d_px": dict.fromkeys(cams),
+    }
+    if p is None or t is None or not p.ok or p.xyz is None:
+        return entry
+    d = np.subtract(p.xyz, t.xyz)
+    entry["delta_mm"] = d.tolist()
+    entry["error_3d_mm"] = float(np.linalg.norm(d))
+    for c in cams:
+        if c in p.uv and c in t.uv:
+            entry["error_2d_px"][c] = float(math.dist(p.uv[c], t.uv[c]))
+    return entry
+
+
+def evaluate(
+    points_csv: str | os.PathLike[str], truth_csv: str | os.PathLike[str]
+) -> dict[str, Any]:
+    """Compare reconstructed points with the ground truth.
+
+    Parameters
+    ----------
+    points_csv : path-like
+        ``OUT/points.csv`` of a reconstruction.
+    truth_csv : path-like
+        ``NAME.truth.csv`` of the scan.
+
+    Returns
+    -------
+    dict
+        JSON-able: ``points``, ``truth`` (the paths), ``cameras`` (those with
+        ``u,v`` in both files, points-file order), ``shots`` (one entry per
+        shot: ``shot``, ``status``, ``in_points``, ``in_truth``, ``xyz``,
+        ``truth_xyz``, ``error_3d_mm``, ``error_2d_px`` per camera, and
+        ``delta_mm`` where evaluated; truth order, then shots only in the
+        points file), ``missing_in_points``, ``missing_in_truth`` and
+        ``summary``: ``n``, ``n_ok``, ``n_failed``, ``n_missing``, ``n_extra``,
+        ``median_3d_mm``, ``mean_3d_mm``, ``max_3d_mm``, ``p95_3d_mm``,
+        ``rms_3d_mm``, and per camera ``median_2d_px``, ``mean_2d_px``,
+        ``max_2d_px``. Statistics without data are None.
+
+    Raises
+    ------
+    scatterscan.results.ResultsError
+        Either file is missing or malformed.
+    """
+    pts = read_points_csv(points_csv)
+    truth = read_truth_csv(truth_csv)
+    cams = [c for c in pts.cameras if c in truth.cameras]
+    pmap = {r.shot: r for r in pts.rows}
+    tmap = {r.shot: r for r in truth.rows}
+    shots = [_shot_entry(t.shot, pmap.get(t.shot), t, cams) for t in truth.rows]
+    shots += [_shot_entry(p.shot, p, None, cams) for p in pts.rows if p.shot not in tmap]
+    evaluated = [s for s in shots if s["error_3d_mm"] is not None]
+    s3 = _stats([s["error_3d_mm"] for s in evaluated])
+    s2 = {
+        c: _stats([s["error_2d_px"][c] for s in evaluated if s["error_2d_px"][c] is not None])
+        for c in cams
+    }
+    missing_in_points = [t.shot for t in truth.rows if t.shot not in pmap]
+    missing_in_truth = [p.shot for p in pts.rows if p.shot not in tmap]
+    n_ok = sum(1 for t in truth.rows if t.shot in pmap and pmap[t.shot].ok)
+    summary = {
+        "n": len(truth.rows),
+        "n_ok": n_ok,
+        "n_failed": len(truth.rows) - n_ok - len(missing_in_points),
+        "n_missing": len(missing_in_points),
+        "n_extra": len(missing_in_truth),
+        **{f"{k}_3d_mm": v for k, v in s3.items()},
+        "median_2d_px": {c: s2[c]["median"] for c in cams},
+        "mean_2d_px": {c: s2[c]["mean"] for c in cams},
+        "max_2d_px": {c: s2[c]["max"] for c in cams},
+    }
+    return {
+        "points": os.fspath(points_csv),
+        "truth": os.fspath(truth_csv),
+        "cameras": cams,
+        "shots": shots,
+        "missing_in_points": missing_in_points,
+        "missing_in_truth": missing_in_truth,
+        "summary": summary,
+    }
+
+
+def _f(v: float | None, digits: int = 3) -> str:
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+def format_table(result: dict[str, Any]) -> Table:
+    """A rich table of :func:`evaluate`'s result: one row per shot, then the statistics."""
+    cams: list[str] = result["cameras"]
+    summ = result["summary"]
+    table = Table(title="Errors against the ground truth")
+    table.add_column("shot")
+    table.add_column("status")
+    table.add_column("3D error (mm)", justify="right")
+    for c in cams:
+        table.add_column(f"2D {c} (px)", justify="right")
+    for s in result["shots"]:
+        style = None if s["status"] == "ok" and s["in_truth"] else "red"
+        status = s["status"] if s["in_truth"] else f"{s['status']} (no truth)"
+        table.add_row(
+            s["shot"],
+            status,
+            _f(s["error_3d_mm"]),
+            *(_f(s["error_2d_px"][c]) for c in cams),
+            style=style,
+        )
+    table.add_section()
+    for label, key in (("median", "median"), ("mean", "mean"), ("max", "max")):
+        table.add_row(
+            label,
+            "",
+            _f(summ[f"{key}_3d_mm"]),
+            *(_f(summ[f"{key}_2d_px"][c]) for c in cams),
+            style="bold",
+        )
+    table.add_row("95th pct", "", _f(summ["p95_3d_mm"]), *("" for _ in cams), style="bold")
+    caption = f"{summ['n_ok']}/{summ['n']} shots ok"
+    if result["missing_in_points"]:
+        caption += f"; missing from points: {', '.join(result['missing_in_points'])}"
+    if result["missing_in_truth"]:
+        caption += f"; not in truth: {', '.join(result['missing_in_truth'])}"
+    table.caption = caption
+    return table

@@ -1,0 +1,242 @@
+"""Exposure brackets to radiance (relative units: value per second of exposure).
+
+Two paths:
+
+* **linear** input (floating point, RAW, and by default 16-bit files): a
+  per-pixel weighted mean of ``z / t`` over the exposures where the pixel is
+  neither saturated (``z >= high * max_value``) nor under-exposed
+  (``z <= low``). The weight is a hat (tent) function of ``z`` between ``low``
+  and the saturation level, times the exposure time ``t`` (long exposures
+  collect more photons, so for a linear sensor they deserve more weight than a
+  plain hat gives them). Floating-point input has no saturation level
+  (``max_value=None``): then the result is ``sum(z) / sum(t)``.
+* **non-linear** 8-bit camera output: OpenCV's Debevec calibration and merge
+  (``cv2.createCalibrateDebevec``, ``cv2.createMergeDebevec``); the result has
+  an arbitrary global scale. 16-bit files declared non-linear are reduced to
+  8 bits first (OpenCV's calibration needs 8-bit input).
+
+Which files are linear is decided by :func:`scatterscan.imageio.read_image`:
+16-bit non-RAW files count as linear unless ``response="nonlinear"`` (manifest
+key ``[[cameras]] response``) says otherwise.
+
+Pixels saturated in every exposure get the shortest exposure's value divided
+by its time (a lower bound) and are flagged in :attr:`HDR.saturated`; pixels
+with no well-exposed sample are not :attr:`HDR.valid`.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from scatterscan.imageio import Image, read_image
+
+__all__ = ["HDR", "HDRError", "default_low", "merge_bracket", "merge_files"]
+
+
+class HDRError(ValueError):
+    """Inputs that cannot be merged into radiance."""
+
+
+@dataclass(frozen=True)
+class HDR:
+    """A merged radiance image.
+
+    Attributes
+    ----------
+    radiance : (H, W) ndarray of float32
+        Radiance in value per second (relative units).
+    valid : (H, W) ndarray of bool
+        At least one exposure was well exposed at the pixel.
+    saturated : (H, W) ndarray of bool
+        Saturated in every exposure (radiance is then a lower bound).
+    """
+
+    radiance: NDArray[np.float32]
+    valid: NDArray[np.bool_]
+    saturated: NDArray[np.bool_]
+
+
+def default_low(max_value: float) -> float:
+    """Default under-exposure level: ``max_value / 4096``, at least 2 counts for integer data."""
+    return max(max_value / 4096.0, 2.0 if max_value >= 255 else 0.0)
+
+
+def _check(images: Sequence[ArrayLike], times: Sequence[float]) -> tuple[list[NDArray], NDArray]:
+    if len(images) == 0:
+        raise HDRError("no images to merge")
+    if len(times) != len(images):
+        raise HDRError(f"{len(images)} images but {len(times)} exposure times")
+    t = np.asarray(times, dtype=np.float64)
+    if not np.all(np.isfinite(t) & (t > 0)):
+        raise HDRError(f"exposure times must be positive, got {list(times)}")
+    arrays = [np.asarray(a) for a in images]
+    shapes = {a.shape for a in arrays}
+    if len(shapes) != 1 or arrays[0].ndim != 2:
+        raise HDRError(f"images must all be (H, W) of one size, got shapes {sorted(shapes)}")
+    return arrays, t
+
+
+class _Flags:
+    """Per-pixel exposure flags, accumulated one exposure at a time."""
+
+    def __init__(self, shape: tuple[int, ...], low: float, high: float) -> None:
+        self.low, self.high = low, high
+        self.valid = np.zeros(shape, dtype=bool)  # some exposure well exposed
+        self.all_sat = np.ones(shape, dtype=bool)  # saturated in every exposure
+
+    def add(self, z: NDArray) -> tuple[NDArray, NDArray]:
+        sat = z >= self.high
+        good = (z > self.low) & ~sat
+        self.valid |= good
+        self.all_sat &= sat
+        return sat, good
+
+
+def merge_bracket(
+    images: Sequence[ArrayLike],
+    times: Sequence[float],
+    linear: bool,
+    max_value: float | None,
+    *,
+    low: float | None = None,
+    high: float = 0.98,
+) -> HDR:
+    """Merge an exposure bracket into radiance.
+
+    Parameters
+    ----------
+    images : sequence of (H, W) array_like
+        The exposures of one camera (raw values, not rescaled).
+    times : sequence of float
+        Exposure times, s (any order).
+    linear : bool
+        Whether values are proportional to radiance (else: 8/16-bit camera
+        output with an unknown response, merged with Debevec's method).
+    max_value : float or None
+        Saturation level of the files (``255``, ``65535``), None for float data.
+    low : float, optional
+        Values ``<= low`` are under-exposed (default :func:`default_low`).
+    high : float
+        Values ``>= high * max_value`` are saturated.
+
+    Returns
+    -------
+    HDR
+    """
+    arrays, t = _check(images, times)
+    if not linear:
+        if max_value is None:
+            raise HDRError("non-linear input needs integer camera output (max_value)")
+        return _merge_debevec(arrays, t, float(max_value), low, high)
+    shape = arrays[0].shape
+    if max_value is None:
+        total = np.zeros(shape)
+        for z in arrays:
+            total += z
+        none = np.zeros(shape, dtype=bool)
+        return HDR((total / t.sum()).astype(np.float32), ~none, none)
+    lo = default_low(max_value) if low is None else float(low)
+    hi = high * float(max_value)
+    if not hi > lo:
+        raise HDRError(f"saturation level {hi} must exceed the under-exposure level {lo}")
+    flags = _Flags(shape, lo, hi)
+    num, wsum = np.zeros(shape), np.zeros(shape)
+    ns_z, ns_t = np.zeros(shape), np.zeros(shape)  # sums over unsaturated samples
+    for a, ti in zip(arrays, t, strict=True):
+        z = a.astype(np.float64)
+        sat, good = flags.add(z)
+        hat = np.clip(np.minimum(z - lo, hi - z) / (0.5 * (hi - lo)), 0.0, 1.0)
+        w = np.where(good, hat * ti, 0.0)
+        num += w * (z / ti)
+        wsum += w
+        ns_z += np.where(sat, 0.0, z)
+        ns_t += np.where(sat, 0.0, ti)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # no well-exposed sample: the unsaturated samples' sum(z) / sum(t) ...
+        rad = np.where(flags.valid, num / wsum, ns_z / ns_t)
+    # ... or, saturated everywhere, the shortest exposure scaled (a lower bound)
+    k = int(np.argmin(t))
+    rad = np.where(flags.all_sat, arrays[k] / t[k], rad)
+    return HDR(rad.astype(np.float32), flags.valid, flags.all_sat)
+
+
+def _merge_debevec(
+    arrays: list[NDArray], t: NDArray, max_value: float, low: float | None, high: float
+) -> HDR:
+    import cv2
+
+    if len(t) < 2:
+        raise HDRError("non-linear camera output needs an exposure bracket (2+ exposures)")
+    z8 = [np.clip(np.rint(a * (255.0 / max_value)), 0, 255).astype(np.uint8) for a in arrays]
+    imgs = [cv2.merge([z, z, z]) for z in z8]
+    times32 = t.astype(np.float32)
+    response = cv2.createCalibrateDebevec().process(imgs, times32)
+    merged = cv2.createMergeDebevec().process(imgs, times32, response)
+    del imgs
+    rad = merged.mean(axis=2, dtype=np.float64)
+    curve = response.astype(np.float64).reshape(256, -1).mean(axis=1)  # exposure of each z
+    lo = default_low(255.0) if low is None else float(low) * 255.0 / max_value
+    flags = _Flags(z8[0].shape, lo, high * 255.0)
+    for z in z8:
+        flags.add(z)
+    k_short, k_long = int(np.argmin(t)), int(np.argmax(t))
+    rad = np.where(np.isfinite(rad), rad, curve[z8[k_long]] / t[k_long])
+    rad = np.where(flags.all_sat, curve[z8[k_short]] / t[k_short], rad)
+    return HDR(rad.astype(np.float32), flags.valid, flags.all_sat)
+
+
+def merge_files(
+    files: Sequence[tuple[str | os.PathLike[str], float | None]],
+    channel: Literal["mean", "r", "g", "b"] = "mean",
+    *,
+    response: Literal["auto", "linear", "nonlinear"] = "auto",
+    shape: tuple[int, int] | None = None,
+) -> HDR:
+    """Read the files of one camera of a shot and merge them into radiance.
+
+    Parameters
+    ----------
+    files : sequence of (path, time or None)
+        As given by :meth:`scatterscan.scan.Scan.shot_files`; a single file may
+        have no time (taken as 1 s).
+    channel, response, shape
+        Passed to :func:`scatterscan.imageio.read_image`.
+
+    Returns
+    -------
+    HDR
+
+    Raises
+    ------
+    scatterscan.imageio.ImageError
+        A file is missing or unreadable.
+    HDRError
+        Mixed file kinds, missing times in a bracket, or a single non-linear file.
+    """
+    if not files:
+        raise HDRError("no image files")
+    imgs: list[Image] = [read_image(p, channel, response=response, shape=shape) for p, _ in files]
+    times = [tm for _, tm in files]
+    if len(files) == 1 and times[0] is None:
+        times = [1.0]
+    if any(tm is None for tm in times):
+        raise HDRError("every file of an exposure bracket needs an exposure time")
+    kinds = {(im.linear, im.bit_depth) for im in imgs}
+    if len(kinds) != 1:
+        raise HDRError(f"bracket mixes file kinds (linear, bits): {sorted(kinds, key=str)}")
+    first = imgs[0]
+    if not first.linear and len(imgs) == 1:
+        where = os.fspath(files[0][0])
+        raise HDRError(
+            f"{where}: {first.bit_depth}-bit camera output needs an exposure bracket "
+            "(or response = 'linear')"
+        )
+    return merge_bracket(
+        [im.data for im in imgs], [float(x) for x in times], first.linear, first.max_value
+    )

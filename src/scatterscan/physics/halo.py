@@ -1,0 +1,312 @@
+"""Light reflected at the lit spot and scattered once into each pixel (eqs. 1–4).
+
+For a view ray ``o + s d`` inside the medium (``s_near <= s <= s_far``, the
+tank walls or the first surface) and a lit spot at ``P0`` receiving power ``E``
+(eq. 1: ``E = Phi exp(-sigma_t d_L)``), the pixel radiance is eq. (4):
+
+.. math::
+
+    L = \\int_{s_n}^{s_f} \\sigma_s\\, p(\\cos\\theta_s)\\,
+        \\frac{I(\\omega)}{d_s^2}\\, e^{-\\sigma_t d_s}\\, e^{-\\sigma_t (s - s_n)}\\, V\\, ds
+
+with the spot's radiant intensity ``I(omega) = E f(l_i, omega) max(n.omega, 0)``
+(a small spot: ``L_o = f E_i`` integrated over its area), ``d_s = |P_s - P0|``,
+``p`` the Henyey–Greenstein phase function, ``cos theta_s = omega . (-d)`` and
+``V`` the visibility of ``P_s`` from the spot.
+
+The integrand is sharp at the closest approach (``1/d_s^2``) and the phase
+function is peaked; the change of variable ``s = s0 + D tan(phi)`` (``s0`` the
+closest approach, ``D`` its distance) gives ``ds / d_s^2 = dphi / D`` and an
+integrand that is smooth in ``phi``, integrated by Gauss–Legendre on each
+visible piece (shadows cast by polygons are cut out exactly, see
+:mod:`scatterscan.geometry.primitives`). Then ``omega = cos(phi) e_perp +
+sin(phi) d`` and ``cos theta_s = -sin(phi)``.
+
+This module is the single source of truth for the halo, used by the
+simulator (:mod:`scatterscan.simulate.render`) and by the model-fit estimator.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from ..geometry.primitives import poly_shadow_interval, segment_blocked_curved
+
+__all__ = ["gauss_legendre_table", "halo_radiance", "halo_basis", "Lobe"]
+
+NMAX = 512
+
+
+def gauss_legendre_table(nmax: int = NMAX) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss–Legendre nodes and weights on [-1, 1] for every order 1..nmax.
+
+    Returns
+    -------
+    x, w : (nmax + 1, nmax) ndarray
+        Row ``k`` holds the ``k`` nodes / weights of order ``k`` (zero padded).
+    """
+    x = np.zeros((nmax + 1, nmax))
+    w = np.zeros((nmax + 1, nmax))
+    for k in range(1, nmax + 1):
+        xk, wk = np.polynomial.legendre.leggauss(k)
+        x[k, :k] = xk
+        w[k, :k] = wk
+    return x, w
+
+
+_GLX, _GLW = gauss_legendre_table()
+
+
+class Lobe:
+    """Reflectance of the lit spot: ``f = rho_d/pi + rho_g (e+2)/(2 pi) (n.h)^e``.
+
+    A Lambertian term plus a normalised Blinn–Phong glossy lobe (``h`` the half
+    vector of the incident and outgoing directions). A perfect mirror part is not
+    a lobe: the simulator renders it as a reflected beam.
+    """
+
+    def __init__(self, rho_d: float, rho_g: float = 0.0, exponent: float = 1.0):
+        self.rho_d = float(rho_d)
+        self.rho_g = float(rho_g)
+        self.exponent = float(exponent)
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.rho_d, self.rho_g, self.exponent])
+
+    def evaluate(self, normal, incident, outgoing) -> np.ndarray:
+        """BRDF (1/sr) for unit ``normal``, incident travel direction and outgoing ``(..., 3)``."""
+        w = np.asarray(outgoing, dtype=np.float64)
+        f = np.full(w.shape[:-1], self.rho_d / np.pi)
+        if self.rho_g > 0:
+            h = w - np.asarray(incident, dtype=np.float64)
+            h = h / np.maximum(np.linalg.norm(h, axis=-1, keepdims=True), 1e-300)
+            c = np.clip(np.sum(h * normal, axis=-1), 0, None)
+            f = f + self.rho_g * (self.exponent + 2) / (2 * np.pi) * c**self.exponent
+        return f
+
+
+@nb.njit(cache=True)
+def _brdf(lobe, n, wi, w):
+    """BRDF value for incident travel direction ``wi`` and outgoing ``w``."""
+    f = lobe[0] / math.pi
+    if lobe[1] > 0.0:
+        # half vector between the direction *to* the light (-wi) and w
+        h0 = w[0] - wi[0]
+        h1 = w[1] - wi[1]
+        h2 = w[2] - wi[2]
+        hn = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
+        if hn > 0.0:
+            c = (h0 * n[0] + h1 * n[1] + h2 * n[2]) / hn
+            if c > 0.0:
+                f += lobe[1] * (lobe[2] + 2.0) / (2.0 * math.pi) * c ** lobe[2]
+    return f
+
+
+@nb.njit(cache=True)
+def _visible_pieces(p0, o, d, sn, sf, polys, poly_nv, lo, hi, pieces):
+    """Visible sub-intervals of ``[sn, sf]`` (polygon shadows cut out); returns count.
+
+    ``lo``, ``hi`` (P,) and ``pieces`` (P + 1, 2) are scratch buffers.
+    """
+    m = 0
+    for i in range(polys.shape[0]):
+        a, b = poly_shadow_interval(p0, o, d, polys[i], poly_nv[i], sn, sf)
+        if b > a:
+            # insertion sort by start
+            j = m
+            while j > 0 and lo[j - 1] > a:
+                lo[j] = lo[j - 1]
+                hi[j] = hi[j - 1]
+                j -= 1
+            lo[j] = a
+            hi[j] = b
+            m += 1
+    if m == 0:
+        pieces[0, 0] = sn
+        pieces[0, 1] = sf
+        return 1
+    cur = sn
+    k = 0
+    for j in range(m):
+        if lo[j] > cur:
+            pieces[k, 0] = cur
+            pieces[k, 1] = lo[j]
+            k += 1
+        if hi[j] > cur:
+            cur = hi[j]
+    if cur < sf:
+        pieces[k, 0] = cur
+        pieces[k, 1] = sf
+        k += 1
+    return k
+
+
+@nb.njit(cache=True)
+def _halo_ray(o, d, sn, sf, p0, n, wi, E, lobe, mode, mclamp, sigma_t, sigma_s, g,
+              polys, poly_nv, disks, spheres, n_nodes, glx, glw, out, lo, hi, pieces, w, x):
+    """Integrate one ray. ``mode 0``: BRDF radiance into ``out[0]``;
+    ``mode 1``: Lambertian basis ``int w omega`` into ``out[0:3]`` (clamped to
+    ``mclamp . omega > 0`` unless ``mclamp`` is zero)."""
+    for k in range(out.shape[0]):
+        out[k] = 0.0
+    if sf <= sn:
+        return
+    r0 = p0[0] - o[0]
+    r1 = p0[1] - o[1]
+    r2 = p0[2] - o[2]
+    s0 = r0 * d[0] + r1 * d[1] + r2 * d[2]
+    e0 = o[0] + s0 * d[0] - p0[0]
+    e1 = o[1] + s0 * d[1] - p0[1]
+    e2 = o[2] + s0 * d[2] - p0[2]
+    D = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    if D < 1e-6:
+        D = 1e-6
+        # any perpendicular works when the ray passes through the spot
+        if abs(d[0]) < 0.9:
+            e0, e1, e2 = 0.0, -d[2], d[1]
+        else:
+            e0, e1, e2 = d[2], 0.0, -d[0]
+        en = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        e0 /= en
+        e1 /= en
+        e2 /= en
+    else:
+        e0 /= D
+        e1 /= D
+        e2 /= D
+    npieces = _visible_pieces(p0, o, d, sn, sf, polys, poly_nv, lo, hi, pieces)
+    phi_total = math.atan((sf - s0) / D) - math.atan((sn - s0) / D)
+    use_clamp = mclamp[0] != 0.0 or mclamp[1] != 0.0 or mclamp[2] != 0.0
+    curved = disks.shape[0] + spheres.shape[0] > 0
+    for ip in range(npieces):
+        pa = math.atan((pieces[ip, 0] - s0) / D)
+        pb = math.atan((pieces[ip, 1] - s0) / D)
+        if pb <= pa:
+            continue
+        nn = int(math.ceil(n_nodes * (pb - pa) / phi_total)) if phi_total > 0 else n_nodes
+        if nn < 8:
+            nn = 8
+        if nn > glx.shape[1]:
+            nn = glx.shape[1]
+        half = 0.5 * (pb - pa)
+        mid = 0.5 * (pb + pa)
+        for j in range(nn):
+            phi = mid + half * glx[nn, j]
+            cph = math.cos(phi)
+            sph = math.sin(phi)
+            w[0] = cph * e0 + sph * d[0]
+            w[1] = cph * e1 + sph * d[1]
+            w[2] = cph * e2 + sph * d[2]
+            cosn = w[0] * n[0] + w[1] * n[1] + w[2] * n[2]
+            if mode == 0 and cosn <= 0.0:
+                continue
+            if mode == 1 and use_clamp:
+                if mclamp[0] * w[0] + mclamp[1] * w[1] + mclamp[2] * w[2] <= 0.0:
+                    continue
+            ds = D / cph
+            s = s0 + D * sph / cph
+            if curved:
+                x[0] = o[0] + s * d[0]
+                x[1] = o[1] + s * d[1]
+                x[2] = o[2] + s * d[2]
+                if segment_blocked_curved(p0, x, disks, spheres):
+                    continue
+            den = 1.0 + g * g + 2.0 * g * sph  # cos(theta_s) = -sin(phi)
+            ph = (1.0 - g * g) / (4.0 * math.pi * den * math.sqrt(den))
+            wt = glw[nn, j] * half * sigma_s * ph * math.exp(-sigma_t * (ds + s - sn)) / D
+            if mode == 0:
+                out[0] += wt * E * _brdf(lobe, n, wi, w) * cosn
+            else:
+                out[0] += wt * w[0]
+                out[1] += wt * w[1]
+                out[2] += wt * w[2]
+
+
+@nb.njit(cache=True, parallel=True)
+def _halo_many(origins, dirs, s_near, s_far, p0, n, wi, E, lobe, mode, mclamp, sigma_t, sigma_s,
+               g, polys, poly_nv, disks, spheres, n_nodes, glx, glw, nout):
+    N = origins.shape[0]
+    res = np.zeros((N, nout))
+    chunk = 256
+    nchunks = (N + chunk - 1) // chunk
+    P = polys.shape[0]
+    for c in nb.prange(nchunks):
+        lo = np.empty(P + 1)
+        hi = np.empty(P + 1)
+        pieces = np.empty((P + 1, 2))
+        w = np.empty(3)
+        x = np.empty(3)
+        for i in range(c * chunk, min(N, (c + 1) * chunk)):
+            _halo_ray(origins[i], dirs[i], s_near[i], s_far[i], p0, n, wi, E, lobe, mode, mclamp,
+                      sigma_t, sigma_s, g, polys, poly_nv, disks, spheres, n_nodes, glx, glw,
+                      res[i], lo, hi, pieces, w, x)
+    return res
+
+
+def _f64(a, shape=None):
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    if shape is not None:
+        a = a.reshape(shape)
+    return a
+
+
+def halo_radiance(origins, dirs, s_near, s_far, spot, normal, incident, power, lobe: Lobe,
+                  medium, surfaces, n_nodes: int = 64) -> np.ndarray:
+    """Halo radiance of many view rays (eq. 4 with eq. 3's integrand).
+
+    Parameters
+    ----------
+    origins, dirs : (N, 3) array_like
+        View rays (unit ``dirs``), mm.
+    s_near, s_far : (N,) array_like
+        Ray parameters where the ray enters the medium and where it leaves it or
+        stops at a surface, mm.
+    spot, normal : (3,) array_like
+        The lit point and its unit surface normal (on the lit side).
+    incident : (3,) array_like
+        Unit travel direction of the incident beam.
+    power : float
+        Power arriving at the spot (eq. 1), W.
+    lobe : Lobe
+        Reflectance of the spot.
+    medium : Medium
+        The medium.
+    surfaces : Surfaces
+        Blockers of the reflected light (targets and occluders).
+    n_nodes : int
+        Gauss–Legendre nodes over the full angular extent of a ray.
+
+    Returns
+    -------
+    (N,) ndarray
+        Radiance, W/(mm^2 sr) for ``power`` in W.
+    """
+    o = _f64(origins, (-1, 3))
+    res = _halo_many(o, _f64(dirs, (-1, 3)), _f64(s_near, (-1,)), _f64(s_far, (-1,)),
+                     _f64(spot), _f64(normal), _f64(incident), float(power), lobe.as_array(),
+                     0, np.zeros(3), medium.sigma_t, medium.sigma_s, medium.g,
+                     surfaces.polys, surfaces.poly_nv, surfaces.disks, surfaces.spheres,
+                     int(min(n_nodes, NMAX)), _GLX, _GLW, 1)
+    return res[:, 0]
+
+
+def halo_basis(origins, dirs, s_near, s_far, spot, medium, surfaces, clamp=None,
+               n_nodes: int = 64) -> np.ndarray:
+    """Lambertian basis: the radiance is ``basis @ m`` for ``I(omega) = max(m . omega, 0)``.
+
+    ``m = E rho/pi n`` (W/sr) is the spot's intensity vector; the ``max`` clamp is
+    applied with the direction of ``clamp`` (``None``: unclamped, linear in ``m``).
+
+    Returns
+    -------
+    (N, 3) ndarray
+    """
+    mc = np.zeros(3) if clamp is None else _f64(clamp)
+    o = _f64(origins, (-1, 3))
+    return _halo_many(o, _f64(dirs, (-1, 3)), _f64(s_near, (-1,)), _f64(s_far, (-1,)),
+                      _f64(spot), np.zeros(3), np.zeros(3), 0.0, np.zeros(3), 1, mc,
+                      medium.sigma_t, medium.sigma_s, medium.g, surfaces.polys, surfaces.poly_nv,
+                      surfaces.disks, surfaces.spheres, int(min(n_nodes, NMAX)), _GLX, _GLW, 3)

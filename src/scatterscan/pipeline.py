@@ -1,0 +1,413 @@
+"""One shot: images -> HDR -> mask / trail -> 3D beam -> candidates -> estimate -> point.
+
+A scan: every shot in turn; a shot that fails gets a ``status`` and the others
+go on. Results are rewritten (atomically) after every shot, so an interrupted
+run keeps what it finished.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from .detect.mask import object_mask_from_file, object_mask_from_subtraction
+from .detect.trail import Trail2D, TrailError, detect_trail
+from .estimate.modelfit import FitSettings, FitView, fit_point
+from .geometry.camera import Camera
+from .geometry.lines import Line3D, backproject_line, intersect_planes, ray_line_closest
+from .hdr import HDRError, merge_files
+from .imageio import ImageError
+from .physics.medium import Medium
+from .results import PointRow, write_results
+from .scan import Scan, ScanError, load_scan
+
+__all__ = ["ShotError", "ReconstructSettings", "ScanResult", "reconstruct_scan",
+           "reconstruct_shot", "camera_masks", "DEFAULT_TANK"]
+
+#: Medium box assumed when the manifest has no ``[tank]``: the paper's 60 cm tank.
+DEFAULT_TANK = (np.full(3, -300.0), np.full(3, 300.0))
+
+
+class ShotError(Exception):
+    """A shot that cannot be reconstructed; ``status`` is its short reason."""
+
+    def __init__(self, status: str, message: str):
+        super().__init__(message)
+        self.status = status
+
+
+@dataclass(frozen=True)
+class ReconstructSettings:
+    """Pipeline settings.
+
+    Parameters
+    ----------
+    model : {"fit", "paper"}
+        The estimator: the forward-model fit (default) or the paper's ratio score.
+    mask_margin_px : int
+        Dilation of the object mask before its pixels are excluded from the fit.
+    candidate_margin_mm : float
+        Candidates start this far before the trail's visible end.
+    beam_gap_tol : float
+        Two cameras' trails must cover overlapping parts of the 3D beam, up to this
+        fraction of the shorter one (else ``beam_mismatch``).
+    fit : FitSettings
+        Settings of the model fit.
+    """
+
+    model: str = "fit"
+    mask_margin_px: int = 2
+    candidate_margin_mm: float = 10.0
+    beam_gap_tol: float = 0.5
+    fit: FitSettings = field(default_factory=FitSettings)
+
+
+@dataclass
+class ScanResult:
+    """Rows and report of a reconstruction."""
+
+    rows: list[PointRow]
+    report: dict[str, Any]
+    out_dir: Path
+
+
+def camera_masks(scan: Scan) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
+    """Object mask of every camera (given file, else background subtraction).
+
+    Raises
+    ------
+    ScanError
+        A mask or room-light image is unreadable or of the wrong size, or a camera
+        has neither a mask nor a background/foreground pair.
+    """
+    from .imageio import read_image
+
+    masks, info = {}, {}
+    for cam in scan.cameras():
+        spec = scan.camera_spec(cam.name)
+        shape = (cam.height, cam.width)
+        mfile = scan.camera_file(cam.name, "mask")
+        try:
+            if mfile is not None:
+                m = object_mask_from_file(mfile)
+                info[cam.name] = {"source": "file", "file": str(spec.mask)}
+            else:
+                bg = scan.camera_file(cam.name, "background")
+                fg = scan.camera_file(cam.name, "foreground")
+                if bg is None or fg is None:
+                    raise ScanError(f"cameras.{cam.name}: needs `mask` or both `background` and "
+                                    "`foreground`")
+                b = read_image(bg, spec.channel, shape=shape).data
+                f = read_image(fg, spec.channel, shape=shape).data
+                m, inf = object_mask_from_subtraction(b, f)
+                info[cam.name] = {"source": "subtraction", **{k: _plain(v) for k, v in inf.items()}}
+        except ImageError as e:
+            raise ScanError(str(e)) from None
+        except ValueError as e:
+            if isinstance(e, ScanError):
+                raise
+            raise ScanError(f"cameras.{cam.name}: mask: {e}") from None
+        if m.shape != shape:
+            raise ScanError(f"cameras.{cam.name}: mask is {m.shape[1]}x{m.shape[0]}, "
+                            f"the camera is {cam.width}x{cam.height}")
+        masks[cam.name] = m
+        info[cam.name]["fraction"] = float(m.mean())
+    return masks, info
+
+
+def _plain(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return v
+
+
+def _load_images(scan: Scan, shot_id: str, cams: list[Camera]) -> dict[str, np.ndarray]:
+    files = scan.shot_files(shot_id)
+    out = {}
+    for cam in cams:
+        if cam.name not in files:
+            continue
+        spec = scan.camera_spec(cam.name)
+        try:
+            hdr = merge_files(files[cam.name], spec.channel, response=spec.response,
+                              shape=(cam.height, cam.width))
+        except (ImageError, HDRError) as e:
+            raise ShotError("bad_image", str(e)) from None
+        img = np.asarray(hdr.radiance, dtype=np.float64)
+        name = files[cam.name][0][0].name
+        if not np.all(np.isfinite(img)):
+            raise ShotError("bad_image", f"{name}: NaN or infinite radiance")
+        hi = float(np.percentile(img, 99.9))
+        if hi <= 0 or float(img.max()) <= 0:
+            raise ShotError("dark_image", f"{name}: the image is dark (no light)")
+        if float(img.min()) < -0.01 * hi or np.mean(img < 0) > 0.01:
+            raise ShotError("bad_image", f"{name}: negative radiance")
+        out[cam.name] = np.maximum(img, 0.0)
+    if not out:
+        raise ShotError("bad_image", f"shot {shot_id}: no image for any camera")
+    return out
+
+
+def _beam(scan: Scan, shot_id: str, cams: dict[str, Camera], trails: dict[str, Trail2D],
+          tol: float) -> tuple[Line3D, dict]:
+    shot = scan.shot(shot_id)
+    info: dict[str, Any] = {}
+    if shot.laser is not None:
+        d = np.asarray(shot.laser.direction, float)
+        beam = Line3D(np.asarray(shot.laser.origin, float), d / np.linalg.norm(d))
+        info["source"] = "manifest"
+    else:
+        names = [n for n in trails]
+        if len(names) < 2:
+            raise ShotError("no_beam", f"shot {shot_id}: one camera needs the shot's `laser` "
+                            "(the beam is unknown)")
+        planes = [backproject_line(cams[n], trails[n].point, trails[n].direction)
+                  for n in names[:2]]
+        try:
+            near = _end_point(cams[names[0]], trails[names[0]])
+            beam = intersect_planes(planes[0], planes[1], near=near)
+        except ValueError as e:
+            raise ShotError("beam_mismatch", f"shot {shot_id}: {e}") from None
+        info["source"] = "two-view"
+        info["cameras"] = names[:2]
+    # orient along the beam's travel, as seen by the first camera with a trail
+    n0 = next(iter(trails))
+    cam = cams[n0]
+    a, b = cam.project(beam.at(np.array([0.0, 100.0])))
+    if np.dot(b - a, trails[n0].direction) < 0:
+        beam = Line3D(beam.point, -beam.direction)
+    # the cameras' visible trails must cover overlapping parts of the beam
+    spans = {}
+    for n, tr in trails.items():
+        X, gap = ray_line_closest(beam, cams[n], np.array([tr.start, tr.end]))
+        spans[n] = sorted(beam.param(X).tolist())
+        info[f"ray_gap_mm_{n}"] = float(np.max(gap))
+    if len(spans) >= 2 and info["source"] == "two-view":
+        (a0, a1), (b0, b1) = list(spans.values())[:2]
+        overlap = min(a1, b1) - max(a0, b0)
+        shorter = min(a1 - a0, b1 - b0)
+        if overlap < -tol * shorter:
+            raise ShotError("beam_mismatch", f"shot {shot_id}: the trails of "
+                            f"{' and '.join(spans)} cover different parts of the 3D beam "
+                            f"(gap {-overlap:.1f} mm)")
+    elif info["source"] == "manifest":
+        for n, g in ((n, info[f"ray_gap_mm_{n}"]) for n in trails):
+            px = _px_per_mm(cams[n], beam.point)
+            if g * px > 20:
+                raise ShotError("beam_mismatch", f"shot {shot_id}: the trail in {n} is "
+                                f"{g:.1f} mm from the manifest's laser")
+    info["spans"] = spans
+    info["point"] = beam.point.tolist()
+    info["direction"] = beam.direction.tolist()
+    return beam, info
+
+
+def _end_point(cam: Camera, tr: Trail2D) -> np.ndarray:
+    o, d = cam.rays(np.asarray(tr.end, float))
+    return o + 4000.0 * d if cam.model == "orthographic" else o + 1000.0 * d
+
+
+def _px_per_mm(cam: Camera, X: np.ndarray) -> float:
+    return float(np.linalg.norm(cam.project(X + cam.R[0]) - cam.project(X)))
+
+
+def _t_range(beam: Line3D, spans: dict, cams: dict[str, Camera], masks: dict[str, np.ndarray],
+             box, margin_mm: float) -> tuple[float, float]:
+    t_end = min(s[1] for s in spans.values()) - margin_mm
+    lo, hi = box
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = (lo - beam.point) / beam.direction
+        b = (hi - beam.point) / beam.direction
+    t_exit = float(np.nanmin(np.maximum(a, b)))
+    if not np.isfinite(t_exit) or t_exit <= t_end:
+        raise ShotError("no_candidate", "the beam leaves the tank before reaching the object")
+    ts = np.arange(t_end, t_exit, 0.5)
+    inside = np.ones(ts.size, bool)
+    X = beam.at(ts)
+    for n, cam in cams.items():
+        uv = np.round(cam.project(X)).astype(np.int64)
+        m = masks[n]
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+        sel = np.zeros(ts.size, bool)
+        sel[ok] = m[uv[ok, 1], uv[ok, 0]]
+        inside &= sel
+    idx = np.flatnonzero(inside)
+    if idx.size == 0:
+        raise ShotError("no_candidate", "no point of the beam beyond the trail lies inside every "
+                        "object mask")
+    # the first contiguous run
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    last = idx[breaks[0]] if breaks.size else idx[-1]
+    return float(ts[idx[0]]), float(ts[last])
+
+
+def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
+                     settings: ReconstructSettings = ReconstructSettings()
+                     ) -> tuple[PointRow, dict[str, Any]]:
+    """Reconstruct one shot; a failure becomes the row's ``status`` (never raises ShotError)."""
+    rep: dict[str, Any] = {"shot": shot_id, "timings_s": {}}
+    tm = rep["timings_s"]
+    try:
+        t = time.perf_counter()
+        cams = {c.name: c for c in scan.cameras()}
+        images = _load_images(scan, shot_id, list(cams.values()))
+        tm["images"] = time.perf_counter() - t
+        t = time.perf_counter()
+        trails: dict[str, Trail2D] = {}
+        rep["trails"] = {}
+        fails = {}
+        for n, img in images.items():
+            try:
+                tr = detect_trail(img, masks[n])
+            except TrailError as e:
+                fails[n] = e
+                continue
+            trails[n] = tr
+            rep["trails"][n] = {"point": tr.point.tolist(), "direction": tr.direction.tolist(),
+                                "start": tr.start.tolist(), "end": tr.end.tolist(),
+                                "width_px": tr.width_px, "hough_votes": tr.hough_votes,
+                                "residual_rms_px": tr.residual_rms_px}
+        tm["trail"] = time.perf_counter() - t
+        shot = scan.shot(shot_id)
+        if not trails or (shot.laser is None and len(trails) < 2 and fails):
+            e = next(iter(fails.values()))
+            raise ShotError(e.reason, f"{next(iter(fails))}: {e}")
+        t = time.perf_counter()
+        box = DEFAULT_TANK if scan.tank is None else (np.asarray(scan.tank.min, float),
+                                                      np.asarray(scan.tank.max, float))
+        beam, rep["beam"] = _beam(scan, shot_id, cams, trails, settings.beam_gap_tol)
+        t_lo, t_hi = _t_range(beam, rep["beam"]["spans"], {n: cams[n] for n in images},
+                              masks, box, settings.candidate_margin_mm)
+        rep["candidates_t_mm"] = [t_lo, t_hi]
+        tm["beam"] = time.perf_counter() - t
+        medium = (Medium() if scan.medium is None else
+                  Medium(scan.medium.sigma_t, scan.medium.albedo, scan.medium.g))
+        rep["medium"] = {"sigma_t": medium.sigma_t, "albedo": medium.albedo, "g": medium.g,
+                         "source": "manifest" if scan.medium is not None else "paper default"}
+        rep["tank"] = {"min": box[0].tolist(), "max": box[1].tolist(),
+                       "source": "manifest" if scan.tank is not None else "paper default"}
+        t = time.perf_counter()
+        if settings.model == "paper":
+            point, score, est = _estimate_paper(images, masks, trails, cams, beam, settings)
+        else:
+            point, score, est = _estimate_fit(images, masks, trails, cams, beam, (t_lo, t_hi),
+                                              medium, box, settings)
+        tm["estimate"] = time.perf_counter() - t
+        rep["estimate"] = est
+        uv = {n: tuple(float(x) for x in cams[n].project(point)) for n in cams}
+        row = PointRow(shot_id, "ok", tuple(float(x) for x in point), float(score), uv,
+                       {"disagreement_mm": est.get("disagreement_mm", float("nan"))})
+        rep["status"] = "ok"
+        return row, rep
+    except ShotError as e:
+        rep["status"] = e.status
+        rep["reason"] = str(e)
+        return PointRow(shot_id, e.status), rep
+
+
+def _excluded(masks, trails, n, margin):
+    m = masks[n].astype(np.uint8)
+    if margin > 0:
+        k = 2 * margin + 1
+        m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    ex = m.astype(bool)
+    if n in trails:
+        ex |= trails[n].trail_mask
+    return ex
+
+
+def _estimate_fit(images, masks, trails, cams, beam, t_range, medium, box, settings):
+    views = [FitView(cams[n], images[n], _excluded(masks, trails, n, settings.mask_margin_px))
+             for n in images]
+    try:
+        res = fit_point(views, beam, t_range, medium, box, settings=settings.fit)
+    except ValueError as e:
+        raise ShotError("no_fit", str(e)) from None
+    ts = list(res.per_camera_t.values())
+    disagreement = float(np.ptp(ts)) if len(ts) > 1 else float("nan")
+    step = max(1, res.t_grid.size // 200)
+    est = {"model": "fit", "t_mm": res.t, "reduced_chi2": res.reduced_chi2, "chi2": res.chi2,
+           "dof": res.dof, "normal": res.normal.tolist(), "m": res.m.tolist(),
+           "per_camera_t_mm": res.per_camera_t, "disagreement_mm": disagreement,
+           "n_pixels": res.n_pixels, "noise_gain": res.noise_gain,
+           "t_grid": res.t_grid[::step].tolist(), "chi2_grid": res.chi2_grid[::step].tolist()}
+    return res.point, res.reduced_chi2, est
+
+
+def _estimate_paper(images, masks, trails, cams, beam, settings):
+    from .estimate.candidates import candidate_pixels
+    from .estimate.ratio import RatioSettings, paper_scores
+
+    points, per = [], {}
+    for n, img in images.items():
+        if n not in trails:
+            continue
+        tr = trails[n]
+        cand = candidate_pixels(tr.point, tr.direction, tr.end, masks[n])
+        if len(cand) == 0:
+            continue
+        excl = masks[n] | tr.trail_mask
+        res = paper_scores(img, cand, excl, RatioSettings())
+        if res.best < 0:
+            continue
+        uv = cand[res.best]
+        X, gap = ray_line_closest(beam, cams[n], uv)
+        points.append(X)
+        per[n] = {"uv": [float(uv[0]), float(uv[1])], "score": float(res.scores[res.best]),
+                  "ray_gap_mm": float(gap), "n_candidates": int(len(cand))}
+    if not points:
+        raise ShotError("no_candidate", "no candidate pixel on the beam's extension in any mask")
+    P = np.mean(points, axis=0)
+    dis = float(np.linalg.norm(points[0] - points[1])) if len(points) > 1 else float("nan")
+    score = float(np.mean([v["score"] for v in per.values()]))
+    return P, score, {"model": "paper", "per_camera": per, "disagreement_mm": dis,
+                      "fusion": "mean of the per-camera points on the beam"}
+
+
+def reconstruct_scan(scan_dir: str | Path, out_dir: str | Path, *, model: str = "fit",
+                     settings: ReconstructSettings | None = None,
+                     progress: Callable[[int, int], None] | None = None) -> ScanResult:
+    """Reconstruct every shot of a scan and write ``points.csv``, ``points.ply``, ``report.json``.
+
+    Raises
+    ------
+    ScanError
+        The manifest or a camera file is invalid (one line naming key or file).
+    """
+    scan = load_scan(scan_dir)
+    settings = settings or ReconstructSettings(model=model)
+    if settings.model != model and model != "fit":
+        settings = ReconstructSettings(model=model, fit=settings.fit)
+    masks, mask_info = camera_masks(scan)
+    out = Path(out_dir)
+    rows: list[PointRow] = []
+    shots_rep = []
+    report = {"format": "scatterscan-results/1", "scan": str(Path(scan_dir).resolve()),
+              "settings": _settings_dict(settings), "masks": mask_info, "shots": shots_rep}
+    ids = scan.shot_ids
+    for i, sid in enumerate(ids):
+        try:
+            row, rep = reconstruct_shot(scan, sid, masks, settings)
+        except Exception as e:  # noqa: BLE001 - a bad shot must not stop the batch
+            row, rep = PointRow(sid, "error"), {"shot": sid, "status": "error",
+                                                "reason": f"{type(e).__name__}: {e}"}
+        rows.append(row)
+        shots_rep.append(rep)
+        write_results(out, rows, scan.camera_names, report, extra_columns=["disagreement_mm"])
+        if progress:
+            progress(i + 1, len(ids))
+    return ScanResult(rows, report, out)
+
+
+def _settings_dict(s: ReconstructSettings) -> dict:
+    from dataclasses import asdict
+
+    return asdict(s)

@@ -1,0 +1,348 @@
+"""Per-pixel rendering of one shot: halo + trail + the lit spot seen directly.
+
+Work is tiled over rows so memory stays bounded (never pixels x quadrature
+nodes at once); each pixel is the mean over an ``ss x ss`` grid of sub-pixel
+rays (box filter over the pixel footprint). The physics lives in
+:mod:`scatterscan.physics`; this module only builds rays and sums.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..geometry.camera import Camera
+from ..geometry.primitives import Surfaces, first_hit, first_hits
+from ..physics.halo import Lobe, halo_radiance
+from ..physics.medium import Medium
+from ..physics.trail import BeamSegment, spot_irradiance, trail_radiance
+from .scene import Body, LaserShot, Scene, SceneError, pack_surfaces, surface_normal
+
+__all__ = ["ShotGeometry", "RenderSettings", "trace_shot", "render_camera", "view_rays",
+           "room_light", "object_masks", "check_scene"]
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """Quadrature and antialiasing settings.
+
+    Parameters
+    ----------
+    n_nodes : int
+        Gauss–Legendre nodes per view ray for the halo (split over visible pieces).
+    ss_halo, ss_trail : int
+        Sub-pixel grid per axis for the halo (adaptive, see :func:`render_camera`)
+        and for the trail / direct spot.
+    tile_rows : int
+        Rows rendered at once.
+    edge_tol : float
+        Relative jump between neighbours that marks a pixel for halo supersampling.
+    spot_radius_px : float
+        Pixels this close to the spot's projection are always supersampled.
+    """
+
+    n_nodes: int = 32
+    ss_halo: int = 3
+    ss_trail: int = 4
+    tile_rows: int = 64
+    edge_tol: float = 0.05
+    spot_radius_px: float = 6.0
+
+
+@dataclass
+class ShotGeometry:
+    """Where the beam of a shot goes."""
+
+    shot: LaserShot
+    origin: np.ndarray
+    direction: np.ndarray
+    spot: np.ndarray
+    normal: np.ndarray  # on the lit side
+    spot_pid: int
+    body: Body
+    power_at_spot: float
+    segments: list[BeamSegment]
+    beam_length: float
+
+
+def _box_interval(o, d, lo, hi):
+    """Vectorised slab test; returns ``(t0, t1)`` with ``t0 >= t1`` for a miss."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / d
+        a = (lo - o) * inv
+        b = (hi - o) * inv
+    a = np.where(np.isnan(a), -np.inf, a)
+    b = np.where(np.isnan(b), np.inf, b)
+    t0 = np.max(np.minimum(a, b), axis=-1)
+    t1 = np.min(np.maximum(a, b), axis=-1)
+    return np.maximum(t0, 0.0), t1
+
+
+def trace_shot(scene: Scene, shot: LaserShot, surfaces: Surfaces, prim_body: list[int],
+               medium: Medium) -> ShotGeometry:
+    """Follow the beam of ``shot`` to the first surface (and its mirror reflection)."""
+    lo, hi = scene.box
+    o = np.asarray(shot.origin, float)
+    if np.any(o < lo) or np.any(o > hi):
+        raise SceneError(f"shots[{shot.id}].origin: laser outside the tank {lo.tolist()}..{hi.tolist()}")
+    d = shot.unit_direction()
+    _, t_exit = _box_interval(o[None], d[None], lo, hi)
+    t, pid = first_hit(o, d, *surfaces.astuple(), 1e-9, float(t_exit[0]))
+    if pid < 0:
+        raise SceneError(f"shots[{shot.id}]: the beam misses every target")
+    body = scene.bodies[prim_body[pid]]
+    if body.role != "target":
+        raise SceneError(f"shots[{shot.id}]: the beam hits occluder {body.name!r} before any target")
+    spot = o + t * d
+    n = surface_normal(surfaces, pid, spot)
+    if n @ d > 0:
+        n = -n
+    w = scene.beam_radius / 2.0  # 1/e^2 radius -> Gaussian standard deviation
+    power_at_spot = scene.power * np.exp(-medium.sigma_t * t)
+    segments = [BeamSegment(o, d, t, scene.power, w)]
+    if body.material.rho_m > 0:
+        r = d - 2 * (n @ d) * n
+        _, t2x = _box_interval(spot[None], r[None], lo, hi)
+        t2, _ = first_hit(spot, r, *surfaces.astuple(), 1e-6, float(t2x[0]))
+        t2 = min(t2, float(t2x[0]))
+        segments.append(BeamSegment(spot, r, t2, power_at_spot * body.material.rho_m, w))
+    return ShotGeometry(shot, o, d, spot, n, pid, body, power_at_spot, segments, t)
+
+
+def view_rays(camera: Camera, uv: np.ndarray, scene: Scene, surfaces: Surfaces):
+    """Rays of pixel positions ``(N, 2)``: origins, dirs, s_near, s_far (tank or surface), pid."""
+    o, d = camera.rays(uv)
+    lo, hi = scene.box
+    sn, sf = _box_interval(o, d, lo, hi)
+    miss = sf <= sn
+    sf = np.where(miss, sn, sf)
+    th, pid = first_hits(o, d, *surfaces.astuple(), sn, sf)
+    hit = pid >= 0
+    sf = np.where(hit, th, sf)
+    return o, d, sn, sf, pid
+
+
+def _subpixel_offsets(ss: int) -> np.ndarray:
+    g = (np.arange(ss) + 0.5) / ss - 0.5
+    return np.stack(np.meshgrid(g, g, indexing="xy"), axis=-1).reshape(-1, 2)
+
+
+def beam_footprint(camera: Camera, geo: ShotGeometry, scene: Scene) -> np.ndarray:
+    """Boolean ``(H, W)``: pixels within reach of the beam (8 sigma + 3 px) or the lit spot."""
+    H, W = camera.height, camera.width
+    near = np.zeros((H, W), np.uint8)
+    w = scene.beam_radius / 2.0
+    for seg in geo.segments:
+        pts = seg.start + np.linspace(0.0, seg.length, 400)[:, None] * seg.direction
+        uv = camera.project(pts)
+        side = camera.project(pts + 8 * w * camera.R[0])
+        ok = np.isfinite(uv).all(1) & np.isfinite(side).all(1)
+        if not ok.any():
+            continue
+        r = np.linalg.norm(side[ok] - uv[ok], axis=1).max() + 3.0
+        poly = np.round(uv[ok] * 16).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(near, [poly], False, 1, thickness=max(1, int(np.ceil(2 * r))),
+                      lineType=cv2.LINE_8, shift=4)
+    uv = camera.project(geo.spot)
+    if np.isfinite(uv).all():
+        side = camera.project(geo.spot + 8 * scene.beam_radius * camera.R[0])
+        r = int(np.ceil(np.linalg.norm(side - uv) + 3))
+        cv2.circle(near, (int(round(uv[0])), int(round(uv[1]))), r, 1, -1)
+    return near.astype(bool)
+
+
+def render_camera(scene: Scene, camera: Camera, geo: ShotGeometry, surfaces: Surfaces,
+                  medium: Medium, settings: RenderSettings = RenderSettings(),
+                  progress=None) -> np.ndarray:
+    """Radiance image ``(H, W)`` float32 of one shot in one camera (W/(mm^2 sr)).
+
+    Antialiasing over the pixel footprint (box filter) is adaptive. The halo is first
+    integrated at every pixel centre; pixels where it is not smooth (near the lit
+    spot, where the surface seen changes, or where the value differs from a
+    neighbour by more than ``edge_tol``) are then replaced by the mean of
+    ``ss_halo^2`` sub-pixel rays. The trail and the directly seen spot are averaged
+    over ``ss_trail^2`` rays in the pixels near the beam (:func:`beam_footprint`;
+    elsewhere both are below ``exp(-32)`` of their peak).
+    """
+    H, W = camera.height, camera.width
+    halo = np.zeros((H, W), np.float64)
+    surf = np.zeros((H, W), np.int64)
+    trail = np.zeros((H, W), np.float64)
+    m = geo.body.material
+    lobe = Lobe(m.rho_d, m.rho_g, m.exponent)
+    off_t = _subpixel_offsets(settings.ss_trail)
+    near = beam_footprint(camera, geo, scene)
+
+    def _halo(uv):
+        o, d, sn, sf, pid = view_rays(camera, uv, scene, surfaces)
+        h = halo_radiance(o, d, sn, sf, geo.spot, geo.normal, geo.direction,
+                          geo.power_at_spot, lobe, medium, surfaces, settings.n_nodes)
+        return h, pid
+
+    for r0 in range(0, H, settings.tile_rows):
+        r1 = min(H, r0 + settings.tile_rows)
+        vv, uu = np.mgrid[r0:r1, 0:W].astype(np.float64)
+        base = np.stack([uu.ravel(), vv.ravel()], axis=-1)
+        h, pid = _halo(base)
+        halo[r0:r1] = h.reshape(r1 - r0, W)
+        surf[r0:r1] = pid.reshape(r1 - r0, W)
+        idx = np.nonzero(near[r0:r1].ravel())[0]
+        if idx.size:
+            uv = (base[idx, None, :] + off_t[None]).reshape(-1, 2)
+            o, d, sn, sf, pid = view_rays(camera, uv, scene, surfaces)
+            tr = trail_radiance(o, d, sn, sf, geo.segments, medium)
+            tr += _direct_spot(scene, geo, lobe, medium, o, d, sn, sf, pid)
+            trail[r0:r1].reshape(-1)[idx] = tr.reshape(idx.size, -1).mean(axis=1)
+        if progress is not None:
+            progress(r1 - r0)
+    if settings.ss_halo > 1:
+        flag = _rough_pixels(halo, surf, settings.edge_tol)
+        uv0 = camera.project(geo.spot)
+        if np.isfinite(uv0).all():
+            vv, uu = np.mgrid[0:H, 0:W]
+            flag |= np.hypot(uu - uv0[0], vv - uv0[1]) < settings.spot_radius_px
+        idx = np.flatnonzero(flag)
+        off_h = _subpixel_offsets(settings.ss_halo)
+        step = max(1, settings.tile_rows * W // off_h.shape[0])
+        flat = halo.reshape(-1)
+        for k in range(0, idx.size, step):
+            sub = idx[k : k + step]
+            base = np.stack([sub % W, sub // W], axis=-1).astype(np.float64)
+            h, _ = _halo((base[:, None, :] + off_h[None]).reshape(-1, 2))
+            flat[sub] = h.reshape(sub.size, -1).mean(axis=1)
+    return (halo + trail).astype(np.float32)
+
+
+def _rough_pixels(img: np.ndarray, surf: np.ndarray, tol: float) -> np.ndarray:
+    """Pixels whose 4-neighbours differ in surface id or by more than ``tol`` relative."""
+    flag = np.zeros(img.shape, bool)
+    a = np.log(np.maximum(img, 1e-300))
+    for axis in (0, 1):
+        n = img.shape[axis]
+        lo = [slice(None)] * 2
+        hi = [slice(None)] * 2
+        lo[axis] = slice(0, n - 1)
+        hi[axis] = slice(1, n)
+        lo, hi = tuple(lo), tuple(hi)
+        diff = (np.abs(a[hi] - a[lo]) > tol) | (surf[hi] != surf[lo])
+        diff |= (img[hi] > 0) != (img[lo] > 0)
+        flag[lo] |= diff
+        flag[hi] |= diff
+    return flag
+
+
+def _direct_spot(scene, geo, lobe, medium, o, d, sn, sf, pid) -> np.ndarray:
+    """Radiance of the lit spot where a view ray sees it (``L = f E``, attenuated)."""
+    out = np.zeros(o.shape[0])
+    sel = np.nonzero(pid == geo.spot_pid)[0]
+    if not sel.size:
+        return out
+    x = o[sel] + sf[sel, None] * d[sel]
+    wo = -d[sel]
+    keep = (np.linalg.norm(x - geo.spot, axis=1) < 8 * scene.beam_radius) & (wo @ geo.normal > 0)
+    sel, x, wo = sel[keep], x[keep], wo[keep]
+    if sel.size:
+        E = spot_irradiance(x, geo.origin, geo.direction, geo.power_at_spot,
+                            scene.beam_radius / 2, geo.normal)
+        L = lobe.evaluate(geo.normal, geo.direction, wo) * E
+        out[sel] = L * np.exp(-medium.sigma_t * (sf[sel] - sn[sel]))
+    return out
+
+
+def object_masks(scene: Scene, camera: Camera, surfaces: Surfaces, prim_body: list[int],
+                 roles=("target",), ss: int = 4) -> np.ndarray:
+    """Boolean ``(H, W)``: pixels where any sub-pixel ray hits a body of the given roles."""
+    H, W = camera.height, camera.width
+    out = np.zeros((H, W), bool)
+    body_role = np.array([scene.bodies[b].role in roles for b in prim_body] + [False])
+    off = _subpixel_offsets(ss)
+    for r0 in range(0, H, 128):
+        r1 = min(H, r0 + 128)
+        vv, uu = np.mgrid[r0:r1, 0:W].astype(np.float64)
+        base = np.stack([uu.ravel(), vv.ravel()], axis=-1)
+        uv = (base[:, None, :] + off[None]).reshape(-1, 2)
+        _, _, _, _, pid = view_rays(camera, uv, scene, surfaces)
+        hit = body_role[pid]  # pid -1 -> last entry False
+        out[r0:r1] = hit.reshape(-1, off.shape[0]).any(axis=1).reshape(r1 - r0, W)
+    return out
+
+
+def _normals_at(surfaces: Surfaces, pid: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Unit normals ``(N, 3)`` of primitives ``pid`` at points ``x`` (vectorised)."""
+    n = np.zeros_like(x)
+    P, D = surfaces.n_polys, surfaces.n_disks
+    if P:
+        p = surfaces.polys
+        last = p[np.arange(P), surfaces.poly_nv - 1]
+        pn = np.cross(p[:, 1] - p[:, 0], last - p[:, 0])
+        pn /= np.linalg.norm(pn, axis=1, keepdims=True)
+        m = pid < P
+        n[m] = pn[pid[m]]
+    if D:
+        m = (pid >= P) & (pid < P + D)
+        n[m] = surfaces.disks[pid[m] - P, 3:6]
+    if surfaces.n_spheres:
+        m = pid >= P + D
+        c = surfaces.spheres[pid[m] - P - D, :3]
+        v = x[m] - c
+        n[m] = v / np.linalg.norm(v, axis=1, keepdims=True)
+    return n
+
+
+def room_light(scene: Scene, camera: Camera, surfaces: Surfaces, prim_body: list[int],
+               with_objects: bool) -> np.ndarray:
+    """Bright room-light image (background or foreground), arbitrary linear units.
+
+    A uniformly lit tank seen against a bright backdrop (radiance ``room_light``);
+    a body reflects ``albedo * room_light * (0.35 + 0.65 |n . d|)``. Room light
+    images are only used for background subtraction, so this simple shading is
+    enough.
+    """
+    H, W = camera.height, camera.width
+    img = np.empty((H, W))
+    albedo = np.array([scene.bodies[b].material.albedo_room for b in prim_body] + [1.0])
+    for r0 in range(0, H, 128):
+        r1 = min(H, r0 + 128)
+        vv, uu = np.mgrid[r0:r1, 0:W].astype(np.float64)
+        uv = np.stack([uu.ravel(), vv.ravel()], axis=-1)
+        o, d, sn, sf, pid = view_rays(camera, uv, scene, surfaces)
+        val = np.full(uv.shape[0], scene.room_light)
+        if with_objects:
+            hit = np.nonzero(pid >= 0)[0]
+            x = o[hit] + sf[hit, None] * d[hit]
+            n = _normals_at(surfaces, pid[hit], x)
+            shade = 0.35 + 0.65 * np.abs(np.sum(n * d[hit], axis=1))
+            val[hit] = albedo[pid[hit]] * scene.room_light * shade
+        img[r0:r1] = val.reshape(r1 - r0, W)
+    return img.astype(np.float32)
+
+
+def check_scene(scene: Scene) -> tuple[Surfaces, list[int], Medium, list[Camera]]:
+    """Validate the geometry of a scene (cameras see the tank, beams hit targets)."""
+    medium = scene.medium.medium()
+    surfaces, prim_body = pack_surfaces(scene)
+    cams = []
+    for i, cs in enumerate(scene.cameras):
+        try:
+            cam = cs.camera()
+        except ValueError as e:
+            raise SceneError(f"cameras[{i}] ({cs.name}): {e}") from None
+        vv, uu = np.mgrid[0 : cam.height : complex(0, 17), 0 : cam.width : complex(0, 17)]
+        o, d = cam.rays(np.stack([uu.ravel(), vv.ravel()], -1))
+        sn, sf = _box_interval(o, d, *scene.box)
+        if not np.any(sf > sn):
+            raise SceneError(f"cameras[{i}] ({cs.name}): does not see the tank")
+        cams.append(cam)
+    names = [c.name for c in cams]
+    if len(set(names)) != len(names):
+        raise SceneError("cameras: names must be unique")
+    ids = [s.id for s in scene.shots]
+    if len(set(ids)) != len(ids):
+        raise SceneError("shots: ids must be unique")
+    if not any(b.role == "target" for b in scene.bodies):
+        raise SceneError("bodies: no target")
+    for shot in scene.shots:
+        trace_shot(scene, shot, surfaces, prim_body, medium)
+    return surfaces, prim_body, medium, cams

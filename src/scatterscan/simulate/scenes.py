@@ -1,0 +1,156 @@
+"""Built-in scenes reproducing the paper's Section VI.
+
+All share the paper's rig: a 60 cm tank (medium box ``[-300, 300]^3`` mm, 9 mm
+acrylic walls), the medium ``sigma_t = 1.23e-4 /mm``, ``g = 0.714``, and two
+orthographic cameras 4 m away looking orthogonally through two tank walls
+(``front`` along -z, ``side`` along -x; image y is world -y). The default
+resolution 1024 x 768 covers a 341 x 256 mm field (3 px/mm); other resolutions
+keep the same horizontal field (``4948x3280`` is the paper's DSLR size).
+
+* ``white-plate``: 170 x 210 mm white Lambertian plate, 12 laser points on a
+  3 x 4 grid (Fig. 8); occlusion simulated by a mask file, as the paper did.
+* ``occluded-plate``: the same plate hidden from both cameras by black matte
+  sheets covering the lower half of the tank (Fig. 9b); no mask file, only
+  bright ``background``/``foreground`` images for background subtraction.
+* ``spoon``: a concave metal bowl (spherical cap, glossy and partly mirror-like).
+* ``cd-r``: a tilted 120 mm disk, near-mirror with a weak diffuse part.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .scene import Scene, scene_from_dict
+
+__all__ = ["BUILTIN_SCENES", "builtin_scene", "rig_cameras"]
+
+FIELD_MM = 1024 / 3.0
+CAMERA_DISTANCE = 4000.0
+R_FRONT = [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]
+R_SIDE = [[0.0, 0.0, -1.0], [0.0, -1.0, 0.0], [-1.0, 0.0, 0.0]]
+
+
+def rig_cameras(width: int = 1024, height: int = 768, center=(0.0, -60.0, 0.0)) -> list[dict]:
+    """The paper's two orthographic cameras, centred on ``center``."""
+    f = width / FIELD_MM
+    K = [[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]]
+    cams = []
+    for name, R in (("front", R_FRONT), ("side", R_SIDE)):
+        Rm = np.asarray(R)
+        t = (-Rm @ np.asarray(center) + np.array([0, 0, CAMERA_DISTANCE])).tolist()
+        cams.append(dict(name=name, model="orthographic", width=width, height=height,
+                         K=K, R=R, t=t))
+    return cams
+
+
+def _unit(v):
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v)
+
+
+PLATE_C = np.array([0.0, -90.0, 0.0])
+PLATE_N = _unit([1.0, 0.4, 1.0])
+PLATE_U = _unit([1.0, 0.0, -1.0])
+PLATE_V = np.cross(PLATE_N, PLATE_U)
+# a fixed laser unit (galvanometer-like) above and in front of the plate
+LASER_ORIGIN = [190.0, 290.0, 190.0]
+
+
+def _plate_points(n_cols=4, n_rows=3):
+    us = np.linspace(-65, 65, n_cols)
+    vs = np.linspace(-55, 55, n_rows)
+    return [PLATE_C + u * PLATE_U + v * PLATE_V for v in vs for u in us]
+
+
+def _plate(material=None):
+    return dict(name="plate", role="target",
+                geometry=dict(shape="rect", center=PLATE_C.tolist(), normal=PLATE_N.tolist(),
+                              u=PLATE_U.tolist(), size=[210.0, 170.0]),
+                material=material or dict(rho_d=0.8))
+
+
+def _shots(points, origin=LASER_ORIGIN, prefix="p"):
+    return [dict(id=f"{prefix}{i + 1:02d}", origin=list(origin), aim=np.round(p, 4).tolist())
+            for i, p in enumerate(points)]
+
+
+def _base(name, bodies, shots, occlusion="mask", width=1024, height=768, center=(0, -60, 0)):
+    return dict(name=name, medium=dict(sigma_t=1.23e-4, albedo=1.0, g=0.714),
+                tank=dict(min=[-300.0] * 3, max=[300.0] * 3, wall_thickness=9.0, n_wall=1.49,
+                          n_medium=1.333),
+                power=1.0, beam_radius=0.5, occlusion=occlusion, bodies=bodies,
+                cameras=rig_cameras(width, height, center), shots=shots)
+
+
+def white_plate(width=1024, height=768, shots=None):
+    pts = _plate_points()
+    return _base("white-plate", [_plate()], _shots(pts[: shots or len(pts)]), "mask", width, height)
+
+
+def occluded_plate(width=1024, height=768, shots=None):
+    black = dict(rho_d=0.03, room_albedo=0.03)
+    sheets = [
+        dict(name="sheet-front", role="occluder", material=black,
+             geometry=dict(shape="rect", center=[-20.0, -150.0, 110.0], normal=[0, 0, 1.0],
+                           u=[1.0, 0, 0], size=[260.0, 300.0])),
+        dict(name="sheet-side", role="occluder", material=black,
+             geometry=dict(shape="rect", center=[110.0, -150.0, -20.0], normal=[1.0, 0, 0],
+                           u=[0, 0, 1.0], size=[260.0, 300.0])),
+    ]
+    pts = _plate_points(3, 2)
+    pts = [p + 0.0 for p in pts]
+    return _base("occluded-plate", [_plate()] + sheets, _shots(pts[: shots or len(pts)]),
+                 "subtraction", width, height)
+
+
+def spoon(width=1024, height=768, shots=None):
+    # bowl opening towards +x+z+y (the cameras and the laser), radius 45 mm, 55 deg cap
+    opening = _unit([1.0, 0.8, 1.0])
+    c = np.array([0.0, -40.0, 0.0])
+    R = 45.0
+    bowl = dict(name="spoon", role="target",
+                geometry=dict(shape="cap", center=c.tolist(), radius=R, axis=(-opening).tolist(),
+                              half_angle_deg=55.0),
+                material=dict(rho_d=0.15, rho_g=0.35, exponent=20.0, rho_m=0.2))
+    pts = []
+    for a, b in [(0, 0), (20, 0), (-20, 0), (0, 20), (0, -20), (15, 15)]:
+        # points on the bowl at angles (a, b) degrees from its bottom
+        u = _unit(np.cross(opening, [0, 1, 0]))
+        v = np.cross(opening, u)
+        dvec = -opening * np.cos(np.radians(np.hypot(a, b))) + np.sin(np.radians(a)) * u \
+            + np.sin(np.radians(b)) * v
+        pts.append(c + R * _unit(dvec))
+    origin = (c + 330 * _unit([0.35, 0.85, 0.4])).tolist()
+    origin[1] = min(origin[1], 290.0)
+    return _base("spoon", [bowl], _shots(pts[: shots or len(pts)], origin, "s"), "mask",
+                 width, height)
+
+
+def cd_r(width=1024, height=768, shots=None):
+    n = _unit([1.0, 0.9, 0.6])
+    c = np.array([0.0, -50.0, 0.0])
+    disk = dict(name="cd-r", role="target",
+                geometry=dict(shape="disk", center=c.tolist(), normal=n.tolist(), radius=60.0),
+                material=dict(rho_d=0.2, rho_g=0.2, exponent=200.0, rho_m=0.4))
+    u = _unit(np.cross(n, [0, 1, 0]))
+    v = np.cross(n, u)
+    pts = [c + r * (np.cos(a) * u + np.sin(a) * v)
+           for r, a in [(20, 0.0), (40, 1.0), (30, 2.2), (45, 3.5), (25, 4.6), (50, 5.5)]]
+    return _base("cd-r", [disk], _shots(pts[: shots or len(pts)], LASER_ORIGIN, "c"), "mask",
+                 width, height)
+
+
+BUILTIN_SCENES = {
+    "white-plate": white_plate,
+    "occluded-plate": occluded_plate,
+    "spoon": spoon,
+    "cd-r": cd_r,
+}
+
+
+def builtin_scene(name: str, width: int = 1024, height: int = 768,
+                  shots: int | None = None) -> Scene:
+    """A built-in scene by name (see module docstring) as a validated :class:`Scene`."""
+    if name not in BUILTIN_SCENES:
+        raise KeyError(name)
+    return scene_from_dict(BUILTIN_SCENES[name](width, height, shots), name)
