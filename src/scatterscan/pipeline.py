@@ -57,6 +57,9 @@ class ReconstructSettings:
     beam_gap_tol : float
         Two cameras' trails must cover overlapping parts of the 3D beam, up to this
         fraction of the shorter one (else ``beam_mismatch``).
+    max_trails : int
+        Trails looked for per image (the beam, and e.g. a mirror's reflected beam,
+        which is masked out of the fit).
     fit : FitSettings
         Settings of the model fit.
     """
@@ -65,6 +68,7 @@ class ReconstructSettings:
     mask_margin_px: int = 2
     candidate_margin_mm: float = 10.0
     beam_gap_tol: float = 0.5
+    max_trails: int = 2
     fit: FitSettings = field(default_factory=FitSettings)
 
 
@@ -250,10 +254,12 @@ def _t_range(beam: Line3D, spans: dict, cams: dict[str, Camera], masks: dict[str
 
 
 def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
-                     settings: ReconstructSettings = ReconstructSettings()
+                     settings: ReconstructSettings = ReconstructSettings(),
+                     mask_info: dict[str, dict] | None = None
                      ) -> tuple[PointRow, dict[str, Any]]:
     """Reconstruct one shot; a failure becomes the row's ``status`` (never raises ShotError)."""
     rep: dict[str, Any] = {"shot": shot_id, "timings_s": {}}
+    mask_info = mask_info or {}
     tm = rep["timings_s"]
     try:
         t = time.perf_counter()
@@ -261,25 +267,22 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
         images = _load_images(scan, shot_id, list(cams.values()))
         tm["images"] = time.perf_counter() - t
         t = time.perf_counter()
-        trails: dict[str, Trail2D] = {}
-        rep["trails"] = {}
+        found: dict[str, list[Trail2D]] = {}
         fails = {}
         for n, img in images.items():
             try:
-                tr = detect_trail(img, masks[n])
+                found[n] = _detect_trails(img, masks[n], settings.max_trails)
             except TrailError as e:
                 fails[n] = e
-                continue
-            trails[n] = tr
-            rep["trails"][n] = {"point": tr.point.tolist(), "direction": tr.direction.tolist(),
-                                "start": tr.start.tolist(), "end": tr.end.tolist(),
-                                "width_px": tr.width_px, "hough_votes": tr.hough_votes,
-                                "residual_rms_px": tr.residual_rms_px}
-        tm["trail"] = time.perf_counter() - t
         shot = scan.shot(shot_id)
-        if not trails or (shot.laser is None and len(trails) < 2 and fails):
+        if not found or (shot.laser is None and len(found) < 2 and fails):
             e = next(iter(fails.values()))
             raise ShotError(e.reason, f"{next(iter(fails))}: {e}")
+        trails = _pair_trails(found, cams, shot.laser is not None)
+        others = {n: [tr for tr in found[n] if tr is not trails.get(n)] for n in found}
+        rep["trails"] = {n: _trail_info(tr) for n, tr in trails.items()}
+        rep["other_trails"] = {n: [_trail_info(tr) for tr in v] for n, v in others.items() if v}
+        tm["trail"] = time.perf_counter() - t
         t = time.perf_counter()
         box = DEFAULT_TANK if scan.tank is None else (np.asarray(scan.tank.min, float),
                                                       np.asarray(scan.tank.max, float))
@@ -298,8 +301,8 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
         if settings.model == "paper":
             point, score, est = _estimate_paper(images, masks, trails, cams, beam, settings)
         else:
-            point, score, est = _estimate_fit(images, masks, trails, cams, beam, (t_lo, t_hi),
-                                              medium, box, settings)
+            point, score, est = _estimate_fit(images, masks, trails, others, cams, beam,
+                                              (t_lo, t_hi), medium, box, settings, mask_info)
         tm["estimate"] = time.perf_counter() - t
         rep["estimate"] = est
         uv = {n: tuple(float(x) for x in cams[n].project(point)) for n in cams}
@@ -313,6 +316,83 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
         return PointRow(shot_id, e.status), rep
 
 
+def _trail_info(tr: Trail2D) -> dict:
+    return {"point": tr.point.tolist(), "direction": tr.direction.tolist(),
+            "start": tr.start.tolist(), "end": tr.end.tolist(), "width_px": tr.width_px,
+            "hough_votes": tr.hough_votes, "residual_rms_px": tr.residual_rms_px}
+
+
+def _trail_level(img: np.ndarray, tr: Trail2D) -> float:
+    return float(np.percentile(img[tr.trail_mask], 90)) if tr.trail_mask.any() else 0.0
+
+
+def _detect_trails(img: np.ndarray, mask: np.ndarray, max_trails: int) -> list[Trail2D]:
+    """The brightest trail, then (up to ``max_trails``) others, e.g. a mirror's reflected beam.
+
+    Each found trail's band is inpainted (OpenCV Telea) before looking for the next;
+    a further trail counts only when it is at least 5 % as bright as the first.
+    Trails come back brightest first.
+    """
+    first = detect_trail(img, mask)
+    out = [first]
+    work = img.astype(np.float32)
+    level0 = _trail_level(img, first)
+    for _ in range(max_trails - 1):
+        band = np.zeros(img.shape, np.uint8)
+        for tr in out:
+            band |= tr.trail_mask.astype(np.uint8)
+        band = cv2.dilate(band, np.ones((5, 5), np.uint8))
+        work = cv2.inpaint(work, band, 5, cv2.INPAINT_TELEA)
+        try:
+            tr = detect_trail(work, mask)
+        except TrailError:
+            break
+        if _trail_level(img, tr) < 0.05 * level0 or any(
+                abs(float(np.dot(tr.direction, o.direction))) > 0.999
+                and float(np.max(np.abs(o.distance(np.array([tr.start, tr.end]))))) < 3 * o.width_px
+                for o in out):
+            break
+        out.append(tr)
+    out.sort(key=lambda tr: -_trail_level(img, tr))
+    return out
+
+
+def _pair_trails(found: dict[str, list[Trail2D]], cams: dict[str, Camera],
+                 known_beam: bool) -> dict[str, Trail2D]:
+    """One trail per camera: the brightest, or with two cameras the most consistent pair.
+
+    Two cameras' trails of the same beam cover the same part of the 3D beam; a pair
+    of different beams (incident in one view, reflected in the other) does not.
+    Among consistent pairs the brighter (the incident beam) wins.
+    """
+    names = list(found)
+    if known_beam or len(names) < 2:
+        return {n: v[0] for n, v in found.items()}
+    a, b = names[:2]
+    best, best_key = None, None
+    for i, ta in enumerate(found[a]):
+        for j, tb in enumerate(found[b]):
+            try:
+                pa = backproject_line(cams[a], ta.point, ta.direction)
+                pb = backproject_line(cams[b], tb.point, tb.direction)
+                beam = intersect_planes(pa, pb)
+            except ValueError:
+                continue
+            spans = []
+            for n, tr in ((a, ta), (b, tb)):
+                X, _ = ray_line_closest(beam, cams[n], np.array([tr.start, tr.end]))
+                spans.append(sorted(beam.param(X).tolist()))
+            (a0, a1), (b0, b1) = spans
+            overlap = (min(a1, b1) - max(a0, b0)) / max(min(a1 - a0, b1 - b0), 1e-9)
+            key = (overlap > 0.5, i + j == 0, overlap)
+            if best_key is None or key > best_key:
+                best, best_key = (i, j), key
+    out = {n: v[0] for n, v in found.items()}
+    if best is not None:
+        out[a], out[b] = found[a][best[0]], found[b][best[1]]
+    return out
+
+
 def _excluded(masks, trails, n, margin):
     m = masks[n].astype(np.uint8)
     if margin > 0:
@@ -324,11 +404,26 @@ def _excluded(masks, trails, n, margin):
     return ex
 
 
-def _estimate_fit(images, masks, trails, cams, beam, t_range, medium, box, settings):
-    views = [FitView(cams[n], images[n], _excluded(masks, trails, n, settings.mask_margin_px))
-             for n in images]
+def _estimate_fit(images, masks, trails, others, cams, beam, t_range, medium, box, settings,
+                  mask_info):
+    from .estimate.screens import screens_from_masks, spot_hidden
+
+    names = list(images)
+    views = []
+    for n in names:
+        ex = _excluded(masks, trails, n, settings.mask_margin_px)
+        for tr in others.get(n, []):
+            ex |= tr.trail_mask
+        views.append(FitView(cams[n], images[n], ex))
+    hidden = [spot_hidden(images[n], masks[n], trails[n].trail_mask) if n in trails else True
+              for n in names]
+    screens, screen_info = None, []
+    if any(hidden) and len(names) >= 2:
+        screens, screen_info = screens_from_masks(
+            [cams[n] for n in names], [masks[n] for n in names], hidden, box,
+            margins_px=[int(mask_info.get(n, {}).get("margin_px", 0)) for n in names])
     try:
-        res = fit_point(views, beam, t_range, medium, box, settings=settings.fit)
+        res = fit_point(views, beam, t_range, medium, box, surfaces=screens, settings=settings.fit)
     except ValueError as e:
         raise ShotError("no_fit", str(e)) from None
     ts = list(res.per_camera_t.values())
@@ -338,6 +433,7 @@ def _estimate_fit(images, masks, trails, cams, beam, t_range, medium, box, setti
            "dof": res.dof, "normal": res.normal.tolist(), "m": res.m.tolist(),
            "per_camera_t_mm": res.per_camera_t, "disagreement_mm": disagreement,
            "n_pixels": res.n_pixels, "noise_gain": res.noise_gain,
+           "spot_hidden": dict(zip(names, hidden, strict=True)), "screens": screen_info,
            "t_grid": res.t_grid[::step].tolist(), "chi2_grid": res.chi2_grid[::step].tolist()}
     return res.point, res.reduced_chi2, est
 
@@ -395,7 +491,7 @@ def reconstruct_scan(scan_dir: str | Path, out_dir: str | Path, *, model: str = 
     ids = scan.shot_ids
     for i, sid in enumerate(ids):
         try:
-            row, rep = reconstruct_shot(scan, sid, masks, settings)
+            row, rep = reconstruct_shot(scan, sid, masks, settings, mask_info)
         except Exception as e:  # noqa: BLE001 - a bad shot must not stop the batch
             row, rep = PointRow(sid, "error"), {"shot": sid, "status": "error",
                                                 "reason": f"{type(e).__name__}: {e}"}

@@ -27,7 +27,7 @@ Conventions shared by both renderers (mm, W, W/(mm^2 sr)):
   ``L = power rho_d / (pi^2 r^2)`` (a Lambertian disk has intensity
   ``L A cos``); with ``r = 0.05 mm`` the disk differs from a point by
   ``O(r^2 / D^2) < 3e-4`` at the 3 px inner ring;
-* the laser (trail) is a ``spot`` emitter (a thin cone, 1 deg) whose apex lies
+* the laser (trail) is a ``spot`` emitter (a thin cone, 1.5 deg) whose apex lies
   outside the box, so the power entering the medium is exactly the emitted
   power ``I * Omega``; the cross-section integral of the trail across the image
   does not depend on the beam profile, so Mitsuba's top-hat cone and our
@@ -70,6 +70,8 @@ __all__ = [
     "mitsuba_trail_scene",
     "mitsuba_point_scene",
     "render_mitsuba",
+    "Comparison",
+    "compare",
     "ring_table",
     "trail_bins",
 ]
@@ -107,7 +109,8 @@ def find_libllvm() -> str | None:
     for p in LLVM_CANDIDATES:
         if os.path.isfile(p):
             return p
-    hits = sorted(glob.glob("/usr/lib/*/libLLVM*.so.19*") + glob.glob("/usr/lib/llvm-19/lib/libLLVM*"))
+    hits = glob.glob("/usr/lib/*/libLLVM*.so.19*") + glob.glob("/usr/lib/llvm-19/lib/libLLVM*")
+    hits.sort()
     return hits[0] if hits else None
 
 
@@ -141,7 +144,8 @@ def load_mitsuba():
         mi.set_variant(VARIANT)
         _smoke(mi)
     except Exception as exc:  # any failure of the optional renderer is a skip reason
-        raise MitsubaUnavailable(f"mitsuba variant {VARIANT} with {lib} does not run: {exc}") from exc
+        msg = f"mitsuba variant {VARIANT} with {lib} does not run: {exc}"
+        raise MitsubaUnavailable(msg) from exc
     _MI = mi
     return mi
 
@@ -249,13 +253,13 @@ class HaloCase:
     power: float = 1.0
     rho_d: float = 0.8
     disk_radius: float = 0.05
-    width: int = 96
-    height: int = 96
+    width: int = 84
+    height: int = 84
     px_per_mm: float = 1.0
     offset_px: tuple[float, float] = (0.27, -0.31)
     occluder: tuple | None = None
     spp: int = 512
-    passes: int = 8
+    passes: int = 12
 
     def camera(self) -> Camera:
         return look_camera(self.spot, self.view_dir, self.up, self.width, self.height,
@@ -295,8 +299,8 @@ class TrailCase:
     half: float = 100.0
     power: float = 1.0
     apex_distance: float = 150.0  # the cone's apex, mm before the box wall
-    cutoff_deg: float = 1.0
-    beam_width_deg: float = 0.8
+    cutoff_deg: float = 1.5
+    beam_width_deg: float = 1.2
     gauss_width: float = 1.5  # our beam's std dev, mm (column sums do not depend on it)
     view_dir: tuple[float, float, float] = (0.0, 0.0, -1.0)
     up: tuple[float, float, float] = (0.0, 1.0, 0.0)
@@ -304,7 +308,7 @@ class TrailCase:
     height: int = 24
     px_per_mm: float = 0.5
     spp: int = 1024
-    passes: int = 8
+    passes: int = 16
 
     def camera(self) -> Camera:
         return look_camera(self.through, self.view_dir, self.up, self.width, self.height,
@@ -340,7 +344,7 @@ HALO_CASES = (
              occluder=((8.0, 5.0, 12.0), (0.0, 0.3, 1.0), (1.0, 0.0, 0.0), 9.0, 6.0)),
 )
 
-TRAIL_CASE = TrailCase("trail", Medium(5e-3, 0.9, 0.714))
+TRAIL_CASE = TrailCase("trail", Medium(1e-2, 0.9, 0.714))
 
 
 # --------------------------------------------------------------------------- ours
@@ -510,11 +514,12 @@ class Comparison:
         return abs(self.rel) <= max(tol, nsigma * self.noise)
 
     def row(self) -> str:
-        return (f"{self.label:>10s} {self.npix:6d}  ours {self.ours:.4e}  mitsuba {self.mitsuba:.4e}"
-                f"  ours/mi-1 {self.rel:+.4f}  noise {self.noise:.4f}  z {self.z:+.2f}")
+        return (f"{self.label:>10s} {self.npix:6d}  ours {self.ours:.4e}"
+                f"  mitsuba {self.mitsuba:.4e}  ours/mi-1 {self.rel:+.4f}"
+                f"  noise {self.noise:.4f}  z {self.z:+.2f}")
 
 
-def _compare(label: str, ours_vals: np.ndarray, mit_vals: np.ndarray) -> Comparison:
+def compare(label: str, ours_vals: np.ndarray, mit_vals: np.ndarray) -> Comparison:
     """``ours_vals (n,)`` and ``mit_vals (passes, n)`` of one region (means over n)."""
     per = mit_vals.mean(axis=1)
     m = per.mean()
@@ -531,17 +536,18 @@ def ring_table(ours: np.ndarray, passes: np.ndarray, center_uv, rings=RINGS) -> 
     out = []
     for lo, hi in rings:
         m = (rr >= lo) & (rr < hi)
-        out.append(_compare(f"{lo:g}-{hi:g}px", ours[m], passes[:, m]))
+        out.append(compare(f"{lo:g}-{hi:g}px", ours[m], passes[:, m]))
     return out
 
 
-def trail_bins(case: TrailCase, ours: np.ndarray, passes: np.ndarray, bin_px: int = 8,
-               margin_mm: float = 15.0):
+def trail_bins(case: TrailCase, ours: np.ndarray, passes: np.ndarray, bin_px: int = 12,
+               margin_mm: float = 5.0):
     """Column sums (the trail's cross-section integral, W/(mm sr)) in bins along the beam.
 
     Returns ``(t, comparisons)``: the beam parameter (mm from the entry wall) of each
-    bin centre and the :class:`Comparison` of each bin; columns within ``margin_mm``
-    of the walls (where the cone crosses them) are left out.
+    bin centre and the :class:`Comparison` of each bin. A column is the plane
+    ``x = const`` through the beam, whole as long as it is inside the box; the
+    columns within ``margin_mm`` of the walls are left out.
     """
     cam = case.camera()
     seg = case.segment()
@@ -557,5 +563,5 @@ def trail_bins(case: TrailCase, ours: np.ndarray, passes: np.ndarray, bin_px: in
     for a in range(first, int(np.floor(hi_u)) - bin_px + 2, bin_px):
         cols = np.arange(a, a + bin_px)
         ts.append(((cols.mean()) - u0) / du_dt)
-        comps.append(_compare(f"u{a}-{a + bin_px - 1}", cols_o[cols], cols_m[:, cols]))
+        comps.append(compare(f"u{a}-{a + bin_px - 1}", cols_o[cols], cols_m[:, cols]))
     return np.array(ts), comps

@@ -80,20 +80,24 @@ def object_mask_from_subtraction(
     ``F - B`` is proportional to ``F + B``, so ``z`` has the same noise level
     everywhere, whatever the brightness and the (arbitrary) scale of the images.
     Its noise ``sigma`` is estimated robustly from the images themselves, as
-    ``1.4826 * MAD(z)`` over all pixels (the object, as long as it covers less than
-    half of the frame, is an outlier population that the median ignores). A pixel
-    belongs to the object when ``|z - median(z)| > k_sigma * sigma``. The absolute
+    ``1.4826 * MAD`` of the differences of horizontally neighbouring pixels over
+    ``sqrt(2)`` (object edges are few, so the MAD ignores them; this holds however
+    much of the frame the object covers — black sheets may cover most of it). The
+    unchanged pixels form the population near ``z = 0``; its median (the
+    ``centre``) absorbs a small exposure difference. A pixel belongs to the object
+    when ``|z - centre| > k_sigma * sigma``. The absolute
     value finds both objects brighter than the background (a white plate) and
     darker ones (black matte sheets). ``k_sigma = 5`` gives a false-alarm rate of
     about 6e-7 per pixel for Gaussian noise; the few false pixels are removed by the
     opening below. Otsu on the log-ratio was not used: it needs a bimodal histogram
     and splits pure noise in two when the object is small or absent.
 
-    Cleaning, with OpenCV morphology: an opening (``open_px``) removes isolated
-    noise pixels; a closing (``close_px``) bridges thin gaps such as low-contrast
-    stripes across the object; holes enclosed by the object are filled; finally the
-    mask is dilated by ``margin_px`` so that it is generous, never short of the
-    object's silhouette (its blurred edges and faint shadows included).
+    Cleaning, with OpenCV morphology: an opening by reconstruction (``open_px``)
+    removes the connected specks that an opening erases, without rounding off the
+    object's corners; a closing (``close_px``) bridges thin gaps such as
+    low-contrast stripes across the object; holes enclosed by the object are filled;
+    finally the mask is dilated by ``margin_px`` so that it is generous, never short
+    of the object's silhouette (its blurred edges and faint shadows included).
 
     Parameters
     ----------
@@ -103,7 +107,8 @@ def object_mask_from_subtraction(
     k_sigma : float, optional
         Threshold in units of the estimated noise of ``z``.
     open_px : int, optional
-        Diameter (px) of the elliptic opening kernel; 0 or 1 disables it.
+        Diameter (px) of the elliptic opening kernel: specks it erases entirely are
+        dropped. 0 or 1 disables it.
     close_px : int, optional
         Diameter (px) of the elliptic closing kernel. Default: about 1 % of the
         image diagonal (odd), at least 5 px.
@@ -130,8 +135,14 @@ def object_mask_from_subtraction(
     if bg.shape != fg.shape:
         raise ValueError(f"background {bg.shape} and foreground {fg.shape} differ in shape")
     z = _stabilised_difference(bg, fg)
-    centre = float(np.median(z))
-    sigma = _robust_sigma(z - centre)
+    # noise from neighbour differences (edges are rare, so the MAD ignores them);
+    # this holds whatever fraction of the frame the object covers
+    sigma = _robust_sigma(np.diff(z, axis=1).ravel()) / np.sqrt(2.0)
+    # the unchanged population sits near z = 0 (same exposure); its median absorbs a
+    # small exposure difference. Black sheets may cover most of the frame, so the
+    # median of all pixels is not the background.
+    near = np.abs(z) < k_sigma * sigma
+    centre = float(np.median(z[near])) if near.mean() > 0.01 else float(np.median(z))
     threshold = k_sigma * sigma
     raw = np.abs(z - centre) > threshold
     if close_px is None:
@@ -202,7 +213,7 @@ def _clean(
     """Open, close, fill holes, dilate."""
     m = raw.astype(np.uint8)
     if open_px > 1:
-        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _ellipse(open_px))
+        m = _open_by_reconstruction(m, open_px)
     if close_px > 1:
         # Pad so that the closing does not shrink the mask at the image border.
         pad = close_px
@@ -213,6 +224,18 @@ def _clean(
     if margin_px > 0:
         m = cv2.dilate(m, _ellipse(2 * margin_px + 1))
     return m.astype(bool)
+
+
+def _open_by_reconstruction(m: NDArray[np.uint8], diameter: int) -> NDArray[np.uint8]:
+    """Drop the connected parts that an opening removes entirely; keep the rest as is.
+
+    Unlike a plain opening this does not round off the object's corners, so the mask
+    is never eroded, only cleared of speckle smaller than the kernel.
+    """
+    opened = cv2.morphologyEx(m, cv2.MORPH_OPEN, _ellipse(diameter))
+    _, labels = cv2.connectedComponents(m, connectivity=8)
+    kept = np.unique(labels[opened > 0])
+    return np.isin(labels, kept[kept > 0]).astype(np.uint8)
 
 
 def _fill_holes(m: NDArray[np.uint8]) -> NDArray[np.uint8]:

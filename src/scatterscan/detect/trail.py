@@ -6,39 +6,49 @@ keeps C = A - B and finds the 2D trail with a Hough transform. A single global
 threshold cannot make region A here: the lit spot (inside the object mask) is about
 1e5 times brighter than the trail, and the halo scattered from it is, near the spot,
 as bright as the trail or brighter. So every threshold is *local* and derived from
-the image itself:
+the image itself; the only fixed numbers are statistical (false-alarm rates, sigmas)
+or in units of the trail's own measured width.
 
-1. The object mask, dilated by ``margin_px``, is excluded. The rest is worked on in
-   log intensity (a multiplicative halo becomes additive and its Poisson/Monte
-   Carlo noise roughly uniform).
+1. The object mask, dilated by ``margin_px``, is excluded. The rest is smoothed a
+   little (``presmooth_px``, normalised over the valid pixels so the spot cannot leak
+   out) and taken in log intensity: the halo's multiplicative variations become
+   additive and its Poisson / Monte Carlo noise roughly uniform.
 2. Smooth background: a Gaussian-weighted local *linear* regression of the log image
-   over the valid pixels (normalised convolution of the pixel moments, so a one-sided
-   window at the mask's edge follows the halo's steep gradient instead of leaving a
-   bright rim there). Its scale ``sigma_bg`` is several times the trail's width. It
-   is fitted twice, the second time without the pixels that stood out in the first.
-3. Noise: the residual's robust spread, ``1.4826 * MAD``, in blocks of about
-   ``4 sigma_bg`` (interpolated between block centres), since the noise varies over
-   the image. ``Z = residual / local sigma``.
-4. Region A is ``Z > k``, with ``k = Phi^-1(1 - 1/N)`` for ``N`` valid pixels: about
-   one noise pixel is expected in A by chance (``k`` about 4.6 for a VGA image).
+   over the valid pixels (normalised convolution of the pixel moments). A plane, unlike
+   a weighted mean or a median, follows the halo's steep gradient in the one-sided
+   window at the mask's edge, instead of leaving a bright rim there. It is fitted
+   twice, the second time without the pixels (and their neighbours) that stood out
+   by more than ``k`` local sigmas in the first, so the trail does not lift it.
+3. Noise: the residual's robust spread, ``1.4826 * MAD``, in tiles of about
+   ``4 sigma_bg`` (bilinearly interpolated), as the noise varies over the image.
+   ``Z = residual / local sigma``.
+4. Region A is ``Z > k`` with ``k = Phi^-1(1 - 1/N)`` for ``N`` valid pixels, i.e.
+   about one noise pixel in A by chance (``k`` is about 4.5 for a VGA image).
 5. Region B is the opening of A with a disc wider than the trail; the trail's
-   thickness in A is read from A's distance transform (the upper end of its values
-   on A's ridge pixels). C = A - B holds the line-like pixels.
-6. Hough transform (``cv2.HoughLinesWithAccumulator``) of C; a few distinct peaks are
-   kept as candidates.
-7. Each candidate is refined on the linear image. Along the line, every 1 px slice
-   across it gives a background (a straight-line fit of the slice's outer pixels, which
-   follows the halo's gradient across the trail), the trail's signal above it, its
-   significance against the outer pixels' noise, and the intensity-weighted centroid
-   of the inner pixels, i.e. the ridge's sub-pixel offset. A total least squares line
-   through the centroids of the significant slices (outliers rejected) replaces the
-   candidate, and this is repeated until it stops moving. The width is the FWHM of the
-   mean cross-profile of the pixels, and the windows are resized from it.
-8. The visible extent is the longest run of significant slices. The line is extended
-   past both ends; the end whose extension meets the object mask first is the end
-   near the object, the other one is where the beam enters.
-
-The candidate with the longest visible run wins.
+   thickness in A is read from A's distance transform (95th percentile on A's ridge
+   pixels). C = A - B keeps the line-like pixels and drops blobs.
+6. Hough transform (``cv2.HoughLinesWithAccumulator``, 1 px x 0.25 deg) of C; up to
+   ``max_candidates`` distinct peaks with more votes than both ``min_length_px`` and
+   what C's pixel count would give a random line (mean + 5 sigma).
+7. Each candidate is refined on the *unsmoothed linear* image. Every 1 px slice across
+   the line gets a background (a straight line fitted to its outer pixels, which
+   follows the halo's gradient across the trail), the trail's excess over it, a
+   significance against the outer pixels' scatter, and the excess-weighted centroid of
+   its inner pixels: the ridge's sub-pixel offset. A weighted total least squares line
+   through the centroids of the significant slices (inverse-variance weights, 4 sigma
+   rejection) replaces the candidate until it moves less than 1e-3 px. The FWHM of
+   the mean cross-profile sets the windows (inner ``1.5 FWHM + 1`` px).
+8. A slice is significant when its significance exceeds ``Phi^-1(1 - 1/n)`` for
+   ``n`` slices. The visible extent is a run of significant slices (gaps up to
+   ``max(3, 2 FWHM)``): the one with the most slices whose inner part touches region
+   A (a smooth halo shape in a noise-free image is significant but not in A; a
+   trail beside a photon-starved region, where the log residual is noisy, may be in
+   A only in part but keeps its whole run). The candidate whose run has the most
+   support in A wins; its run must be at least ``min_length_px`` and 4 FWHMs long.
+9. If the background scale is under 2 FWHMs of the trail found (or nothing is found),
+   it is doubled and the search repeated (at most twice).
+10. The line is extended past both ends of the run; the end whose extension meets the
+    object mask first is the end near the object, the other is where the beam enters.
 """
 
 from __future__ import annotations
@@ -49,16 +59,15 @@ from typing import Literal
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import ndimage, special
+from scipy import ndimage, optimize, special
 
 __all__ = ["Trail2D", "TrailError", "TrailReason", "detect_trail"]
 
 TrailReason = Literal["no_trail", "trail_misses_mask"]
 
 _MAD_TO_SIGMA = 1.4826
-_FWHM_PER_SIGMA = 2.0 * np.sqrt(2.0 * np.log(2.0))
-_ORDER = 1
 _SIGMA_FLOOR = 1e-3
+_BG_PER_FWHM = 2.0  # background scale >= this many trail FWHMs, else retry wider
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -105,7 +114,8 @@ class Trail2D:
     threshold : float
         ``k``: region A is the residual above ``k`` local noise sigmas.
     noise_sigma : float
-        Median local noise of the log-intensity residual (a relative noise).
+        Median local noise (``1.4826 MAD``) of the log-intensity residual of the
+        pre-smoothed image: a relative noise.
     hough_votes : int
         Accumulator votes of the Hough peak that led to this line.
     residual_rms_px : float
@@ -144,7 +154,7 @@ class Trail2D:
         return (p - self.point) @ self.direction
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _Line:
     """A 2D line ``p0 + t d``, ``n = (-d_y, d_x)``."""
 
@@ -161,15 +171,17 @@ class _Line:
         return cls(np.array([rho * c, rho * s]), np.array([-s, c]))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _Fit:
     """Result of refining one candidate line."""
 
     line: _Line
-    t_range: tuple[float, float]
+    t_range: tuple[float, float]  # the visible run, along ``line``
     width: float
     rms: float
-    n_used: int
+    n_used: int  # slices in the run
+    n_fit: int  # slices kept by the line fit
+    support: int  # slices of the run touching region A
     votes: int
 
 
@@ -199,9 +211,9 @@ def detect_trail(
         Threshold of region A in local noise sigmas. Default ``Phi^-1(1 - 1/N)`` for
         ``N`` valid pixels.
     background_sigma_px : float, optional
-        Scale (px) of the smooth background. Default: 1.5 % of the image diagonal,
-        at least 6 px; when no trail is found at that scale, twice and four times
-        that (for trails too wide for the first scale).
+        Scale (px) of the smooth background. Default: 1 % of the image diagonal,
+        at least 6 px; when no trail is found at that scale, or the trail's FWHM is
+        more than half of it, twice and then four times that.
     min_length_px : float, optional
         Shortest acceptable trail (px): the Hough threshold, and the least number of
         significant 1 px slices (also at least 4 FWHMs). Default 10.
@@ -231,22 +243,27 @@ def detect_trail(
     n_valid = int(valid.sum())
     if n_valid < 100:
         raise TrailError("no_trail", "almost the whole image is masked")
-    log_img = _log_image(_smooth_valid(img, valid, presmooth_px))
+    alpha, beta = _noise_model(img, valid)
+    log_img = _stabilise(_smooth_valid(img, valid, presmooth_px), alpha, beta)
     k = float(special.ndtri(1.0 - 1.0 / n_valid)) if k_sigma is None else float(k_sigma)
     if background_sigma_px is None:
-        s0 = max(6.0, 0.015 * float(np.hypot(*img.shape)))
+        s0 = max(6.0, 0.01 * float(np.hypot(*img.shape)))
         scales = [s0 * 2.0**i for i in range(3)]
     else:
         scales = [float(background_sigma_px)]
     error = TrailError("no_trail", "no line-like structure outside the mask")
+    found: tuple[_Fit, float] | None = None
     for sigma_bg in scales:
         try:
-            fit, noise = _find_line(img, log_img, valid, sigma_bg, k, min_length_px, max_candidates)
+            found = _find_line(img, log_img, valid, sigma_bg, k, min_length_px, max_candidates)
         except TrailError as exc:
             error = exc
             continue
-        return _orient(fit, mask, k, noise, trail_mask_width)
-    raise error
+        if _BG_PER_FWHM * found[0].width <= sigma_bg:
+            break  # the background scale is wide enough for this trail
+    if found is None:
+        raise error
+    return _orient(found[0], mask, k, found[1], trail_mask_width)
 
 
 def _find_line(
@@ -267,25 +284,26 @@ def _find_line(
     candidates = _hough_candidates(region_c, valid, min_len, open_d, max_candidates)
     if not candidates:
         raise TrailError("no_trail", "no line-like structure (Hough) outside the mask")
-    fits = [_refine(img, valid, region_a, ln, votes, open_d) for ln, votes in candidates]
-    best = max(fits, key=lambda f: (f.n_used, f.votes))
+    fits: list[_Fit] = []
+    for ln, votes in candidates:
+        twin = next((i for i, f in enumerate(fits) if f.n_used and _covers(f, ln, open_d)), None)
+        if twin is None:
+            fits.append(_refine(img, valid, region_a, ln, votes, open_d))
+        else:  # a weaker peak of a line already refined: keep the larger vote count
+            fits[twin] = replace(fits[twin], votes=max(fits[twin].votes, votes))
+    best = max(fits, key=lambda f: (f.support, f.n_used, f.votes))
     if best.n_used < max(min_len, 4.0 * best.width):
         raise TrailError(
             "no_trail",
             f"longest significant run is {best.n_used} px, FWHM {best.width:.1f} px",
         )
-    return _with_votes_of_twins(best, fits), noise
+    return best, noise
 
 
-def _with_votes_of_twins(best: _Fit, fits: list[_Fit]) -> _Fit:
-    """``best`` with the most votes among the candidates that converged to its line."""
-    t = np.array(best.t_range)
-    ends = best.line.p0 + t[:, None] * best.line.d
-    votes = best.votes
-    for f in fits:
-        if f.n_used and np.max(np.abs((ends - f.line.p0) @ f.line.n)) < 1.0:
-            votes = max(votes, f.votes)
-    return replace(best, votes=votes)
+def _covers(fit: _Fit, line: _Line, tol_px: float) -> bool:
+    """Whether ``line`` lies within ``tol_px`` of the fitted line over its span."""
+    ends = fit.line.p0 + np.array(fit.t_range)[:, None] * fit.line.d
+    return bool(np.max(np.abs((ends - line.p0) @ line.n)) < tol_px)
 
 
 # --------------------------------------------------------------------------- inputs
@@ -313,13 +331,54 @@ def _smooth_valid(img: FloatArray, valid: BoolArray, sigma: float) -> FloatArray
     return np.where(valid, num / np.maximum(den, 1e-12), img)
 
 
-def _log_image(img: FloatArray) -> FloatArray:
-    """``log(max(I, floor))``, floor half the 0.1th percentile of the positive values."""
+def _noise_model(img: FloatArray, valid: BoolArray) -> tuple[float, float]:
+    """``(alpha, beta)`` of the pixel noise ``var(I) = alpha I + beta I^2`` (up to a factor).
+
+    Photon (Poisson) noise gives the ``alpha`` term, Monte Carlo or speckle-like
+    relative noise the ``beta`` term. Each valid pixel's departure from a small
+    Gaussian mean of its neighbours is pooled in 32 quantile bins of that mean; the
+    bins' robust variances (``1.4826 MAD``, so the trail and edges are ignored) are
+    fitted by non-negative least squares on relative errors. Both are 0 for a
+    noise-free image.
+    """
+    mean = _smooth_valid(img, valid, 1.5)
+    dev, mu = (img - mean)[valid], mean[valid]
+    if mu.size < 64:
+        return 0.0, 0.0
+    order = np.argsort(mu, kind="stable")
+    bins = np.array_split(order, 32)
+    m_b = np.array([np.median(mu[b]) for b in bins])
+    v_b = np.array([(_MAD_TO_SIGMA * _mad(dev[b])) ** 2 for b in bins])
+    ok = (v_b > 0) & (m_b > 0)
+    if ok.sum() < 2:
+        return 0.0, 0.0
+    design = np.stack([m_b[ok], m_b[ok] ** 2], axis=1) / v_b[ok, None]
+    scale = design.max(axis=0)
+    coef, _ = optimize.nnls(design / scale, np.ones(int(ok.sum())))
+    alpha, beta = coef / scale
+    return float(alpha), float(beta)
+
+
+def _stabilise(img: FloatArray, alpha: float, beta: float) -> FloatArray:
+    """Variance-stabilising transform for ``var(I) = alpha I + beta I^2``.
+
+    ``asinh(sqrt(I / c))`` with ``c = alpha / beta``: like ``log(I) / 2`` where the
+    relative noise dominates (the halo's multiplicative variations become additive) and
+    like ``sqrt(I / c)`` where photons are few, so photon-starved regions (shadows, with
+    many zero pixels) do not explode as they would in log. Its noise is uniform,
+    ``sqrt(beta) / 2``. Pure photon noise: ``sqrt(I / alpha)``; noise-free: ``log(I) / 2``
+    with a floor at half the 0.1th percentile of the positive values.
+    """
     positive = img[img > 0]
     if positive.size < 100:
         raise TrailError("no_trail", "image is dark")
+    clipped = np.maximum(img, 0.0)
+    if alpha > 0 and beta > 0:
+        return np.arcsinh(np.sqrt(clipped * (beta / alpha)))
+    if alpha > 0:
+        return np.sqrt(clipped / alpha)
     floor = 0.5 * float(np.percentile(positive, 0.1))
-    return np.log(np.maximum(img, floor))
+    return 0.5 * np.log(np.maximum(img, floor))
 
 
 def _ellipse(diameter: int) -> NDArray[np.uint8]:
@@ -335,56 +394,45 @@ def _dilate(mask: BoolArray, radius: int) -> BoolArray:
 
 def _open(mask: BoolArray, diameter: int) -> BoolArray:
     """Erosion then dilation (region B)."""
-    return cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, _ellipse(diameter)).astype(
-        bool
-    )
+    return cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, _ellipse(diameter)).astype(bool)
 
 
 # ------------------------------------------------------------- local significance
 
 
-_POLY_TERMS = {1: ((0, 0), (1, 0), (0, 1)), 2: ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))}
+def _local_linear(values: FloatArray, weights: FloatArray, sigma: float) -> FloatArray:
+    """Gaussian-weighted local plane fit of ``values`` over ``weights``; its value per pixel.
 
-
-def _local_poly(values: FloatArray, weights: FloatArray, sigma: float, order: int) -> FloatArray:
-    """Gaussian-weighted local polynomial fit of ``values`` over ``weights``, its value per pixel.
-
-    Normalised convolution: the moments ``sum w x^i y^j`` and ``sum w f x^i y^j`` in a
-    Gaussian window are separable filters (float32, on values centred on their median);
-    the normal equations of the plane (``order=1``) or quadric (``order=2``) are solved
-    per pixel, with a small ridge on the non-constant terms where the window holds too
-    few valid pixels. The value at the window's centre is the constant term.
+    Normalised convolution: the moments ``sum w x^i y^j`` (``i + j <= 2``) and
+    ``sum w f``, ``sum w f x``, ``sum w f y`` in a Gaussian window are separable filters
+    (float32, on values centred on their median); the 3 x 3 normal equations are solved
+    in closed form per pixel, with a small ridge on the slopes where the window holds
+    too few valid pixels. A plane, unlike a weighted mean, follows the halo's gradient
+    in a one-sided window at the edge of the excluded region.
     """
     r = int(np.ceil(3.0 * sigma))
     x = np.arange(-r, r + 1, dtype=np.float32) / np.float32(sigma)
     g = np.exp(-0.5 * x * x)
-    kern = [g * x**i for i in range(2 * order + 1)]
+    kern = (g, x * g, x * x * g)
     sel = weights > 0
     offset = float(np.median(values[sel])) if sel.any() else 0.0
     w32 = weights.astype(np.float32)
     wf = (weights * (values - offset)).astype(np.float32)
 
     def conv(src: NDArray[np.float32], i: int, j: int) -> FloatArray:
-        out = cv2.sepFilter2D(src, cv2.CV_64F, kern[i], kern[j], borderType=cv2.BORDER_CONSTANT)
-        return out
+        out = cv2.sepFilter2D(src, cv2.CV_32F, kern[i], kern[j], borderType=cv2.BORDER_CONSTANT)
+        return out.astype(np.float64)
 
-    terms = _POLY_TERMS[order]
-    cache: dict[tuple[int, int], FloatArray] = {}
-    for ti in terms:
-        for tj in terms:
-            key = (ti[0] + tj[0], ti[1] + tj[1])
-            if key not in cache:
-                cache[key] = conv(w32, *key)
-    m00 = cache[(0, 0)] + 1e-6 * float(cache[(0, 0)].max()) + 1e-30
-    mat = np.empty(values.shape + (len(terms), len(terms)))
-    for p, ti in enumerate(terms):
-        for q, tj in enumerate(terms):
-            mat[..., p, q] = cache[(ti[0] + tj[0], ti[1] + tj[1])]
-    mat[..., 0, 0] = m00
-    for p in range(1, len(terms)):
-        mat[..., p, p] += 1e-3 * m00
-    rhs = np.stack([conv(wf, *t) for t in terms], axis=-1)
-    return np.linalg.solve(mat, rhs[..., None])[..., 0, 0] + offset
+    m00 = conv(w32, 0, 0)
+    m00 += 1e-6 * float(m00.max()) + 1e-30
+    m10, m01, m11 = conv(w32, 1, 0), conv(w32, 0, 1), conv(w32, 1, 1)
+    m20, m02 = conv(w32, 2, 0) + 1e-3 * m00, conv(w32, 0, 2) + 1e-3 * m00
+    b0, b1, b2 = conv(wf, 0, 0), conv(wf, 1, 0), conv(wf, 0, 1)
+    # First row of the inverse of [[m00, m10, m01], [m10, m20, m11], [m01, m11, m02]].
+    c0 = m20 * m02 - m11 * m11
+    c1 = m01 * m11 - m10 * m02
+    c2 = m10 * m11 - m01 * m20
+    return (c0 * b0 + c1 * b1 + c2 * b2) / (m00 * c0 + m10 * c1 + m01 * c2) + offset
 
 
 def _block_sigma(resid: FloatArray, valid: BoolArray, block: int) -> FloatArray:
@@ -426,10 +474,10 @@ def _significance(
 ) -> tuple[FloatArray, float]:
     """Residual of the log image over its smooth background, in local noise sigmas."""
     block = max(16, int(round(4.0 * sigma_bg)))
-    resid = log_img - _local_poly(log_img, valid.astype(np.float64), sigma_bg, _ORDER)
+    resid = log_img - _local_linear(log_img, valid.astype(np.float64), sigma_bg)
     keep = valid & (np.abs(resid) <= k * _block_sigma(resid, valid, block))
     keep &= ~_dilate(valid & ~keep, 1) | ~valid
-    resid = log_img - _local_poly(log_img, keep.astype(np.float64), sigma_bg, _ORDER)
+    resid = log_img - _local_linear(log_img, keep.astype(np.float64), sigma_bg)
     sigma = _block_sigma(resid, valid, block)
     z = np.where(valid, resid / sigma, 0.0)
     return z, float(np.median(sigma[valid]))
@@ -499,6 +547,7 @@ class _Slices:
     t: FloatArray  # mean position along the line of the core pixels
     offset: FloatArray  # intensity-weighted centroid across the line
     snr: FloatArray  # significance of the trail's signal in the slice
+    var: FloatArray  # variance of the offset from the background noise (px^2)
     usable: BoolArray  # complete, positive signal, centroid inside the core
     in_a: BoolArray  # the core holds a region-A pixel
 
@@ -508,39 +557,53 @@ def _band_pixels(
 ) -> _Band:
     """The pixels within ``reach`` of ``line``."""
     h, w = img.shape
-    vv, uu = np.divmod(np.arange(h * w), w)
-    coords = np.stack([uu, vv], axis=-1).astype(np.float64)
-    sel = np.abs((coords - line.p0) @ line.n) <= reach
-    return _Band(
-        coords[sel], img.ravel()[sel], valid.ravel()[sel], region_a.ravel()[sel], (w, h)
-    )
+    u = np.arange(w, dtype=np.float64) - line.p0[0]
+    v = np.arange(h, dtype=np.float64) - line.p0[1]
+    rows, cols = np.nonzero(np.abs(v[:, None] * line.n[1] + u[None, :] * line.n[0]) <= reach)
+    coords = np.stack([cols, rows], axis=-1).astype(np.float64)
+    return _Band(coords, img[rows, cols], valid[rows, cols], region_a[rows, cols], (w, h))
 
 
 def _refine(
     img: FloatArray, valid: BoolArray, region_a: BoolArray, line: _Line, votes: int, open_d: int
 ) -> _Fit:
-    """Iterate slice centroids and a TLS line from a Hough candidate (see module doc)."""
+    """Iterate slice centroids and a TLS line from a Hough candidate (see module doc).
+
+    The windows start from the trail's thickness in region A; once the line has
+    settled (0.01 px), the FWHM is measured and the windows resized from it (twice),
+    then the iteration runs until the line moves less than 1e-3 px.
+    """
     band = _band_pixels(img, valid, region_a, line, 2.0 * open_d + 8.0)
-    width = max(1.0, 0.5 * open_d)
-    fit = _Fit(line, (0.0, 0.0), width, np.inf, 0, votes)
-    for it in range(40):
-        core = 1.5 * width + 1.0
-        outer = core + max(1.5 * width, 3.0)
-        sl = _measure_slices(band, line, core, outer)
-        used = _main_run(sl, width)
-        if used.sum() < 3:
-            return replace(fit, n_used=0)
-        new_line, rms, used = _tls(sl, used, line)
-        t_used = (sl.t[used][:, None] * line.d + line.p0 - new_line.p0) @ new_line.d
-        span = (float(t_used.min()), float(t_used.max()))
-        if it % 4 == 3:
-            width = _fwhm(band, new_line, span, core, outer, width)
-        moved = _line_shift(line, new_line, t_used)
-        line = new_line
-        fit = _Fit(line, span, width, rms, int(used.sum()), votes)
-        if moved < 1e-4 and it >= 7:
-            break
+    fit = _Fit(line, (0.0, 0.0), max(1.0, 0.5 * open_d), np.inf, 0, 0, 0, votes)
+    for stage, tol in enumerate((1e-2, 1e-2, 1e-3)):
+        if stage:
+            core = 1.5 * fit.width + 1.0
+            outer = core + max(1.5 * fit.width, 3.0)
+            fit = replace(fit, width=_fwhm(band, fit.line, fit.t_range, core, outer, fit.width))
+        for _ in range(15):
+            step = _refine_step(band, fit)
+            if step is None:
+                return replace(fit, n_used=0, support=0)
+            moved = _line_shift(fit.line, step.line, np.array(step.t_range))
+            fit = step
+            if moved < tol:
+                break
     return fit
+
+
+def _refine_step(band: _Band, fit: _Fit) -> _Fit | None:
+    """One pass: slices about ``fit.line``, the main run, a new TLS line."""
+    line, width = fit.line, fit.width
+    core = 1.5 * width + 1.0
+    outer = core + max(1.5 * width, 3.0)
+    sl = _measure_slices(band, line, core, outer)
+    run, support = _main_run(sl, width)
+    if support == 0 or run.sum() < 3:
+        return None
+    new_line, rms, kept = _tls(sl, run, line)
+    t_run = (sl.t[run][:, None] * line.d + line.p0 - new_line.p0) @ new_line.d
+    span = (float(t_run.min()), float(t_run.max()))
+    return _Fit(new_line, span, width, rms, int(run.sum()), int(kept.sum()), support, fit.votes)
 
 
 def _measure_slices(band: _Band, line: _Line, core: float, outer: float) -> _Slices:
@@ -564,13 +627,8 @@ def _measure_slices(band: _Band, line: _Line, core: float, outer: float) -> _Sli
         return np.bincount(idx[sel], weights=x[sel], minlength=nb)
 
     wing = good & (np.abs(s) > core)
-    s0, s1, s2 = total(ones, wing), total(s, wing), total(s * s, wing)
-    f0, f1 = total(v, wing), total(s * v, wing)
-    det = s0 * s2 - s1 * s1
-    safe = np.where(det > 0, det, 1.0)
-    a, b = (s2 * f0 - s1 * f1) / safe, (s0 * f1 - s1 * f0) / safe
-    res = v - a[idx] - b[idx] * s
-    noise = np.sqrt(total(res * res, wing) / np.maximum(s0 - 2.0, 1.0))
+    res, fitted = _slice_background(idx, nb, s, v, wing)
+    noise = np.sqrt(total(res * res, wing) / np.maximum(total(ones, wing) - 2.0, 1.0))
 
     is_core = np.abs(s) <= core
     cm = is_core & good
@@ -580,7 +638,7 @@ def _measure_slices(band: _Band, line: _Line, core: float, outer: float) -> _Sli
     t_mean = np.where(n_core > 0, total(t, cm) / np.maximum(n_core, 1.0), centres)
     complete = (
         (total(ones, is_core & ~good) == 0)
-        & (det > 0)
+        & fitted
         & (total(ones, wing & (s < 0)) >= 2)
         & (total(ones, wing & (s > 0)) >= 2)
         & (n_core >= 2)
@@ -589,7 +647,30 @@ def _measure_slices(band: _Band, line: _Line, core: float, outer: float) -> _Sli
     noise = _smooth_noise(noise, complete)
     snr = signal / np.maximum(noise * np.sqrt(np.maximum(n_core, 1.0)), 1e-300)
     usable = complete & (signal > 0) & (np.abs(centroid) <= core)
-    return _Slices(t_mean, centroid, snr, usable, total(in_a.astype(np.float64), cm) > 0)
+    spread = total((s - centroid[idx]) ** 2, cm)
+    var = noise**2 * spread / np.where(signal > 0, signal, np.inf) ** 2
+    in_core_a = total(in_a.astype(np.float64), cm) > 0
+    return _Slices(t_mean, centroid, snr, var, usable, in_core_a)
+
+
+def _slice_background(
+    idx: NDArray[np.int64], nb: int, s: FloatArray, v: FloatArray, wing: BoolArray
+) -> tuple[FloatArray, BoolArray]:
+    """Per slice, the straight line ``a + b s`` through its ``wing`` pixels.
+
+    Returns every pixel's excess over its slice's line, and which slices have one.
+    """
+
+    def total(x: FloatArray) -> FloatArray:
+        return np.bincount(idx[wing], weights=x[wing], minlength=nb)
+
+    s0, s1, s2 = total(np.ones_like(s)), total(s), total(s * s)
+    f0, f1 = total(v), total(s * v)
+    det = s0 * s2 - s1 * s1
+    fitted = det > 1e-9 * np.maximum(s0 * s2, 1.0)
+    safe = np.where(fitted, det, 1.0)
+    a, b = (s2 * f0 - s1 * f1) / safe, (s0 * f1 - s1 * f0) / safe
+    return v - a[idx] - b[idx] * s, fitted
 
 
 def _core_inside(line: _Line, t: FloatArray, core: float, size: tuple[int, int]) -> BoolArray:
@@ -599,7 +680,9 @@ def _core_inside(line: _Line, t: FloatArray, core: float, size: tuple[int, int])
     inside = np.ones(t.shape, dtype=bool)
     for sign in (-1.0, 1.0):
         q = pts + sign * core * line.n
-        inside &= (q[:, 0] >= -0.5) & (q[:, 0] <= w - 0.5) & (q[:, 1] >= -0.5) & (q[:, 1] <= h - 0.5)
+        inside &= (
+            (q[:, 0] >= -0.5) & (q[:, 0] <= w - 0.5) & (q[:, 1] >= -0.5) & (q[:, 1] <= h - 0.5)
+        )
     return inside
 
 
@@ -612,47 +695,73 @@ def _smooth_noise(noise: FloatArray, usable: BoolArray) -> FloatArray:
     return out
 
 
-def _main_run(sl: _Slices, width: float) -> BoolArray:
-    """Significant slices of the longest run (gaps up to ``max(3, 2 width)`` slices)."""
+def _main_run(sl: _Slices, width: float) -> tuple[BoolArray, int]:
+    """The run of significant slices that region A supports most.
+
+    Significant: usable and above ``Phi^-1(1 - 1/n)`` for ``n`` usable slices. Runs are
+    split at gaps of more than ``max(3, 2 width)`` slices; the run with the most slices
+    whose core touches region A wins (then the longest). A long run with no support
+    in A (e.g. a halo's smooth shape in a noise-free image) is not a trail; a trail
+    whose part is missing from A (next to a dark, photon-starved region where the log
+    residual is noisy) keeps its whole significant extent.
+
+    Returns
+    -------
+    run : ndarray of bool
+        The slices of the winning run.
+    support : int
+        How many of them touch region A.
+    """
     n_all = max(int(sl.usable.sum()), 2)
     k_bin = float(special.ndtri(1.0 - 1.0 / n_all))
-    sig = sl.usable & sl.in_a & (sl.snr > max(k_bin, 2.0))
-    idx = np.flatnonzero(sig)
-    out = np.zeros_like(sig)
+    idx = np.flatnonzero(sl.usable & (sl.snr > max(k_bin, 2.0)))
+    out = np.zeros(sl.usable.shape, dtype=bool)
     if idx.size == 0:
-        return out
-    gap = max(3.0, 2.0 * width)
-    cuts = np.flatnonzero(np.diff(idx) > gap + 1) + 1
+        return out, 0
+    cuts = np.flatnonzero(np.diff(idx) > max(3.0, 2.0 * width) + 1) + 1
     runs = np.split(idx, cuts)
-    best = max(runs, key=len)
-    out[best] = True
-    return out
+    support = [int(sl.in_a[r].sum()) for r in runs]
+    best = max(range(len(runs)), key=lambda i: (support[i], runs[i].size))
+    out[runs[best]] = True
+    return out, support[best]
 
 
 def _tls(sl: _Slices, used: BoolArray, line: _Line) -> tuple[_Line, float, BoolArray]:
-    """Total least squares line through the slice centroids, with outlier rejection."""
+    """Weighted total least squares line through the slice centroids.
+
+    Weights are ``1 / (var_i + v)``: ``var_i`` is a slice's centroid variance from its
+    background noise, ``v`` the extra scatter not explained by it (speckle on the trail
+    itself), estimated from the residuals by moments. Slices beyond 4 sigma are
+    rejected and the fit repeated.
+    """
     pts = line.p0 + sl.t[:, None] * line.d + sl.offset[:, None] * line.n
     keep = used.copy()
-    new = line
-    rms = np.inf
-    for _ in range(4):
-        p = pts[keep]
-        centre = p.mean(axis=0)
-        _, _, vt = np.linalg.svd(p - centre, full_matrices=False)
-        d = vt[0] if vt[0] @ line.d >= 0 else -vt[0]
-        new = _Line(centre, d / np.linalg.norm(d))
-        r = (pts - centre) @ new.n
-        rms = float(np.sqrt(np.mean(r[keep] ** 2)))
-        lim = max(4.0 * _MAD_TO_SIGMA * _mad(r[keep]), 0.05)
-        nxt = used & (np.abs(r) <= lim)
+    extra = float(np.median(sl.var[keep]))
+    new, r = line, np.zeros(len(pts))
+    for _ in range(6):
+        wts = 1.0 / (sl.var[keep] + extra)
+        new = _weighted_line(pts[keep], wts, line.d)
+        r = (pts - new.p0) @ new.n
+        extra = max(float(np.mean(r[keep] ** 2 - sl.var[keep])), 1e-4)
+        nxt = used & (np.abs(r) <= 4.0 * np.sqrt(sl.var + extra))
         if nxt.sum() < 3 or np.array_equal(nxt, keep):
             break
         keep = nxt
-    return new, rms, keep
+    return new, float(np.sqrt(np.mean(r[keep] ** 2))), keep
+
+
+def _weighted_line(pts: FloatArray, wts: FloatArray, hint: FloatArray) -> _Line:
+    """Weighted orthogonal-regression line through ``pts``, direction along ``hint``."""
+    centre = (wts[:, None] * pts).sum(axis=0) / wts.sum()
+    q = pts - centre
+    cov = (wts[:, None, None] * q[:, :, None] * q[:, None, :]).sum(axis=0)
+    evals, evecs = np.linalg.eigh(cov)
+    d = evecs[:, int(np.argmax(evals))]
+    return _Line(centre, d if d @ hint >= 0 else -d)
 
 
 def _line_shift(old: _Line, new: _Line, t: FloatArray) -> float:
-    """Largest distance (px) between the two lines over the fitted span."""
+    """Largest distance (px) between the two lines over the span ``t`` of ``new``."""
     ends = new.p0 + np.array([t.min(), t.max()])[:, None] * new.d
     return float(np.max(np.abs((ends - old.p0) @ old.n)))
 
@@ -680,18 +789,9 @@ def _fwhm(
     idx = np.floor(t - t.min()).astype(np.int64)
     nb = int(idx.max()) + 1
     wing = np.abs(s) > core
-
-    def total(x: FloatArray, sel: BoolArray) -> FloatArray:
-        return np.bincount(idx[sel], weights=x[sel], minlength=nb)
-
-    c0, c1, c2 = total(np.ones_like(s), wing), total(s, wing), total(s * s, wing)
-    f0, f1 = total(v, wing), total(s * v, wing)
-    det = c0 * c2 - c1 * c1
-    safe = np.where(det > 0, det, 1.0)
-    a, b = (c2 * f0 - c1 * f1) / safe, (c0 * f1 - c1 * f0) / safe
-    res = v - a[idx] - b[idx] * s
-    area = total(res, ~wing)
-    good = ((det > 0) & (area > 0))[idx]
+    res, fitted = _slice_background(idx, nb, s, v, wing)
+    area = np.bincount(idx[~wing], weights=res[~wing], minlength=nb)
+    good = (fitted & (area > 0))[idx]
     return _half_max_width(s[good], res[good], area[idx][good], core, fallback)
 
 
@@ -756,7 +856,7 @@ def _orient(fit: _Fit, mask: BoolArray, k: float, noise: float, band_fwhm: float
         noise_sigma=noise,
         hough_votes=fit.votes,
         residual_rms_px=fit.rms,
-        n_samples=fit.n_used,
+        n_samples=fit.n_fit,
     )
 
 

@@ -130,7 +130,7 @@ def _exit_distance(start: FloatArray, d: FloatArray, w: int, h: int) -> float:
     t_lo, t_hi = 0.0, np.inf
     for axis, size in ((0, w), (1, h)):
         lo, hi = -0.5 - start[axis], size - 0.5 - start[axis]
-        if d[axis] == 0.0:
+        if abs(d[axis]) < 1e-12:
             if lo > 0.0 or hi < 0.0:
                 return -1.0
             continue

@@ -8,10 +8,10 @@ Each ray is sampled at distances ``k = s * spacing_px`` (``s = 1, 2, ...``) up t
 pixels its bilinear interpolation gives a non-zero weight is excluded (object mask OR
 trail mask), so no masked intensity (the lit spot is ~1e5 times brighter than the halo)
 leaks into a sample. The valid samples of ray ``psi`` are the set ``L_psi(pc)``; each one
-in turn is the pivot ``i`` and predicts the others (eq. 10, with ``k`` measured from
-``pc`` so that the paper's ratio is ``k_j / k_i``)::
+in turn is the pivot ``i`` and predicts the others (eq. 10; the paper's ``k_j`` is the
+ratio of distances, here ``k`` is the distance from ``pc`` and that ratio is ``k_j / k_i``)::
 
-    I'(p_j) = I(p_i) / (k_j / k_i)                       (1/k law, eq. 9)
+    I'(p_j) = I(p_i) k_i / k_j                           (1/k law, eq. 9)
     Err_psi,i = median_{j != i} |I(p_j) - I'(p_j)|        (eq. 11)
     Err(pc)   = sum_psi min_i Err_psi,i                  (eq. 12)
 
@@ -30,8 +30,8 @@ valid samples, every pivot. Both paths run the same code, so with ``max_samples 
 results are identical, bit for bit.
 
 Everything is vectorised over (candidate, direction) rows, pivots and samples; rows are
-processed in chunks that bound the temporary arrays to a few tens of MB. The median is an
-exact order statistic (``np.partition`` on padded rows), equal to ``np.median``.
+processed in chunks that bound the temporary arrays to a few MB. The median is exact (a
+sort of each pivot's errors), equal to ``np.median`` of the ``n - 1`` terms.
 
 See ``docs/estimator-paper.md`` for the derivation and the estimator's known failure modes.
 """
@@ -51,7 +51,7 @@ BoolArray = NDArray[np.bool_]
 
 # Element budgets of one chunk's largest temporary arrays (float64 / int64 each).
 _SAMPLE_BUDGET = 1 << 21  # rows x samples along the rays
-_PIVOT_BUDGET = 1 << 22  # rows x pivots x samples in eq. (11)
+_PIVOT_BUDGET = 1 << 18  # rows x pivots x samples in eq. (11)
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,7 @@ class RatioSettings:
     max_samples : int or None
         At most this many valid samples per ray (evenly spread by rank, see the module
         doc), used both as pivots and as samples. Default 128: eq. (11) costs
-        ``O(max_samples^2)`` per ray, and 128 samples bound the cost to ~0.2 s per 100
+        ``O(max_samples^2)`` per ray, and 128 samples bound the cost to ~0.25 s per 100
         candidates x 16 rays while the median over an evenly thinned set stays close to the
         full one. None: all samples (the literal reference). At least 3.
     """
@@ -252,14 +252,13 @@ def paper_scores(
     n_dir = cfg.n_directions
     k_cand = cand.shape[0]
     if k_cand == 0:
-        return RatioResult(
-            np.zeros(0), np.zeros(0, np.int64), np.zeros((0, n_dir)), -1, (), cfg
-        )
+        return RatioResult(np.zeros(0), np.zeros(0, np.int64), np.zeros((0, n_dir)), -1, (), cfg)
     angles = cfg.angles_rad
     dirs = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
     origins = np.repeat(cand, n_dir, axis=0)
     row_dirs = np.tile(dirs, (k_cand, 1))
-    errors, _, _ = _score_rows(img, excl, origins, row_dirs, cfg)
+    codes = _corner_codes(excl)
+    errors, _, _ = _score_rows(img, codes, origins, row_dirs, cfg)
     errors = errors.reshape(k_cand, n_dir)
     used = np.isfinite(errors)
     n_used = used.sum(axis=1).astype(np.int64)
@@ -268,7 +267,7 @@ def paper_scores(
     best = int(np.nanargmin(scores)) if np.isfinite(scores).any() else -1
     details: tuple[RayDetail, ...] = ()
     if best >= 0:
-        details = _details(img, excl, cand[best], dirs, angles, cfg)
+        details = _details(img, codes, cand[best], dirs, angles, cfg)
     return RatioResult(scores, n_used, errors, best, details, cfg)
 
 
@@ -296,48 +295,63 @@ def _validate(
     return img, excl.astype(bool), cand
 
 
+def _corner_codes(excl: BoolArray) -> NDArray[np.uint8]:
+    """Per pixel ``(y, x)``: which of the cell's corners ``(y|y+1, x|x+1)`` are excluded.
+
+    Bit 0: ``(y, x)``, bit 1: ``(y, x+1)``, bit 2: ``(y+1, x)``, bit 3: ``(y+1, x+1)``.
+    The last row and column (no cell) are 0.
+    """
+    e = excl.astype(np.uint8)
+    code = np.zeros(excl.shape, np.uint8)
+    code[:-1, :-1] = e[:-1, :-1] | (e[:-1, 1:] << 1) | (e[1:, :-1] << 2) | (e[1:, 1:] << 3)
+    return code
+
+
 def _bilinear(
-    img: FloatArray, excl: BoolArray | None, u: FloatArray, v: FloatArray
+    img: FloatArray, codes: NDArray[np.uint8] | None, u: FloatArray, v: FloatArray
 ) -> tuple[FloatArray, BoolArray]:
-    """Bilinear values at ``(u, v)`` and whether each is valid (inside, no excluded support).
+    """Bilinear values at 1D ``(u, v)`` and whether each is valid (inside, no excluded support).
 
     A corner pixel is part of the support when its weight is non-zero, so a sample exactly
-    on a pixel centre next to the mask is still valid.
+    on a pixel centre next to the mask is still valid. ``codes`` is :func:`_corner_codes` of
+    the excluded mask (None: nothing excluded). Outside values are NaN.
     """
     h, w = img.shape
     inside = (u >= 0.0) & (u <= w - 1) & (v >= 0.0) & (v <= h - 1)
     uc = np.where(inside, u, 0.0)
     vc = np.where(inside, v, 0.0)
-    x0 = np.minimum(np.floor(uc).astype(np.int64), w - 2)
-    y0 = np.minimum(np.floor(vc).astype(np.int64), h - 2)
-    fx, fy = uc - x0, vc - y0
+    x0 = np.minimum(uc.astype(np.int64), w - 2)  # uc >= 0: truncation is floor
+    y0 = np.minimum(vc.astype(np.int64), h - 2)
+    fx = uc - x0
+    fy = vc - y0
     i00 = y0 * w + x0
     flat = img.ravel()
-    w00, w01 = (1.0 - fx) * (1.0 - fy), fx * (1.0 - fy)
-    w10, w11 = (1.0 - fx) * fy, fx * fy
-    vals = (
-        w00 * flat.take(i00)
-        + w01 * flat.take(i00 + 1)
-        + w10 * flat.take(i00 + w)
-        + w11 * flat.take(i00 + w + 1)
-    )
+    top = flat.take(i00)
+    top += fx * (flat.take(i00 + 1) - top)
+    bot = flat.take(i00 + w)
+    bot += fx * (flat.take(i00 + w + 1) - bot)
+    vals = top + fy * (bot - top)
     ok = inside
-    if excl is not None:
-        ex = excl.ravel()
-        bad = (
-            (ex.take(i00) & (w00 > 0.0))
-            | (ex.take(i00 + 1) & (w01 > 0.0))
-            | (ex.take(i00 + w) & (w10 > 0.0))
-            | (ex.take(i00 + w + 1) & (w11 > 0.0))
-        )
-        ok = inside & ~bad
+    if codes is not None:
+        code = codes.ravel().take(i00)
+        hit = np.flatnonzero(code)
+        if hit.size:
+            c, gx, gy = code[hit], fx[hit], fy[hit]
+            bad = (
+                (((c & 1) != 0) & (gx < 1.0) & (gy < 1.0))
+                | (((c & 2) != 0) & (gx > 0.0) & (gy < 1.0))
+                | (((c & 4) != 0) & (gx < 1.0) & (gy > 0.0))
+                | (((c & 8) != 0) & (gx > 0.0) & (gy > 0.0))
+            )
+            ok = inside.copy()
+            ok[hit[bad]] = False
     return np.where(inside, vals, np.nan), ok
 
 
 def _ray_extent(origins: FloatArray, dirs: FloatArray, w: int, h: int) -> FloatArray:
     """Per row, the largest ``t >= 0`` with ``origin + t dir`` in the pixel-centre hull.
 
-    ``-inf`` for rays that never are inside for any ``t >= 0``.
+    ``-inf`` for rays that are never inside for ``t >= 0``.
     """
     t_lo = np.zeros(origins.shape[0])
     t_hi = np.full(origins.shape[0], np.inf)
@@ -347,111 +361,105 @@ def _ray_extent(origins: FloatArray, dirs: FloatArray, w: int, h: int) -> FloatA
         par = np.abs(d) < 1e-15
         safe = np.where(par, 1.0, d)
         a, b = lo / safe, hi / safe
-        t_lo = np.where(par, np.where((lo > 0) | (hi < 0), np.inf, t_lo),
-                        np.maximum(t_lo, np.minimum(a, b)))
+        t_lo = np.where(
+            par, np.where((lo > 0) | (hi < 0), np.inf, t_lo), np.maximum(t_lo, np.minimum(a, b))
+        )
         t_hi = np.where(par, t_hi, np.minimum(t_hi, np.maximum(a, b)))
     return np.where(t_hi >= t_lo, t_hi, -np.inf)
 
 
 def _ray_samples(
     img: FloatArray,
-    excl: BoolArray,
+    codes: NDArray[np.uint8],
     origins: FloatArray,
     dirs: FloatArray,
     cfg: RatioSettings,
 ) -> tuple[FloatArray, FloatArray, IntArray]:
     """The used samples of each ray, compacted to the left: ``k``, ``I`` (R, M) and ``n`` (R,).
 
-    Columns ``>= n`` of a row are padding (``k = 1``, ``I = 0``).
+    Samples are generated only up to each ray's exit from the image (a ragged, flattened
+    set). Columns ``>= n`` of a row are padding (``k = 1``, ``I = 0``).
     """
     h, w = img.shape
+    n_rows = origins.shape[0]
     reach = _ray_extent(origins, dirs, w, h)
     if cfg.ray_length_px is not None:
         reach = np.minimum(reach, cfg.ray_length_px)
-    n_steps = int(np.floor(max(float(reach.max()), 0.0) / cfg.spacing_px + 1e-9))
-    n_rows = origins.shape[0]
-    if n_steps == 0:
-        return np.ones((n_rows, 0)), np.zeros((n_rows, 0)), np.zeros(n_rows, np.int64)
-    radii = cfg.spacing_px * np.arange(1, n_steps + 1, dtype=np.float64)
-    u = origins[:, 0:1] + radii * dirs[:, 0:1]
-    v = origins[:, 1:2] + radii * dirs[:, 1:2]
-    vals, ok = _bilinear(img, excl, u, v)
-    if cfg.ray_length_px is not None:
-        ok &= radii <= cfg.ray_length_px + 1e-9 * cfg.spacing_px
-    n = ok.sum(axis=1)
-    # Compact the valid samples to the left, in ray order.
+    steps = np.floor(np.maximum(reach, 0.0) / cfg.spacing_px + 1e-9).astype(np.int64)
+    first = np.cumsum(steps) - steps
+    row = np.repeat(np.arange(n_rows), steps)
+    radius = (np.arange(row.size) - first[row] + 1).astype(np.float64) * cfg.spacing_px
+    u = origins[row, 0] + radius * dirs[row, 0]
+    v = origins[row, 1] + radius * dirs[row, 1]
+    vals, ok = _bilinear(img, codes, u, v)
+    keep = np.flatnonzero(ok)
+    row, radius, vals = row[keep], radius[keep], vals[keep]
+    n = np.bincount(row, minlength=n_rows).astype(np.int64)
     width = int(n.max()) if n_rows else 0
-    col = np.zeros((n_rows, max(width, 1)), np.int64)
-    rr, cc = np.nonzero(ok)
-    rank = np.cumsum(ok, axis=1)[rr, cc] - 1
-    col[rr, rank] = cc
+    if width == 0:
+        return np.ones((n_rows, 0)), np.zeros((n_rows, 0)), n
+    start = np.cumsum(n) - n
     m = width if cfg.max_samples is None else min(width, cfg.max_samples)
     q = np.arange(m)
-    if cfg.max_samples is not None and width > cfg.max_samples:
-        # Evenly spread ranks: round(q (n-1) / (M-1)) where n > M, else the first n.
+    if m < width:
+        # Evenly spread ranks round(q (n-1) / (M-1)) where n > M; the first n elsewhere.
         step = (n - 1).astype(np.float64)[:, None] / (m - 1)
-        thinned = np.floor(q * step + 0.5).astype(np.int64)
-        sel = np.where((n > m)[:, None], thinned, q)
+        sel = np.where((n > m)[:, None], np.floor(q * step + 0.5).astype(np.int64), q)
         n = np.minimum(n, m)
     else:
         sel = np.broadcast_to(q, (n_rows, m))
     good = q < n[:, None]
-    sel = np.where(good, sel, 0)
-    cols = np.take_along_axis(col, sel, axis=1)
-    k = np.where(good, radii[cols], 1.0)
-    vals_c = np.where(good, np.take_along_axis(vals, cols, axis=1), 0.0)
-    return k, vals_c, n.astype(np.int64)
+    idx = start[:, None] + np.where(good, sel, 0)
+    idx = np.minimum(idx, radius.size - 1)
+    k = np.where(good, radius[idx], 1.0)
+    intensity = np.where(good, vals[idx], 0.0)
+    return k, intensity, n
 
 
 def _pivot_errors(k: FloatArray, vals: FloatArray, n: IntArray) -> tuple[FloatArray, IntArray]:
-    """``min_i median_{j != i} |I_j - I_i / (k_j / k_i)|`` per row, and the best ``i``.
+    """``min_i median_{j != i} |I_j - I_i k_i / k_j|`` per row, and the best pivot ``i``.
 
-    Rows with ``n < 2`` give ``inf`` and ``-1``. The median is exact: each row of the
-    ``(R, M, M)`` error array is padded so that its invalid entries (``j >= n``, ``j == i``)
-    split evenly below (``-inf``) and above (``+inf``) the valid ones; ``np.partition`` at
-    the three middle positions then yields the median of the valid entries.
+    ``k``, ``vals``: (R, M), valid in the first ``n`` columns (``n >= 2``). The (R, M, M)
+    error array (pivot ``i`` on axis 1, sample ``j`` on axis 2) gets ``+inf`` at ``j == i``
+    and ``j >= n`` and is sorted along ``j`` (NumPy's SIMD sort is faster than a
+    multi-``kth`` partition here); the median of the ``n - 1`` valid terms is then read at
+    positions ``(n-2)//2`` and ``(n-1)//2``, exactly as ``np.median`` would give it.
     """
     n_rows, m = k.shape
-    if m < 2:
-        return np.full(n_rows, np.inf), np.full(n_rows, -1, np.int64)
-    pred = vals[:, :, None] / (k[:, None, :] / k[:, :, None])  # pivot i on axis 1, j on axis 2
-    err = np.abs(vals[:, None, :] - pred)
-    cnt = n - 1  # valid terms per pivot
-    n_pad = m - cnt  # invalid entries per pivot row (the diagonal and j >= n)
-    n_low = n_pad // 2
+    err = np.divide((vals * k)[:, :, None], k[:, None, :])  # I'(p_j) for pivot i (eq. 10)
+    np.subtract(vals[:, None, :], err, out=err)
+    np.abs(err, out=err)
     j = np.arange(m)
-    # -inf at the diagonal (when n_low >= 1) and at j in [n, n + n_low - 1); +inf elsewhere.
-    diag = j[:, None] == j[None, :]
-    tail = j[None, None, :] >= n[:, None, None]
-    low_tail = tail & (j[None, None, :] < (n + n_low - 1)[:, None, None])
-    low = low_tail | (diag[None] & (n_low >= 1)[:, None, None])
-    err = np.where(tail | diag[None], np.where(low, -np.inf, np.inf), err)
-    mid = (m - 1) // 2
-    kth = sorted({max(mid - 1, 0), mid, m // 2})
-    part = np.partition(err, kth, axis=-1)
-    # Median positions of the valid block [n_low, n_low + cnt) in each row.
-    a = n_low + (cnt - 1) // 2
-    b = n_low + cnt // 2
-    ia = np.broadcast_to(a[:, None, None], (n_rows, m, 1))
-    ib = np.broadcast_to(b[:, None, None], (n_rows, m, 1))
+    if (n < m).any():
+        np.copyto(err, np.inf, where=(j[None, :] >= n[:, None])[:, None, :])
+    err[:, j, j] = np.inf
+    err.sort(axis=-1)
+    cnt = n - 1  # valid terms per pivot
+    a = np.broadcast_to(((cnt - 1) // 2)[:, None, None], (n_rows, m, 1))
+    b = np.broadcast_to((cnt // 2)[:, None, None], (n_rows, m, 1))
     med = 0.5 * (
-        np.take_along_axis(part, np.clip(ia, 0, m - 1), axis=-1)[..., 0]
-        + np.take_along_axis(part, np.clip(ib, 0, m - 1), axis=-1)[..., 0]
-    )
-    med = np.where((j[None, :] < n[:, None]) & (cnt[:, None] >= 1), med, np.inf)
+        np.take_along_axis(err, a, axis=-1)[..., 0] + np.take_along_axis(err, b, axis=-1)[..., 0]
+    )  # eq. (11)
+    med = np.where(j[None, :] < n[:, None], med, np.inf)
     pivot = np.argmin(med, axis=1)
-    best = med[np.arange(n_rows), pivot]
-    return best, np.where(np.isfinite(best), pivot, -1).astype(np.int64)
+    return med[np.arange(n_rows), pivot], pivot.astype(np.int64)
 
 
 def _score_rows(
     img: FloatArray,
-    excl: BoolArray,
+    codes: NDArray[np.uint8],
     origins: FloatArray,
     dirs: FloatArray,
     cfg: RatioSettings,
+    keep_samples: bool = False,
 ) -> tuple[FloatArray, IntArray, list[tuple[int, FloatArray, FloatArray, IntArray]]]:
-    """Per (candidate, direction) row: ``min_i Err`` (NaN if skipped), the pivot, the samples."""
+    """Per (candidate, direction) row: ``min_i Err`` (NaN if skipped), the pivot, the samples.
+
+    Rays are sampled in chunks of rows; within a chunk the usable rows are taken in
+    decreasing ``n`` so that each slice of eq. (11) pads little (``M`` = its largest ``n``)
+    and holds at most ``_PIVOT_BUDGET`` error terms. ``keep_samples``: also return each
+    chunk's ``(first row, k, I, n)``.
+    """
     n_rows = origins.shape[0]
     h, w = img.shape
     diag = float(np.hypot(h - 1, w - 1))
@@ -463,26 +471,25 @@ def _score_rows(
     samples: list[tuple[int, FloatArray, FloatArray, IntArray]] = []
     for lo in range(0, n_rows, chunk):
         hi = min(lo + chunk, n_rows)
-        k, vals, n = _ray_samples(img, excl, origins[lo:hi], dirs[lo:hi], cfg)
-        samples.append((lo, k, vals, n))
-        m = k.shape[1]
-        sub = max(1, _PIVOT_BUDGET // max(m * m, 1))
-        for s0 in range(0, hi - lo, sub):
-            s1 = min(s0 + sub, hi - lo)
-            use = n[s0:s1] >= cfg.min_samples
-            if not use.any():
-                continue
-            rows = np.flatnonzero(use) + s0
-            m_rows = int(n[rows].max())
-            err, piv = _pivot_errors(k[rows, :m_rows], vals[rows, :m_rows], n[rows])
+        k, vals, n = _ray_samples(img, codes, origins[lo:hi], dirs[lo:hi], cfg)
+        if keep_samples:
+            samples.append((lo, k, vals, n))
+        usable = np.flatnonzero(n >= cfg.min_samples)
+        order = usable[np.argsort(-n[usable], kind="stable")]
+        i = 0
+        while i < order.size:
+            m = int(n[order[i]])
+            rows = order[i : i + max(1, _PIVOT_BUDGET // (m * m))]
+            err, piv = _pivot_errors(k[rows, :m], vals[rows, :m], n[rows])
             errors[lo + rows] = err
             pivots[lo + rows] = piv
+            i += rows.size
     return errors, pivots, samples
 
 
 def _details(
     img: FloatArray,
-    excl: BoolArray,
+    codes: NDArray[np.uint8],
     pc: FloatArray,
     dirs: FloatArray,
     angles: FloatArray,
@@ -490,7 +497,7 @@ def _details(
 ) -> tuple[RayDetail, ...]:
     """The rays of one candidate, as used by the score."""
     origins = np.repeat(pc[None], dirs.shape[0], axis=0)
-    errors, pivots, samples = _score_rows(img, excl, origins, dirs, cfg)
+    errors, pivots, samples = _score_rows(img, codes, origins, dirs, cfg, keep_samples=True)
     out = []
     for lo, k, vals, n in samples:
         for r in range(k.shape[0]):
@@ -509,4 +516,3 @@ def _details(
                 )
             )
     return tuple(out)
-

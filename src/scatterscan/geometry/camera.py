@@ -158,8 +158,55 @@ class Camera:
                 dy = p1 * (r2 + 2 * yu * yu) + 2 * p2 * xu * yu
                 xu = (xd - dx) / radial
                 yu = (yd - dy) / radial
-            x, y = xu, yu
+            x, y = self._newton_undistort(xd, yd, xu, yu)
         return np.stack([x, y], axis=-1)
+
+    def _newton_undistort(self, xd, yd, xu, yu, iterations: int = 10):
+        """Polish ``distort(xu, yu) = (xd, yd)`` by Newton steps (kept only where they help).
+
+        The fixed-point iteration alone converges slowly (or not at all) near the image
+        corners under strong barrel distortion; Newton converges quadratically there.
+        """
+        k1, k2, p1, p2, k3 = self.dist
+
+        def residual(x, y):
+            ex, ey = self._distort(x, y)
+            return ex - xd, ey - yd
+
+        # start from the fixed-point result, or from the distorted point where it diverged
+        fx, fy = residual(xu, yu)
+        with np.errstate(invalid="ignore", over="ignore"):
+            e = fx * fx + fy * fy
+            gx, gy = residual(xd, yd)
+            e0 = gx * gx + gy * gy
+            worse = ~(e <= e0)
+        xu = np.where(worse, xd, xu)
+        yu = np.where(worse, yd, yu)
+        fx = np.where(worse, gx, fx)
+        fy = np.where(worse, gy, fy)
+        e = np.where(worse, e0, e)
+        for _ in range(iterations):
+            r2 = xu * xu + yu * yu
+            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            dr = k1 + r2 * (2 * k2 + 3 * k3 * r2)  # d radial / d r2
+            a = radial + 2 * xu * xu * dr + 2 * p1 * yu + 6 * p2 * xu
+            b = 2 * xu * yu * dr + 2 * p1 * xu + 2 * p2 * yu
+            d = radial + 2 * yu * yu * dr + 6 * p1 * yu + 2 * p2 * xu
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+                det = a * d - b * b
+                xn = xu - (d * fx - b * fy) / det
+                yn = yu - (a * fy - b * fx) / det
+                nx, ny = residual(xn, yn)
+                en = nx * nx + ny * ny
+                better = en < e
+            if not np.any(better):
+                break
+            xu = np.where(better, xn, xu)
+            yu = np.where(better, yn, yu)
+            fx = np.where(better, nx, fx)
+            fy = np.where(better, ny, fy)
+            e = np.where(better, en, e)
+        return xu, yu
 
     def rays(self, uv: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """World rays through pixel positions.

@@ -284,7 +284,7 @@ def poly_shadow_interval(p0, o, d, poly, nv, lo, hi):
     n = _poly_normal(poly, nv)
     h = n[0] * poly[0, 0] + n[1] * poly[0, 1] + n[2] * poly[0, 2]
     f0 = n[0] * p0[0] + n[1] * p0[1] + n[2] * p0[2] - h
-    if abs(f0) < 1e-9:
+    if abs(f0) < 1e-4:  # the spot lies on this polygon's plane (0.1 um): it cannot shadow
         return 1.0, 0.0
     # (1) o + s d on the far side of the plane: -sign(f0) * f(s) >= 0
     sg = -1.0 if f0 > 0 else 1.0

@@ -28,6 +28,7 @@ simulator (:mod:`scatterscan.simulate.render`) and by the model-fit estimator.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numba as nb
@@ -48,16 +49,42 @@ def gauss_legendre_table(nmax: int = NMAX) -> tuple[np.ndarray, np.ndarray]:
     x, w : (nmax + 1, nmax) ndarray
         Row ``k`` holds the ``k`` nodes / weights of order ``k`` (zero padded).
     """
+    # scipy's roots_legendre (Golub-Welsch / Newton on asymptotic guesses) is O(k^2) per
+    # order; numpy's leggauss is O(k^3) (companion-matrix eigenvalues) and took 20-80 s for
+    # the 512 orders at import time. Same nodes and weights to ~1e-13.
+    from scipy.special import roots_legendre
+
     x = np.zeros((nmax + 1, nmax))
     w = np.zeros((nmax + 1, nmax))
     for k in range(1, nmax + 1):
-        xk, wk = np.polynomial.legendre.leggauss(k)
+        xk, wk = roots_legendre(k)
         x[k, :k] = xk
         w[k, :k] = wk
     return x, w
 
 
-_GLX, _GLW = gauss_legendre_table()
+def _gl_tables(n_nodes: int = NMAX) -> tuple[np.ndarray, np.ndarray]:
+    """A table holding every order up to ``n_nodes``, built on first use (not at import).
+
+    The kernel never uses more than ``n_nodes`` nodes on a piece, so the table is cut at
+    the next power of two (at least 64, at most :data:`NMAX`).
+    """
+    size = 64
+    while size < min(n_nodes, NMAX):
+        size *= 2
+    return _gl_table_of_size(min(size, NMAX))
+
+
+@functools.cache
+def _gl_table_of_size(size: int) -> tuple[np.ndarray, np.ndarray]:
+    return gauss_legendre_table(size)
+
+
+def __getattr__(name: str):
+    # ``_GLX`` / ``_GLW`` used to be module constants built at import time
+    if name in ("_GLX", "_GLW"):
+        return _gl_tables()[name == "_GLW"]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class Lobe:
@@ -177,9 +204,29 @@ def _halo_ray(o, d, sn, sf, p0, n, wi, E, lobe, mode, mclamp, sigma_t, sigma_s, 
         e0 /= D
         e1 /= D
         e2 /= D
-    npieces = _visible_pieces(p0, o, d, sn, sf, polys, poly_nv, lo, hi, pieces)
-    phi_total = math.atan((sf - s0) / D) - math.atan((sn - s0) / D)
     use_clamp = mclamp[0] != 0.0 or mclamp[1] != 0.0 or mclamp[2] != 0.0
+    # The integrand vanishes behind the spot's tangent plane (mode 0: n . omega <= 0) or
+    # the clamp plane (mode 1), with a kink there that Gauss-Legendre converges on only
+    # as O(n^-2): integrate the half-line in front of the plane only.
+    sa = sn
+    sb = sf
+    if mode == 0 or use_clamp:
+        if mode == 0:
+            c0, c1, c2 = n[0], n[1], n[2]
+        else:
+            c0, c1, c2 = mclamp[0], mclamp[1], mclamp[2]
+        alpha = -(c0 * r0 + c1 * r1 + c2 * r2)  # c . (o - p0)
+        beta = c0 * d[0] + c1 * d[1] + c2 * d[2]
+        if beta > 0.0:
+            sa = max(sa, -alpha / beta)
+        elif beta < 0.0:
+            sb = min(sb, -alpha / beta)
+        elif alpha <= 0.0:
+            return
+        if sb <= sa:
+            return
+    npieces = _visible_pieces(p0, o, d, sa, sb, polys, poly_nv, lo, hi, pieces)
+    phi_total = math.atan((sb - s0) / D) - math.atan((sa - s0) / D)
     curved = disks.shape[0] + spheres.shape[0] > 0
     for ip in range(npieces):
         pa = math.atan((pieces[ip, 0] - s0) / D)
@@ -285,11 +332,13 @@ def halo_radiance(origins, dirs, s_near, s_far, spot, normal, incident, power, l
         Radiance, W/(mm^2 sr) for ``power`` in W.
     """
     o = _f64(origins, (-1, 3))
+    n_nodes = int(min(n_nodes, NMAX))
+    glx, glw = _gl_tables(n_nodes)
     res = _halo_many(o, _f64(dirs, (-1, 3)), _f64(s_near, (-1,)), _f64(s_far, (-1,)),
                      _f64(spot), _f64(normal), _f64(incident), float(power), lobe.as_array(),
                      0, np.zeros(3), medium.sigma_t, medium.sigma_s, medium.g,
                      surfaces.polys, surfaces.poly_nv, surfaces.disks, surfaces.spheres,
-                     int(min(n_nodes, NMAX)), _GLX, _GLW, 1)
+                     n_nodes, glx, glw, 1)
     return res[:, 0]
 
 
@@ -306,7 +355,9 @@ def halo_basis(origins, dirs, s_near, s_far, spot, medium, surfaces, clamp=None,
     """
     mc = np.zeros(3) if clamp is None else _f64(clamp)
     o = _f64(origins, (-1, 3))
+    n_nodes = int(min(n_nodes, NMAX))
+    glx, glw = _gl_tables(n_nodes)
     return _halo_many(o, _f64(dirs, (-1, 3)), _f64(s_near, (-1,)), _f64(s_far, (-1,)),
                       _f64(spot), np.zeros(3), np.zeros(3), 0.0, np.zeros(3), 1, mc,
                       medium.sigma_t, medium.sigma_s, medium.g, surfaces.polys, surfaces.poly_nv,
-                      surfaces.disks, surfaces.spheres, int(min(n_nodes, NMAX)), _GLX, _GLW, 3)
+                      surfaces.disks, surfaces.spheres, n_nodes, glx, glw, 3)

@@ -84,17 +84,24 @@ def trace_shot(scene: Scene, shot: LaserShot, surfaces: Surfaces, prim_body: lis
                medium: Medium) -> ShotGeometry:
     """Follow the beam of ``shot`` to the first surface (and its mirror reflection)."""
     lo, hi = scene.box
+    # "shots[0] ('p01')": the index locates the entry in the scene file; the id is quoted
+    # (a bare "[p01]" would also be swallowed as a style tag by rich's console markup)
+    idx = next((i for i, s in enumerate(scene.shots) if s is shot), None)
+    if idx is None:
+        idx = next((i for i, s in enumerate(scene.shots) if s.id == shot.id), "?")
+    where = f"shots[{idx}] ({shot.id!r})"
     o = np.asarray(shot.origin, float)
     if np.any(o < lo) or np.any(o > hi):
-        raise SceneError(f"shots[{shot.id}].origin: laser outside the tank {lo.tolist()}..{hi.tolist()}")
+        raise SceneError(f"{where}: origin {o.tolist()}: laser outside the tank "
+                         f"{lo.tolist()}..{hi.tolist()}")
     d = shot.unit_direction()
     _, t_exit = _box_interval(o[None], d[None], lo, hi)
     t, pid = first_hit(o, d, *surfaces.astuple(), 1e-9, float(t_exit[0]))
     if pid < 0:
-        raise SceneError(f"shots[{shot.id}]: the beam misses every target")
+        raise SceneError(f"{where}: the beam misses every target")
     body = scene.bodies[prim_body[pid]]
     if body.role != "target":
-        raise SceneError(f"shots[{shot.id}]: the beam hits occluder {body.name!r} before any target")
+        raise SceneError(f"{where}: the beam hits occluder {body.name!r} before any target")
     spot = o + t * d
     n = surface_normal(surfaces, pid, spot)
     if n @ d > 0:
@@ -193,7 +200,7 @@ def render_camera(scene: Scene, camera: Camera, geo: ShotGeometry, surfaces: Sur
             uv = (base[idx, None, :] + off_t[None]).reshape(-1, 2)
             o, d, sn, sf, pid = view_rays(camera, uv, scene, surfaces)
             tr = trail_radiance(o, d, sn, sf, geo.segments, medium)
-            tr += _direct_spot(scene, geo, lobe, medium, o, d, sn, sf, pid)
+            tr += _direct_spot(scene, geo, lobe, medium, o, d, sn, sf, pid, surfaces)
             trail[r0:r1].reshape(-1)[idx] = tr.reshape(idx.size, -1).mean(axis=1)
         if progress is not None:
             progress(r1 - r0)
@@ -233,10 +240,21 @@ def _rough_pixels(img: np.ndarray, surf: np.ndarray, tol: float) -> np.ndarray:
     return flag
 
 
-def _direct_spot(scene, geo, lobe, medium, o, d, sn, sf, pid) -> np.ndarray:
-    """Radiance of the lit spot where a view ray sees it (``L = f E``, attenuated)."""
+def _direct_spot(scene, geo, lobe, medium, o, d, sn, sf, pid, surfaces=None) -> np.ndarray:
+    """Radiance of the lit spot where a view ray sees it (``L = f E``, attenuated).
+
+    The spot's footprint (a few beam radii) may spread over several triangles of a
+    mesh: a view ray sees it on any primitive of the spot's body group, not only on
+    the primitive the beam axis hit.
+    """
     out = np.zeros(o.shape[0])
-    sel = np.nonzero(pid == geo.spot_pid)[0]
+    same = pid == geo.spot_pid
+    if surfaces is not None and 0 <= geo.spot_pid < surfaces.n_polys:
+        group = surfaces.poly_group[geo.spot_pid]
+        if group >= 0:
+            is_poly = (pid >= 0) & (pid < surfaces.n_polys)
+            same |= is_poly & (surfaces.poly_group[np.where(is_poly, pid, 0)] == group)
+    sel = np.nonzero(same)[0]
     if not sel.size:
         return out
     x = o[sel] + sf[sel, None] * d[sel]

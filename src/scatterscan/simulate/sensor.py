@@ -4,7 +4,7 @@ Radiance ``L`` (W/(mm^2 sr) per the scene's beam power) becomes electrons
 ``e = Poisson(G L t) + Normal(0, read_noise)`` for an exposure of ``t`` seconds
 (``G`` electrons per unit radiance per second), clipped at the full well.
 
-* Float HDR output: ``e / (G t)``, radiance units again (no saturation), as the
+* Float HDR output: ``max(e, 0) / (G t)``, radiance units again (no saturation), as the
   Mitsuba sample (``shared/samples``) does.
 * Exposure brackets: counts ``e / full_well`` through the response (``linear``:
   16-bit linear; ``gamma``: ``x^(1/2.2)`` like a camera's tone curve, 8- or
@@ -34,7 +34,7 @@ def expose_float(radiance, spec: SensorSpec, rng: np.random.Generator, noise: bo
                  gain: float | None = None):
     """Float HDR image in radiance units (``e / (G t)``), float32."""
     G = spec.gain if gain is None else gain
-    e = _electrons(radiance, G, spec.exposure, spec.read_noise, rng, noise)
+    e = np.maximum(_electrons(radiance, G, spec.exposure, spec.read_noise, rng, noise), 0.0)
     return (e / (G * spec.exposure)).astype(np.float32)
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import io
+import os
 import shutil
 import tempfile
 from collections.abc import Callable
@@ -42,9 +43,11 @@ def truth_path_for(scan_dir: str | Path) -> Path:
     return p.parent / f"{p.name}.truth.csv"
 
 
-def _camera_entry(cam, files: dict) -> dict:
+def _camera_entry(cam, files: dict, nonlinear: bool) -> dict:
     d = cam.to_dict()
     d["channel"] = "mean"
+    if nonlinear:
+        d["response"] = "nonlinear"
     d.update(files)
     return d
 
@@ -79,6 +82,8 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
     """
     out = Path(out)
     truth_csv = truth_path_for(out)
+    if out.exists() and not out.is_dir():
+        raise SceneError(f"{out}: exists and is not a folder")
     if out.exists() and not force:
         raise SceneError(f"{out}: output folder exists (use --force to replace it)")
     surfaces, prim_body, medium, cams = check_scene(scene)
@@ -86,6 +91,11 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     try:
+        # mkdtemp makes the folder private (0o700); the scan folder it becomes gets the
+        # permissions of any folder created here (0o777 less the umask)
+        umask = os.umask(0o022)
+        os.umask(umask)
+        tmp.chmod(0o777 & ~umask)
         cam_files: dict[str, dict] = {c.name: {} for c in cams}
         masks = {}
         for cam in cams:
@@ -149,7 +159,8 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
             "name": scene.name,
             "medium": {"sigma_t": medium.sigma_t, "albedo": medium.albedo, "g": medium.g},
             "tank": scene.tank.model_dump(),
-            "cameras": [_camera_entry(c, cam_files[c.name]) for c in cams],
+            "cameras": [_camera_entry(c, cam_files[c.name],
+                                     bracket and scene.sensor.response == "gamma") for c in cams],
             "shots": shots_out,
         }
         write_manifest(tmp / "scan.toml", manifest)

@@ -1,0 +1,300 @@
+"""Occluders (screens) inferred from the object masks, for the model fit.
+
+When the lit spot is hidden from a camera, something in that camera's mask hides
+it, and that something also blocks the reflected light on its way into the
+medium. Its shape is unknown, but it lies inside the visual hull of the masks
+(the points that project into every camera's mask). We model it by the hull's
+face seen by that camera: along each view ray of the mask, the first point that
+lies inside every other camera's mask (and inside the tank). For black sheets
+in front of the object this face is the sheet itself.
+
+The face is a height field over the mask. When it is planar (RMS < 1 mm, the
+usual case of a sheet) it becomes a polygon outline on the fitted plane,
+triangulated; otherwise a coarse triangle mesh of the height field.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from ..geometry.camera import Camera
+from ..geometry.primitives import Surfaces
+
+__all__ = ["hull_face_points", "screens_from_masks", "spot_hidden"]
+
+#: Outward offset of face outlines (px): half a pixel takes the contour of pixel centres to
+#: the pixel edges.
+OFFSET_PX = 0.5
+
+
+def _box_interval(o, d, lo, hi):
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = (lo - o) / d
+        b = (hi - o) / d
+    a = np.where(np.isnan(a), -np.inf, a)
+    b = np.where(np.isnan(b), np.inf, b)
+    return np.maximum(np.max(np.minimum(a, b), -1), 0.0), np.min(np.maximum(a, b), -1)
+
+
+def _inside_masks(X: NDArray, cams: list[Camera], masks: list[NDArray]) -> NDArray:
+    ok = np.ones(X.shape[:-1], bool)
+    for cam, m in zip(cams, masks, strict=True):
+        uv = np.round(cam.project(X))
+        good = np.isfinite(uv).all(-1)
+        uv = np.where(good[..., None], uv, -1).astype(np.int64)
+        inb = good & (uv[..., 0] >= 0) & (uv[..., 0] < cam.width) & (uv[..., 1] >= 0) \
+            & (uv[..., 1] < cam.height)
+        hit = np.zeros(X.shape[:-1], bool)
+        hit[inb] = m[uv[inb][:, 1], uv[inb][:, 0]]
+        ok &= hit
+    return ok
+
+
+def hull_face_points(cam: Camera, mask: NDArray, others: list[Camera], other_masks: list[NDArray],
+                     box, stride_px: int = 4, step_mm: float = 2.0):
+    """Depth of the visual hull's face seen by ``cam`` on a pixel grid of its mask.
+
+    Returns
+    -------
+    uv : (N, 2) ndarray
+        Grid pixels of the mask where the hull was found.
+    X : (N, 3) ndarray
+        The face point of each, mm.
+    """
+    vv, uu = np.mgrid[0 : cam.height : stride_px, 0 : cam.width : stride_px]
+    sel = mask[vv, uu]
+    uv = np.stack([uu[sel], vv[sel]], -1).astype(np.float64)
+    if uv.size == 0:
+        return uv, np.zeros((0, 3))
+    o, d = cam.rays(uv)
+    sn, sf = _box_interval(o, d, *box)
+    n_steps = int(np.ceil(np.max(sf - sn) / step_mm)) + 1
+    found = np.full(uv.shape[0], np.nan)
+    for k0 in range(0, n_steps, 64):
+        ks = np.arange(k0, min(n_steps, k0 + 64))
+        s = sn[:, None] + ks[None, :] * step_mm
+        todo = np.isnan(found)
+        if not todo.any():
+            break
+        X = o[todo, None, :] + s[todo, :, None] * d[todo, None, :]
+        inside = _inside_masks(X, others, other_masks) & (s[todo] <= sf[todo, None])
+        first = np.where(inside.any(1), np.argmax(inside, axis=1), -1)
+        idx = np.flatnonzero(todo)
+        hit = first >= 0
+        found[idx[hit]] = s[todo][hit, first[hit]]
+    ok = np.isfinite(found)
+    uv, o, d, sn, found = uv[ok], o[ok], d[ok], sn[ok], found[ok]
+    # bisection between the last point outside and the first inside (to step/256)
+    lo = np.maximum(found - step_mm, sn)
+    hi = found.copy()
+    for _ in range(8):
+        mid = 0.5 * (lo + hi)
+        ins = _inside_masks(o + mid[:, None] * d, others, other_masks)
+        hi = np.where(ins, mid, hi)
+        lo = np.where(ins, lo, mid)
+    return uv, o + hi[:, None] * d
+
+
+def _ear_clip(poly: NDArray) -> list[tuple[int, int, int]]:
+    """Triangulate a simple 2D polygon (ear clipping); returns vertex index triples."""
+    idx = list(range(len(poly)))
+    area = 0.5 * np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])
+    sign = 1.0 if area > 0 else -1.0
+    tris = []
+
+    def cross(a, b, c):
+        return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+
+    guard = 0
+    while len(idx) > 3 and guard < 10000:
+        guard += 1
+        n = len(idx)
+        for k in range(n):
+            i0, i1, i2 = idx[k - 1], idx[k], idx[(k + 1) % n]
+            a, b, c = poly[i0], poly[i1], poly[i2]
+            if sign * cross(a, b, c) <= 0:
+                continue
+            inside = False
+            for j in idx:
+                if j in (i0, i1, i2):
+                    continue
+                p = poly[j]
+                if (sign * cross(a, b, p) >= 0 and sign * cross(b, c, p) >= 0
+                        and sign * cross(c, a, p) >= 0):
+                    inside = True
+                    break
+            if inside:
+                continue
+            tris.append((i0, i1, i2))
+            idx.pop(k)
+            break
+        else:
+            break
+    if len(idx) == 3:
+        tris.append(tuple(idx))
+    return tris
+
+
+def _offset_polygon(poly: NDArray, dist: float) -> NDArray:
+    """Move each vertex of a simple polygon ``dist`` px outward along its corner bisector."""
+    n = len(poly)
+    area = 0.5 * np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])
+    sgn = 1.0 if area > 0 else -1.0
+    out = poly.copy()
+    for i in range(n):
+        a, b, c = poly[i - 1], poly[i], poly[(i + 1) % n]
+        e1 = (b - a) / max(np.linalg.norm(b - a), 1e-12)
+        e2 = (c - b) / max(np.linalg.norm(c - b), 1e-12)
+        n1 = sgn * np.array([e1[1], -e1[0]])
+        n2 = sgn * np.array([e2[1], -e2[0]])
+        m = n1 + n2
+        nm = np.linalg.norm(m)
+        if nm < 1e-9:
+            continue
+        m /= nm
+        cosh = max(float(m @ n1), 0.2)
+        out[i] = b + dist / cosh * m
+    return out
+
+
+def _face_polygons(cam: Camera, mask: NDArray, uv: NDArray, X: NDArray, stride_px: int):
+    """Faces of one camera: planar outlines ``[(P3 (k,3), tris, n, c)]`` and curved triangles."""
+    if X.shape[0] < 10:
+        return [], []
+    c = X.mean(0)
+    _, sv, vt = np.linalg.svd(X - c, full_matrices=False)
+    n = vt[-1]
+    rms = sv[-1] / np.sqrt(X.shape[0])
+    faces, tris = [], []
+    if rms < 1.0:
+        # planar: outline of the face region on the plane
+        region = np.zeros(mask.shape, np.uint8)
+        ui = uv.astype(int)
+        half = stride_px // 2 + 1
+        for du in (-half, 0, half):
+            for dv in (-half, 0, half):
+                region[np.clip(ui[:, 1] + dv, 0, mask.shape[0] - 1),
+                       np.clip(ui[:, 0] + du, 0, mask.shape[1] - 1)] = 1
+        region &= mask.astype(np.uint8)
+        region = cv2.morphologyEx(region, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+        contours, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        for cnt in contours:
+            if cv2.contourArea(cnt) < 4 * stride_px**2:
+                continue
+            poly = cv2.approxPolyDP(cnt, 1.5, True).reshape(-1, 2).astype(np.float64)
+            if len(poly) < 3:
+                continue
+            poly = _offset_polygon(poly, OFFSET_PX)  # contour at pixel centres -> pixel edges
+            o, d = cam.rays(poly)
+            s = ((c - o) @ n) / (d @ n)
+            faces.append((o + s[:, None] * d, _ear_clip(poly), n, float(n @ c)))
+        return faces, tris
+    # curved face: coarse mesh of the height field
+    step = 4 * stride_px
+    lut = {(int(a), int(b)): k for k, (a, b) in enumerate(uv)}
+    for (a, b), k in lut.items():
+        if a % step or b % step:
+            continue
+        k1 = lut.get((a + step, b))
+        k2 = lut.get((a, b + step))
+        k3 = lut.get((a + step, b + step))
+        if k1 is not None and k2 is not None:
+            tris.append(X[[k, k1, k2]])
+        if k1 is not None and k2 is not None and k3 is not None:
+            tris.append(X[[k1, k3, k2]])
+    return faces, tris
+
+
+def _close_seams(faces, tol_mm: float = 2.0, overlap_mm: float = 0.5) -> None:
+    """Where a face's corner lies within ``tol_mm`` of another face's plane, push it across.
+
+    Two hull faces meet along an edge; pixel quantisation leaves a slit between their
+    outlines through which light would leak. Each such corner moves within its own
+    plane until it is ``overlap_mm`` past the other plane; corners far from every
+    other face (the outer edges that set the shadows) do not move.
+    """
+    for i, (P, _, n_a, _) in enumerate(faces):
+        for j, (Q, _, n_b, c_b) in enumerate(faces):
+            if i == j or abs(float(n_a @ n_b)) > 0.98:
+                continue
+            lo, hi = Q.min(0) - tol_mm, Q.max(0) + tol_mm
+            u = n_b - (n_b @ n_a) * n_a  # in-plane direction of a towards b's normal
+            un = np.linalg.norm(u)
+            if un < 1e-6:
+                continue
+            u /= un
+            for k in range(len(P)):
+                h = float(P[k] @ n_b - c_b)
+                if abs(h) < tol_mm and np.all(P[k] >= lo) and np.all(P[k] <= hi):
+                    step = -np.sign(h) * (abs(h) + overlap_mm) / abs(float(u @ n_b))
+                    if h == 0:
+                        step = overlap_mm / abs(float(u @ n_b))
+                    P[k] = P[k] + step * u
+
+
+def screens_from_masks(cams: list[Camera], masks: list[NDArray], hidden: list[bool], box,
+                       stride_px: int = 4, margins_px: list[int] | None = None
+                       ) -> tuple[Surfaces, list[dict]]:
+    """Blockers of reflected light: the hull faces seen by the cameras where the spot is hidden.
+
+    ``margins_px``: how much each mask was dilated beyond the object (a generous mask
+    is right for excluding pixels, but the blockers' edges set the shadow edges, so
+    the masks are eroded back by that much first).
+
+    Returns
+    -------
+    surfaces : Surfaces
+        Triangles (``poly_nv = 3``).
+    info : list of dict
+        Per camera: number of triangles, planarity.
+    """
+    if margins_px is not None:
+        masks = [cv2.erode(m.astype(np.uint8), cv2.getStructuringElement(
+            cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))).astype(bool) if k > 0 else m
+            for m, k in zip(masks, margins_px, strict=True)]
+    tris: list[NDArray] = []
+    faces = []
+    info = []
+    for i, cam in enumerate(cams):
+        if not hidden[i]:
+            info.append({"camera": cam.name, "triangles": 0})
+            continue
+        others = [c for j, c in enumerate(cams) if j != i]
+        om = [m for j, m in enumerate(masks) if j != i]
+        uv, X = hull_face_points(cam, masks[i], others, om, box, stride_px)
+        f, t = _face_polygons(cam, masks[i], uv, X, stride_px)
+        info.append({"camera": cam.name, "planar_faces": len(f), "curved_triangles": len(t),
+                     "face_points": int(X.shape[0])})
+        faces.extend(f)
+        tris.extend(t)
+    _close_seams(faces)
+    for P, tri_idx, _, _ in faces:
+        for i0, i1, i2 in tri_idx:
+            tris.append(P[[i0, i1, i2]])
+    polys = np.zeros((len(tris), 4, 3))
+    for k, t in enumerate(tris):
+        polys[k, :3] = t
+        polys[k, 3] = t[2]
+    # drop degenerate triangles
+    if len(tris):
+        area = np.linalg.norm(np.cross(polys[:, 1] - polys[:, 0], polys[:, 2] - polys[:, 0]), axis=1)
+        polys = polys[area > 1e-6]
+    n = polys.shape[0]
+    return Surfaces(polys, np.full(n, 3, np.int64), np.full(n, -1, np.int64), np.zeros((0, 6)),
+                    np.zeros((0, 7)), np.zeros((0, 8))), info
+
+
+def spot_hidden(image: NDArray, mask: NDArray, trail_mask: NDArray, ratio: float = 100.0) -> bool:
+    """Whether the lit spot is hidden: nothing in the mask outshines the trail ``ratio``-fold.
+
+    A directly visible spot is ~1e5 times brighter than the trail; a hidden one
+    leaves the mask no brighter than the halo.
+    """
+    band = trail_mask & ~mask
+    if not band.any():
+        return True
+    trail_level = float(np.percentile(image[band], 99))
+    inside = float(np.max(image[mask])) if mask.any() else 0.0
+    return not inside > ratio * max(trail_level, 1e-300)

@@ -1,0 +1,330 @@
+"""Tests of scatterscan.estimate.ratio: the paper's 1/k ratio estimator (eqs. 10-12)."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from scatterscan.estimate.candidates import candidate_pixels
+from scatterscan.estimate.ratio import RatioSettings, paper_scores, sample_bilinear
+
+SHARED = Path(__file__).resolve().parents[2].parent / "shared"
+SAMPLE = SHARED / "samples" / "mitsuba-plate"
+TRUTH = SHARED / "samples" / "mitsuba-plate.truth.csv"
+
+
+# ------------------------------------------------------------------- helpers
+
+
+def ideal_halo(
+    shape: tuple[int, int], p0: np.ndarray, coef: tuple[float, float, float] = (1.0, 0.4, 0.2)
+) -> tuple[np.ndarray, np.ndarray]:
+    """``I(p) = A(psi) / |p - p0|``, ``A = a0 + a1 cos(psi) + a2 sin(2 psi)``; also ``|p - p0|``."""
+    vv, uu = np.mgrid[0 : shape[0], 0 : shape[1]].astype(np.float64)
+    du, dv = uu - p0[0], vv - p0[1]
+    r = np.hypot(du, dv)
+    psi = np.arctan2(dv, du)
+    amp = coef[0] + coef[1] * np.cos(psi) + coef[2] * np.sin(2.0 * psi)
+    return amp / np.maximum(r, 1e-6), r
+
+
+def scene(
+    shape: tuple[int, int],
+    p0: np.ndarray,
+    angle: float,
+    radius: float,
+    coef: tuple[float, float, float] = (1.0, 0.4, 0.2),
+    end_gap: float = 2.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Ideal halo, object mask (disc around p0), excluded (mask | trail band), candidates.
+
+    The trail's visible end is ``end_gap`` px before the mask; the candidates start 3 px
+    before it, so ``p0`` is ``frac(radius + end_gap)`` px off the candidates' 1 px grid.
+    """
+    img, r = ideal_halo(shape, p0, coef)
+    mask = r < radius
+    d = np.array([math.cos(angle), math.sin(angle)])
+    vv, uu = np.mgrid[0 : shape[0], 0 : shape[1]].astype(np.float64)
+    rel_u, rel_v = uu - p0[0], vv - p0[1]
+    along = rel_u * d[0] + rel_v * d[1]
+    across = -rel_u * d[1] + rel_v * d[0]
+    trail = (np.abs(across) <= 2.0) & (along <= 0.0)  # the beam comes in along +d to p0
+    end = p0 - (radius + end_gap) * d  # visible end of the trail, just outside the mask
+    cand = candidate_pixels(p0 - 50.0 * d, d, end, mask)
+    return img, mask, mask | trail, cand
+
+
+def reference_direction_errors(
+    img: np.ndarray, cand: np.ndarray, excluded: np.ndarray, cfg: RatioSettings
+) -> np.ndarray:
+    """Eqs. (10)-(11) with plain loops over candidates, rays, samples and pivots (all samples)."""
+    h, w = img.shape
+    out = np.full((len(cand), cfg.n_directions), np.nan)
+    for c, pc in enumerate(cand):
+        for di, a in enumerate(cfg.angles_rad):
+            d = np.array([math.cos(a), math.sin(a)])
+            ks, vals = [], []
+            s = 1
+            while True:
+                k = s * cfg.spacing_px
+                s += 1
+                if cfg.ray_length_px is not None and k > cfg.ray_length_px:
+                    break
+                u, v = pc[0] + k * d[0], pc[1] + k * d[1]
+                if k > h + w:
+                    break
+                if not (0.0 <= u <= w - 1 and 0.0 <= v <= h - 1):
+                    continue
+                x0, y0 = min(int(math.floor(u)), w - 2), min(int(math.floor(v)), h - 2)
+                fx, fy = u - x0, v - y0
+                corners = [
+                    (y0, x0, (1 - fx) * (1 - fy)),
+                    (y0, x0 + 1, fx * (1 - fy)),
+                    (y0 + 1, x0, (1 - fx) * fy),
+                    (y0 + 1, x0 + 1, fx * fy),
+                ]
+                if any(excluded[y, x] and wt > 0 for y, x, wt in corners):
+                    continue
+                ks.append(k)
+                vals.append(float(sample_bilinear(img, [u, v])))
+            if len(ks) < cfg.min_samples:
+                continue
+            best = math.inf
+            for i in range(len(ks)):
+                terms = [abs(vals[j] - vals[i] * ks[i] / ks[j]) for j in range(len(ks)) if j != i]
+                best = min(best, float(np.median(terms)))
+            out[c, di] = best
+    return out
+
+
+# --------------------------------------------------------------- (a) ideal halo
+
+
+def test_ideal_halo_winner_within_one_pixel() -> None:
+    p0 = np.array([80.4, 60.7])
+    # p0 is 0.45 px from the nearest candidate
+    img, _, excl, cand = scene((120, 160), p0, math.radians(25.0), 12.0, end_gap=2.45)
+    res = paper_scores(img, cand, excl)
+    assert np.linalg.norm(cand - p0, axis=1).min() == pytest.approx(0.45)
+    assert cand.shape[0] > 20
+    assert np.isfinite(res.scores).all()
+    miss = float(np.linalg.norm(cand[res.best] - p0))
+    print(f"\n(a) ideal halo: winner {cand[res.best]}, truth {p0}, miss {miss:.3f} px")
+    assert miss <= 1.0
+    # the winner's rays follow the fitted 1/k curve (the paper's Fig. 10)
+    assert len(res.details) == 16 and all(r.used for r in res.details)
+    for ray in res.details:
+        assert ray.k.shape == ray.intensity.shape and ray.points.shape == ray.k.shape + (2,)
+        assert 0 <= ray.pivot < ray.k.size
+        np.testing.assert_allclose(ray.fitted(), ray.intensity, rtol=0.05)
+        assert ray.constant == pytest.approx(ray.intensity[ray.pivot] * ray.k[ray.pivot])
+        np.testing.assert_allclose(sample_bilinear(img, ray.points), ray.intensity, rtol=1e-12)
+    # the score rises away from the truth
+    t = (cand - p0) @ np.array([math.cos(math.radians(25.0)), math.sin(math.radians(25.0))])
+    far = np.abs(t) > 4.0
+    assert res.scores[far].min() > 3.0 * res.scores[res.best]
+
+
+def test_matches_the_loop_reference_exactly() -> None:
+    p0 = np.array([25.3, 20.6])
+    img, _, excl, cand = scene((40, 52), p0, math.radians(-35.0), 6.0)
+    cfg = RatioSettings(n_directions=7, max_samples=None, min_samples=5)
+    res = paper_scores(img, cand, excl, cfg)
+    ref = reference_direction_errors(img, cand, excl, cfg)
+    np.testing.assert_array_equal(res.direction_errors, ref)
+    used = np.isfinite(ref)
+    np.testing.assert_array_equal(res.n_directions_used, used.sum(axis=1))
+    np.testing.assert_allclose(res.scores, np.where(used, ref, 0.0).sum(axis=1), rtol=1e-13)
+    # no ray here has more than 128 samples: the default settings give the same numbers
+    res128 = paper_scores(img, cand, excl, RatioSettings(n_directions=7, min_samples=5))
+    np.testing.assert_array_equal(res128.scores, res.scores)
+    # a shorter ray and a coarser spacing as well
+    cfg2 = RatioSettings(n_directions=5, ray_length_px=15.0, spacing_px=1.5, max_samples=None)
+    res2 = paper_scores(img, cand, excl, cfg2)
+    np.testing.assert_array_equal(
+        res2.direction_errors, reference_direction_errors(img, cand, excl, cfg2)
+    )
+    assert all(ray.k.max() <= 15.0 for ray in res2.details if ray.k.size)
+
+
+def test_subsampling_keeps_evenly_spread_samples() -> None:
+    p0 = np.array([90.2, 70.9])
+    img, _, excl, cand = scene((150, 200), p0, math.radians(60.0), 10.0)
+    full = paper_scores(img, cand, excl, RatioSettings(max_samples=None))
+    thin = paper_scores(img, cand, excl, RatioSettings(max_samples=24))
+    assert full.best >= 0 and thin.best >= 0
+    assert np.linalg.norm(cand[thin.best] - p0) <= 1.0
+    assert np.linalg.norm(cand[full.best] - p0) <= 1.0
+    thin_rays = paper_scores(img, cand[full.best : full.best + 1], excl, thin.settings).details
+    for f, s in zip(full.details, thin_rays, strict=True):
+        assert s.k.size == min(24, f.k.size)
+        assert s.k[0] == f.k[0] and s.k[-1] == f.k[-1]  # both ends kept
+        assert np.isin(s.k, f.k).all() and (np.diff(s.k) > 0).all()
+
+
+# ------------------------------------------------------------- (c) invariance
+
+
+def test_scaling_the_image_scales_the_scores() -> None:
+    p0 = np.array([60.5, 45.2])
+    img, _, excl, cand = scene((90, 120), p0, math.radians(200.0), 9.0)
+    base = paper_scores(img, cand, excl)
+    four = paper_scores(4.0 * img, cand, excl)  # a power of two: exact
+    np.testing.assert_array_equal(four.scores, 4.0 * base.scores)
+    odd = paper_scores(3.7 * img, cand, excl)
+    # rounding is relative to the intensities, not to the (near-zero) winning score
+    np.testing.assert_allclose(
+        odd.scores, 3.7 * base.scores, rtol=1e-12, atol=1e-12 * float(odd.scores.max())
+    )
+    assert base.best == four.best == odd.best
+    np.testing.assert_array_equal(base.n_directions_used, odd.n_directions_used)
+
+
+# -------------------------------------------------------- (d) property test
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    u0=st.floats(30.0, 90.0),
+    v0=st.floats(30.0, 70.0),
+    angle=st.floats(0.0, 2.0 * math.pi),
+    radius=st.floats(5.0, 12.0),
+    a1=st.floats(-0.5, 0.5),
+    a2=st.floats(-0.3, 0.3),
+)
+def test_ideal_halo_property(
+    u0: float, v0: float, angle: float, radius: float, a1: float, a2: float
+) -> None:
+    p0 = np.array([u0, v0])
+    img, _, excl, cand = scene((100, 120), p0, angle, radius, (1.0, a1, a2))
+    assert cand.shape[0] > 0
+    res = paper_scores(img, cand, excl)
+    assert res.best >= 0
+    assert np.linalg.norm(cand[res.best] - p0) <= 1.5
+
+
+# ------------------------------------------------------------ (e) bad inputs
+
+
+def test_nan_or_inf_image_raises() -> None:
+    img, _, excl, cand = scene((40, 50), np.array([25.0, 20.0]), 0.3, 6.0)
+    for bad in (np.nan, np.inf):
+        broken = img.copy()
+        broken[3, 4] = bad
+        with pytest.raises(ValueError, match="NaN or infinity"):
+            paper_scores(broken, cand, excl)
+
+
+def test_empty_candidates_give_an_empty_result() -> None:
+    img = np.ones((30, 40))
+    excl = np.zeros((30, 40), bool)
+    for empty in (np.zeros((0, 2)), []):
+        res = paper_scores(img, empty, excl)
+        assert res.scores.shape == (0,) and res.n_directions_used.shape == (0,)
+        assert res.direction_errors.shape == (0, 16)
+        assert res.best == -1 and res.details == ()
+
+
+def test_all_rays_skipped_gives_nan() -> None:
+    img = np.ones((30, 40))
+    excl = np.ones((30, 40), bool)
+    res = paper_scores(img, [[10.0, 10.0], [20.0, 15.0]], excl)
+    assert np.isnan(res.scores).all() and (res.n_directions_used == 0).all()
+    assert res.best == -1 and res.details == ()
+
+
+@pytest.mark.parametrize(
+    ("image", "cand", "excl"),
+    [
+        (np.ones((5,)), [[1.0, 1.0]], np.zeros((5,), bool)),
+        (np.ones((10, 10)), [[1.0, 1.0]], np.zeros((10, 11), bool)),
+        (np.ones((10, 10)), [[1.0, 1.0, 1.0]], np.zeros((10, 10), bool)),
+        (np.ones((10, 10)), [[np.nan, 1.0]], np.zeros((10, 10), bool)),
+    ],
+)
+def test_bad_shapes_raise(image: np.ndarray, cand: list, excl: np.ndarray) -> None:
+    with pytest.raises(ValueError):
+        paper_scores(image, cand, excl)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"n_directions": 0},
+        {"spacing_px": 0.0},
+        {"ray_length_px": 0.5},
+        {"min_samples": 1},
+        {"max_samples": 2},
+    ],
+)
+def test_bad_settings_raise(kwargs: dict) -> None:
+    with pytest.raises(ValueError):
+        RatioSettings(**kwargs)
+
+
+# ----------------------------------------------------------- sampling rules
+
+
+def test_bilinear_reproduces_an_affine_image() -> None:
+    vv, uu = np.mgrid[0:20, 0:30].astype(np.float64)
+    img = 2.0 * uu + 3.0 * vv + 1.0
+    rng = np.random.default_rng(1)
+    pts = rng.uniform((0.0, 0.0), (29.0, 19.0), size=(200, 2))
+    np.testing.assert_allclose(
+        sample_bilinear(img, pts), 2 * pts[:, 0] + 3 * pts[:, 1] + 1, rtol=1e-13
+    )
+    assert sample_bilinear(img, [29.0, 19.0]) == pytest.approx(2 * 29 + 3 * 19 + 1)
+    assert np.isnan(sample_bilinear(img, [[-0.01, 3.0], [5.0, 19.01]])).all()
+
+
+def test_samples_touching_the_excluded_mask_are_dropped() -> None:
+    img = np.arange(1.0, 21.0)[None, :].repeat(11, axis=0)
+    excl = np.zeros(img.shape, bool)
+    excl[:, 5] = True
+    cfg = RatioSettings(n_directions=1, min_samples=2, max_samples=None)  # one ray along +u
+    # on pixel centres: u = 4 is valid (zero weight on column 5), u = 5 is not
+    on = paper_scores(img, [[2.0, 5.0]], excl, cfg).details[0]
+    np.testing.assert_array_equal(on.k, [1.0, 2.0] + list(np.arange(4.0, 18.0)))
+    # half-way between centres: u = 4.5 and 5.5 use column 5
+    half = paper_scores(img, [[2.5, 5.0]], excl, cfg).details[0]
+    np.testing.assert_array_equal(half.k, [1.0] + list(np.arange(4.0, 17.0)))
+
+
+# ------------------------------------------------ the Mitsuba sample (no accuracy claim)
+
+
+def _truth_rows() -> list[dict[str, str]]:
+    with TRUTH.open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.mark.skipif(not SAMPLE.is_dir() or not TRUTH.is_file(), reason="shared sample missing")
+@pytest.mark.parametrize("camera", ["front", "side"])
+def test_mitsuba_sample_runs(camera: str, record_property) -> None:
+    """The paper estimator on a realistic halo: scores finite, miss recorded (not asserted).
+
+    The line is vertical through the true pixel (the beam comes from above; its exact
+    direction is not used); only the object mask is excluded (no trail mask).
+    """
+    tifffile = pytest.importorskip("tifffile")
+    mask = cv2.imread(str(SAMPLE / camera / "mask.png"), cv2.IMREAD_UNCHANGED) > 127
+    misses = {}
+    for row in _truth_rows():
+        img = tifffile.imread(SAMPLE / camera / f"{row['shot']}.tif").astype(np.float64)
+        truth = np.array([float(row[f"u_{camera}"]), float(row[f"v_{camera}"])])
+        d = np.array([0.0, 1.0])
+        cand = candidate_pixels(truth, d, truth - 40.0 * d, mask)
+        assert cand.shape[0] > 0
+        res = paper_scores(img, cand, mask)
+        assert np.isfinite(res.scores).all() and res.best >= 0
+        misses[row["shot"]] = float(np.linalg.norm(cand[res.best] - truth))
+    text = ", ".join(f"{k} {v:.1f} px ({v / 3.2:.0f} mm)" for k, v in misses.items())
+    print(f"\nmitsuba-plate {camera}: paper estimator misses {text}")
+    record_property(f"miss_px_{camera}", misses)

@@ -1,0 +1,165 @@
+"""End-to-end reconstruction from simulated scans read back from disk, and bad input."""
+
+from __future__ import annotations
+
+import csv
+import re
+
+import numpy as np
+import pytest
+import tifffile
+from typer.testing import CliRunner
+
+from scatterscan.cli import app
+from scatterscan.evaluate import evaluate
+from scatterscan.pipeline import reconstruct_scan
+
+runner = CliRunner()
+
+
+def _rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_reconstruct_small_scan_accuracy(small_scan, tmp_path):
+    out = tmp_path / "out"
+    res = reconstruct_scan(small_scan, out)
+    assert [r.status for r in res.rows] == ["ok", "ok"]
+    ev = evaluate(out / "points.csv", small_scan.parent / "wp.truth.csv")
+    assert ev["summary"]["n_ok"] == 2
+    assert ev["summary"]["max_3d_mm"] < 0.5
+    header = open(out / "points.csv").readline().strip().split(",")
+    assert header[:10] == ["shot", "status", "x", "y", "z", "score",
+                           "u_front", "v_front", "u_side", "v_side"]
+    assert (out / "points.ply").stat().st_size > 0
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]
+
+
+def test_cli_reconstruct_exit_codes(scan_copy, tmp_path):
+    out = tmp_path / "out"
+    r = runner.invoke(app, ["reconstruct", str(scan_copy), "-o", str(out), "--quiet"])
+    assert r.exit_code == 0, r.output
+    # break shot p02's side image: the shot fails, p01 still reconstructs, exit 1
+    (scan_copy / "side" / "p02.tif").unlink()
+    r = runner.invoke(app, ["reconstruct", str(scan_copy), "-o", str(out), "--quiet"])
+    assert r.exit_code == 1
+    rows = {row["shot"]: row for row in _rows(out / "points.csv")}
+    assert rows["p01"]["status"] == "ok"
+    assert rows["p02"]["status"] == "bad_image"
+    assert rows["p02"]["x"] == ""
+
+
+def _replace(scan, rel, array):
+    tifffile.imwrite(scan / rel, np.asarray(array, np.float32))
+
+
+@pytest.mark.parametrize(
+    "kind, status",
+    [("nan", "bad_image"), ("negative", "bad_image"), ("size", "bad_image"),
+     ("dark", "dark_image"), ("noise", "no_trail"), ("garbage", "bad_image")],
+)
+def test_bad_shot_images(scan_copy, tmp_path, kind, status):
+    img = tifffile.imread(scan_copy / "front" / "p01.tif")
+    if kind == "nan":
+        img[10, 10] = np.nan
+    elif kind == "negative":
+        img[100:110, :] = -float(img.max())
+    elif kind == "size":
+        img = img[:-1]
+    elif kind == "dark":
+        img = np.zeros_like(img)
+    elif kind == "noise":
+        rng = np.random.default_rng(1)
+        img = rng.poisson(100, img.shape).astype(np.float32) * 1e-9
+    if kind == "garbage":
+        (scan_copy / "front" / "p01.tif").write_bytes(b"not a tiff")
+    else:
+        _replace(scan_copy, "front/p01.tif", img)
+    res = reconstruct_scan(scan_copy, tmp_path / "out")
+    rep = res.report["shots"][0]
+    assert res.rows[0].status == status, rep.get("reason")
+    assert "p01" in rep["reason"] or "front" in rep["reason"] or "p01.tif" in rep["reason"]
+    assert res.rows[1].status == "ok"
+
+
+def test_trail_misses_mask(scan_copy, tmp_path):
+    import cv2
+
+    m = np.zeros((384, 512), np.uint8)
+    m[370:380, 5:15] = 255  # a tiny mask far from the beam
+    for cam in ("front", "side"):
+        cv2.imwrite(str(scan_copy / cam / "mask.png"), m)
+    res = reconstruct_scan(scan_copy, tmp_path / "out")
+    assert {r.status for r in res.rows} <= {"trail_misses_mask", "no_candidate"}
+
+
+def _edit_manifest(scan, old, new):
+    p = scan / "scan.toml"
+    text = p.read_text()
+    assert old in text
+    p.write_text(text.replace(old, new, 1))
+
+
+@pytest.mark.parametrize(
+    "old, new, pattern",
+    [('mask = "front/mask.png"', 'mask = "../front/mask.png"', r"mask"),
+     ('mask = "front/mask.png"', 'mask = "/etc/passwd"', r"mask"),
+     ('name = "front"', 'name = "front"\nbogus = 1', r"bogus"),
+     ('format = "scatterscan-scan/1"', 'format = "other/2"', r"format")],
+)
+def test_manifest_errors_exit_2(scan_copy, tmp_path, old, new, pattern):
+    _edit_manifest(scan_copy, old, new)
+    r = runner.invoke(app, ["reconstruct", str(scan_copy), "-o", str(tmp_path / "o"), "--quiet"])
+    assert r.exit_code == 2
+    msg = r.output.strip()
+    assert re.search(pattern, msg), msg
+    assert len(msg.splitlines()) == 1
+    assert not (tmp_path / "o" / "points.csv").exists()
+
+
+def test_symlink_out_of_scan(scan_copy, tmp_path):
+    outside = tmp_path / "outside.png"
+    (scan_copy / "front" / "mask.png").rename(outside)
+    (scan_copy / "front" / "mask.png").symlink_to(outside)
+    r = runner.invoke(app, ["reconstruct", str(scan_copy), "-o", str(tmp_path / "o"), "--quiet"])
+    assert r.exit_code == 2
+    assert "mask" in r.output
+
+
+def test_single_camera_needs_laser(scan_copy, tmp_path):
+    text = (scan_copy / "scan.toml").read_text()
+    text = re.sub(r', side = "side/p0\d.tif"', "", text)
+    (scan_copy / "scan.toml").write_text(text)
+    res = reconstruct_scan(scan_copy, tmp_path / "out")
+    assert [r.status for r in res.rows] == ["no_beam", "no_beam"]
+
+
+def test_single_camera_with_known_beam(tmp_path):
+    from scatterscan.simulate.scenes import builtin_scene
+    from scatterscan.simulate.writer import simulate_scan
+
+    scan = tmp_path / "kb"
+    simulate_scan(builtin_scene("white-plate", 512, 384, shots=1), scan, known_beam=True)
+    text = (scan / "scan.toml").read_text()
+    text = re.sub(r', side = "side/p0\d.tif"', "", text)
+    (scan / "scan.toml").write_text(text)
+    res = reconstruct_scan(scan, tmp_path / "out")
+    assert res.rows[0].status == "ok", res.report["shots"][0].get("reason")
+    ev = evaluate(tmp_path / "out" / "points.csv", tmp_path / "kb.truth.csv")
+    assert ev["summary"]["max_3d_mm"] < 1.0
+
+
+def test_interrupted_run_keeps_finished_shots(scan_copy, tmp_path):
+    out = tmp_path / "out"
+
+    def stop(done, total):
+        if done == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        reconstruct_scan(scan_copy, out, progress=stop)
+    rows = _rows(out / "points.csv")
+    assert [r["shot"] for r in rows] == ["p01"]
+    assert rows[0]["status"] == "ok"
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]
