@@ -24,7 +24,7 @@ out = Console()
 
 
 def _fail(msg: str, code: int = 2) -> None:
-    err.print(f"[bold red]error:[/] {msg}", highlight=False, soft_wrap=True)
+    err.print("error: " + msg, style="bold red", markup=False, highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 
@@ -144,7 +144,7 @@ def reconstruct(
         out.print(f"{n_ok}/{len(res.rows)} shots ok -> {output}")
         for r in res.rows:
             if r.status != "ok":
-                err.print(f"  {r.shot}: {r.status}", highlight=False)
+                err.print(f"  {r.shot}: {r.status}", highlight=False, markup=False)
     raise typer.Exit(0 if n_ok == len(res.rows) else 1)
 
 

@@ -34,6 +34,7 @@ def synthetic_shot(
     fwhm: float = FWHM,
     halo_ratio: float = 0.35,
     trail_peak: float = 1.0,
+    shadow_gap: float | None = None,
     noise: bool = True,
     seed: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -43,9 +44,11 @@ def synthetic_shot(
     ends at ``spot + offset * n``; the trail is a Gaussian profile (FWHM ``fwhm``,
     peak ``trail_peak``) box-filtered over each pixel (3 x 3 supersampling), cut off
     smoothly at its end. Around the spot: a ``1/r`` halo equal to ``halo_ratio`` at the
-    mask's edge, a floor, and a saturated blob of 2e4 inside a disc mask. Noise: 18 %
-    gamma speckle on the trail, Poisson noise that is 3 % at the halo level of the
-    mask's edge.
+    mask's edge, a floor, and a saturated blob of 2e4 inside a disc mask. With
+    ``shadow_gap``, the halo and floor are dimmed 1e4 times beyond a line parallel to
+    the trail, that far on its ``+n`` side (a shadow: photon-starved, mostly zeros).
+    Noise: 18 % gamma speckle on the trail, Poisson noise that is 3 % at the halo
+    level of the mask's edge.
 
     Returns
     -------
@@ -71,6 +74,9 @@ def synthetic_shot(
     trail *= trail_peak / 9.0
     r = np.hypot(uu - sp[0], vv - sp[1])
     halo = halo_ratio * MASK_RADIUS / np.maximum(r, 1.0) + 0.02
+    if shadow_gap is not None:
+        s = (uu - p_end[0]) * n[0] + (vv - p_end[1]) * n[1]
+        halo = np.where(s > shadow_gap, 1e-4 * halo, halo)
     blob = np.minimum(1e5 * np.exp(-0.5 * (r / 2.0) ** 2), 2e4)
     mask = r <= MASK_RADIUS
     if noise:
@@ -138,6 +144,14 @@ def test_trail_dimmer_than_halo_near_spot() -> None:
     img, mask, p_end, d = synthetic_shot(63.0, offset=-0.2, halo_ratio=3.0, seed=5)
     trail = detect_trail(img, mask)
     check_line(trail, p_end, d, tol_deg=0.2, tol_px=0.25)
+
+
+def test_trail_beside_a_photon_starved_shadow() -> None:
+    img, mask, p_end, d = synthetic_shot(100.0, offset=0.2, shadow_gap=12.0, seed=6)
+    assert (img == 0).mean() > 0.3
+    trail = detect_trail(img, mask)
+    check_line(trail, p_end, d, tol_deg=0.2, tol_px=0.2)
+    assert trail.length_px > 90.0  # the whole visible trail, from the image's edge
 
 
 def test_noise_free_image() -> None:

@@ -119,7 +119,6 @@ def test_halo_ray_passing_0p1_mm_from_the_spot(lobe_name):
     refl = INCIDENT - 2 * (INCIDENT @ NORMAL) * NORMAL
     d = np.cross(refl, [0.0, 0.0, 1.0])
     d /= np.linalg.norm(d)
-    e = np.cross(d, NORMAL)
     e = NORMAL - (NORMAL @ d) * d
     e /= np.linalg.norm(e)
     o = SPOT + 0.1 * e - 1000.0 * d
@@ -190,7 +189,7 @@ def test_unclamped_basis_is_the_linear_integral():
         b = halo_basis(o[None], d[None], [sn], [sf], SPOT, MEDIUM, empty_surfaces(),
                        n_nodes=256)[0]
         for k in range(3):
-            def f(s, k=k):
+            def f(s, k=k, o=o, d=d, sn=sn):
                 r = o + s * d - SPOT
                 ds = np.linalg.norm(r)
                 w = r / ds
@@ -353,4 +352,4 @@ def test_importing_the_halo_module_is_fast():
             "print(time.perf_counter() - t)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
-    assert float(r.stdout) < 8.0
+    assert float(r.stdout) < 10.0

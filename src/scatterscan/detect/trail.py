@@ -12,7 +12,10 @@ or in units of the trail's own measured width.
 1. The object mask, dilated by ``margin_px``, is excluded. The rest is smoothed a
    little (``presmooth_px``, normalised over the valid pixels so the spot cannot leak
    out) and taken in log intensity: the halo's multiplicative variations become
-   additive and its Poisson / Monte Carlo noise roughly uniform.
+   additive and its relative (Monte Carlo) noise uniform. The photon noise is measured
+   first (``var(I) = alpha I + beta I^2`` fitted to binned local variances), and
+   ``log(I + 10 alpha)`` is used, i.e. the log is flattened below about 10 photons
+   per pixel, so photon-starved regions (shadows full of zeros) stay quiet.
 2. Smooth background: a Gaussian-weighted local *linear* regression of the log image
    over the valid pixels (normalised convolution of the pixel moments). A plane, unlike
    a weighted mean or a median, follows the halo's steep gradient in the one-sided
@@ -66,7 +69,8 @@ __all__ = ["Trail2D", "TrailError", "TrailReason", "detect_trail"]
 TrailReason = Literal["no_trail", "trail_misses_mask"]
 
 _MAD_TO_SIGMA = 1.4826
-_SIGMA_FLOOR = 1e-3
+_SIGMA_FLOOR = 1e-3  # least local noise of the log residual (0.1 % per pixel)
+_DARK_PHOTONS = 10.0  # below this many photons per pixel the log is flattened
 _BG_PER_FWHM = 2.0  # background scale >= this many trail FWHMs, else retry wider
 
 FloatArray = NDArray[np.float64]
@@ -163,10 +167,12 @@ class _Line:
 
     @property
     def n(self) -> FloatArray:
+        """Unit normal."""
         return np.array([-self.d[1], self.d[0]])
 
     @classmethod
     def from_hough(cls, rho: float, theta: float) -> _Line:
+        """The line ``u cos(theta) + v sin(theta) = rho`` (OpenCV's Hough convention)."""
         c, s = np.cos(theta), np.sin(theta)
         return cls(np.array([rho * c, rho * s]), np.array([-s, c]))
 
@@ -243,8 +249,8 @@ def detect_trail(
     n_valid = int(valid.sum())
     if n_valid < 100:
         raise TrailError("no_trail", "almost the whole image is masked")
-    alpha, beta = _noise_model(img, valid)
-    log_img = _stabilise(_smooth_valid(img, valid, presmooth_px), alpha, beta)
+    alpha, _ = _noise_model(img, valid)
+    log_img = _log_image(_smooth_valid(img, valid, presmooth_px), alpha)
     k = float(special.ndtri(1.0 - 1.0 / n_valid)) if k_sigma is None else float(k_sigma)
     if background_sigma_px is None:
         s0 = max(6.0, 0.01 * float(np.hypot(*img.shape)))
@@ -295,7 +301,7 @@ def _find_line(
     if best.n_used < max(min_len, 4.0 * best.width):
         raise TrailError(
             "no_trail",
-            f"longest significant run is {best.n_used} px, FWHM {best.width:.1f} px",
+            f"the best run of significant slices is {best.n_used} px, FWHM {best.width:.1f} px",
         )
     return best, noise
 
@@ -310,6 +316,7 @@ def _covers(fit: _Fit, line: _Line, tol_px: float) -> bool:
 
 
 def _validate(image: ArrayLike, object_mask: ArrayLike) -> tuple[FloatArray, BoolArray]:
+    """A finite 2D float64 image and a boolean mask of its shape, or ValueError."""
     img = np.asarray(image, dtype=np.float64)
     if img.ndim != 2:
         raise ValueError(f"image must be 2D (H, W), got shape {img.shape}")
@@ -338,55 +345,60 @@ def _noise_model(img: FloatArray, valid: BoolArray) -> tuple[float, float]:
     relative noise the ``beta`` term. Each valid pixel's departure from a small
     Gaussian mean of its neighbours is pooled in 32 quantile bins of that mean; the
     bins' robust variances (``1.4826 MAD``, so the trail and edges are ignored) are
-    fitted by non-negative least squares on relative errors. Both are 0 for a
-    noise-free image.
+    fitted by non-negative least squares on relative errors, once more without the
+    bins off the fit by more than a factor 2. Bins where a third of the pixels are
+    <= 0 (photon-starved: the MAD of a few photons is meaningless) are left out. Both
+    are 0 for a noise-free image. ``alpha`` is the intensity of one photon (for
+    ``Poisson(G I) / G``, ``alpha = 1 / G``); ``beta`` is fitted so as not to bias it.
     """
     mean = _smooth_valid(img, valid, 1.5)
-    dev, mu = (img - mean)[valid], mean[valid]
+    raw, dev, mu = img[valid], (img - mean)[valid], mean[valid]
     if mu.size < 64:
         return 0.0, 0.0
-    order = np.argsort(mu, kind="stable")
-    bins = np.array_split(order, 32)
+    bins = np.array_split(np.argsort(mu, kind="stable"), 32)
     m_b = np.array([np.median(mu[b]) for b in bins])
     v_b = np.array([(_MAD_TO_SIGMA * _mad(dev[b])) ** 2 for b in bins])
-    ok = (v_b > 0) & (m_b > 0)
-    if ok.sum() < 2:
-        return 0.0, 0.0
-    design = np.stack([m_b[ok], m_b[ok] ** 2], axis=1) / v_b[ok, None]
-    scale = design.max(axis=0)
-    coef, _ = optimize.nnls(design / scale, np.ones(int(ok.sum())))
-    alpha, beta = coef / scale
-    return float(alpha), float(beta)
+    starved = np.array([np.mean(raw[b] <= 0) > 1 / 3 for b in bins])
+    ok = (v_b > 0) & (m_b > 0) & ~starved
+    coef = np.zeros(2)
+    for _ in range(2):
+        if ok.sum() < 2:
+            return 0.0, 0.0
+        design = np.stack([m_b[ok], m_b[ok] ** 2], axis=1) / v_b[ok, None]
+        scale = design.max(axis=0)
+        coef = optimize.nnls(design / scale, np.ones(int(ok.sum())))[0] / scale
+        model = coef[0] * m_b + coef[1] * m_b**2
+        ok &= np.abs(np.log(np.maximum(model, 1e-300) / np.maximum(v_b, 1e-300))) < np.log(2)
+    return float(coef[0]), float(coef[1])
 
 
-def _stabilise(img: FloatArray, alpha: float, beta: float) -> FloatArray:
-    """Variance-stabilising transform for ``var(I) = alpha I + beta I^2``.
+def _log_image(img: FloatArray, alpha: float) -> FloatArray:
+    """``log(I + c)``, with ``c`` the intensity of ``_DARK_PHOTONS`` photons.
 
-    ``asinh(sqrt(I / c))`` with ``c = alpha / beta``: like ``log(I) / 2`` where the
-    relative noise dominates (the halo's multiplicative variations become additive) and
-    like ``sqrt(I / c)`` where photons are few, so photon-starved regions (shadows, with
-    many zero pixels) do not explode as they would in log. Its noise is uniform,
-    ``sqrt(beta) / 2``. Pure photon noise: ``sqrt(I / alpha)``; noise-free: ``log(I) / 2``
-    with a floor at half the 0.1th percentile of the positive values.
+    ``alpha`` (the photon-noise term of :func:`_noise_model`) is the intensity of one
+    photon. Above ``c`` this is the log, which makes the halo's multiplicative
+    variations additive (and the log of a ``1/r`` halo is harmonic, so a local plane
+    fits it well); below, in photon-starved regions such as shadows with many zero
+    pixels, it flattens, and its noise stays under ``1 / (2 sqrt(_DARK_PHOTONS))``
+    instead of exploding. Without photon noise (noise-free or purely relative noise)
+    the floor is half the 0.1th percentile of the positive values.
     """
     positive = img[img > 0]
     if positive.size < 100:
         raise TrailError("no_trail", "image is dark")
-    clipped = np.maximum(img, 0.0)
-    if alpha > 0 and beta > 0:
-        return np.arcsinh(np.sqrt(clipped * (beta / alpha)))
     if alpha > 0:
-        return np.sqrt(clipped / alpha)
-    floor = 0.5 * float(np.percentile(positive, 0.1))
-    return 0.5 * np.log(np.maximum(img, floor))
+        return np.log(np.maximum(img, 0.0) + _DARK_PHOTONS * alpha)
+    return np.log(np.maximum(img, 0.5 * float(np.percentile(positive, 0.1))))
 
 
 def _ellipse(diameter: int) -> NDArray[np.uint8]:
+    """Elliptic (disc) structuring element, made odd so that it is centred."""
     d = int(diameter) | 1
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d))
 
 
 def _dilate(mask: BoolArray, radius: int) -> BoolArray:
+    """Dilation by a disc of ``radius`` px (a copy for 0)."""
     if radius <= 0:
         return mask.copy()
     return cv2.dilate(mask.astype(np.uint8), _ellipse(2 * radius + 1)).astype(bool)
@@ -464,6 +476,7 @@ def _nan_median_rows(rows: FloatArray, count: NDArray[np.int64]) -> FloatArray:
 
 
 def _mad(x: FloatArray) -> float:
+    """Median absolute deviation from the median (0 for no data)."""
     if x.size == 0:
         return 0.0
     return float(np.median(np.abs(x - np.median(x))))
@@ -476,7 +489,7 @@ def _significance(
     block = max(16, int(round(4.0 * sigma_bg)))
     resid = log_img - _local_linear(log_img, valid.astype(np.float64), sigma_bg)
     keep = valid & (np.abs(resid) <= k * _block_sigma(resid, valid, block))
-    keep &= ~_dilate(valid & ~keep, 1) | ~valid
+    keep &= ~_dilate(valid & ~keep, 1)  # drop the outliers and their neighbours
     resid = log_img - _local_linear(log_img, keep.astype(np.float64), sigma_bg)
     sigma = _block_sigma(resid, valid, block)
     z = np.where(valid, resid / sigma, 0.0)
@@ -520,6 +533,7 @@ def _hough_candidates(
 
 
 def _same_line(rho: float, theta: float, rho2: float, theta2: float, tol_px: float) -> bool:
+    """Whether two Hough lines are within 2 deg and ``tol_px`` of each other."""
     c = np.cos(theta - theta2)
     if np.sqrt(max(0.0, 1.0 - c * c)) > np.sin(np.radians(2.0)):
         return False
@@ -736,7 +750,7 @@ def _tls(sl: _Slices, used: BoolArray, line: _Line) -> tuple[_Line, float, BoolA
     """
     pts = line.p0 + sl.t[:, None] * line.d + sl.offset[:, None] * line.n
     keep = used.copy()
-    extra = float(np.median(sl.var[keep]))
+    extra = max(float(np.median(sl.var[keep])), 1e-4)
     new, r = line, np.zeros(len(pts))
     for _ in range(6):
         wts = 1.0 / (sl.var[keep] + extra)

@@ -14,10 +14,13 @@ is linear, so for each ``t`` the unknowns ``(m, c)`` are solved by weighted leas
 squares; the clamp is an active set taken from the previous solution.
 
 Residual: ``chi2(t) = sum_i (y_i - yhat_i)^2 / var_i`` with the noise model
-``var_i = a yhat_i + (r yhat_i)^2 + v0``: Poisson with gain ``a`` measured from the
+``var_i = a (yhat_i + y0) + (r yhat_i)^2``: Poisson with gain ``a`` measured from the
 image itself (local residual variance against the local mean), a relative floor
-``r`` for model error, and a small floor ``v0``; the weights are iterated
-(IRLS) with the prediction. The lowest ``chi2`` along the beam wins: a 1 mm scan,
+``r`` for model error, and a Poisson floor ``y0`` (10 % of the median pixel); the
+weights are iterated (IRLS) with the prediction, and the loss is Huber's
+(``k = 3`` sigma: a few pixels the model cannot explain, e.g. at the edge of an
+occluder's shadow, cannot dominate the fit); ``chi2`` reports ``2 sum rho(r_i)``,
+which equals the chi-square when no pixel is an outlier. The lowest ``chi2`` along the beam wins: a 1 mm scan,
 then 0.25 mm around the best, then a parabola through the neighbourhood of the
 minimum.
 """
@@ -68,7 +71,9 @@ class FitSettings:
     radius_mm: float = 90.0
     n_nodes: int = 32
     rel_floor: float = 0.03
-    irls: int = 2
+    huber: float = 3.0
+    irls: int = 3
+    clamp_passes: int = 4
     seed: int = 0
 
 
@@ -197,7 +202,10 @@ class _Problem:
         cams = np.unique(self.cam)
         self.onehot = (self.cam[:, None] == cams[None, :]).astype(np.float64)
         ymax = float(np.max(np.abs(self.y))) if self.y.size else 1.0
-        self.v0 = (1e-4 * ymax) ** 2 + 1e-300
+        # Poisson floor: the variance of a pixel at 10 % of the median brightness, so
+        # that a prediction of 0 where light is seen is a large but finite residual
+        self.y_floor = 0.1 * float(np.median(np.maximum(self.y, 0.0)))
+        self.v0 = (1e-6 * ymax) ** 2 + 1e-300
 
     def basis(self, P, clamp):
         return halo_basis(self.o, self.d, self.sn, self.sf, P, self.medium, self.surfaces,
@@ -205,14 +213,17 @@ class _Problem:
 
     def var(self, pred):
         p = np.maximum(pred, 0.0)
-        return self.gain * p + (self.settings.rel_floor * p) ** 2 + self.v0
+        return self.gain * (p + self.y_floor) + (self.settings.rel_floor * p) ** 2 + self.v0
 
     def solve(self, G):
+        """Robust weighted least squares for ``(m, c)``; returns the solution and ``2 rho(r)``."""
         A = np.concatenate([G, self.onehot], axis=1)
         var = self.var(np.maximum(self.y, 0.0))
+        hub = np.ones_like(self.y)
+        k = self.settings.huber
         x = None
         for _ in range(self.settings.irls + 1):
-            w = 1.0 / var
+            w = hub / var
             Aw = A * w[:, None]
             try:
                 x = np.linalg.solve(A.T @ Aw, Aw.T @ self.y)
@@ -220,20 +231,32 @@ class _Problem:
                 x = np.linalg.lstsq(A * np.sqrt(w)[:, None], self.y * np.sqrt(w), rcond=None)[0]
             pred = A @ x
             var = self.var(pred)
-        r2 = (self.y - pred) ** 2 / var
-        return x, r2
+            r = np.abs(self.y - pred) / np.sqrt(var)
+            hub = np.where(r <= k, 1.0, k / np.maximum(r, 1e-300))
+        # Huber loss, scaled so that it equals chi2 for inliers
+        rho2 = np.where(r <= k, r * r, 2 * k * r - k * k)
+        return x, rho2
 
     def evaluate(self, t, clamp):
+        """Loss at ``P(t)``: the clamp ``m . omega > 0`` is an active set, re-solved
+        (at most ``clamp_passes`` times) until the direction of ``m`` is stable."""
         P = self.beam.at(t)
-        G = self.basis(P, clamp)
-        x, r2 = self.solve(G)
-        m = x[:3]
-        # one more pass with the clamp of this solution
-        if clamp is None or np.dot(m, clamp) < 0.9 * np.linalg.norm(m) * np.linalg.norm(clamp):
-            G = self.basis(P, m)
+        best = None
+        for _ in range(self.settings.clamp_passes):
+            G = self.basis(P, clamp)
             x, r2 = self.solve(G)
             m = x[:3]
-        return float(r2.sum()), m, r2
+            loss = float(r2.sum())
+            if best is None or loss < best[0]:
+                best = (loss, m, r2)
+            nm = np.linalg.norm(m)
+            if clamp is not None and nm > 0 and \
+                    np.dot(m, clamp) >= 0.999 * nm * np.linalg.norm(clamp):
+                break
+            if nm == 0:
+                break
+            clamp = m
+        return best
 
 
 def fit_point(views: list[FitView], beam: Line3D, t_range: tuple[float, float], medium: Medium,

@@ -10,8 +10,9 @@ keep the same horizontal field (``4948x3280`` is the paper's DSLR size).
 * ``white-plate``: 170 x 210 mm white Lambertian plate, 12 laser points on a
   3 x 4 grid (Fig. 8); occlusion simulated by a mask file, as the paper did.
 * ``occluded-plate``: the same plate hidden from both cameras by black matte
-  sheets covering the lower half of the tank (Fig. 9b); no mask file, only
-  bright ``background``/``foreground`` images for background subtraction.
+  sheets covering the tank below y = -10 mm (like Fig. 9b), just above the plate;
+  6 points 30-70 mm below the sheets' top edge; no mask file, only bright
+  ``background``/``foreground`` images for background subtraction.
 * ``spoon``: a concave metal bowl (spherical cap, glossy and partly mirror-like).
 * ``cd-r``: a tilted 120 mm disk, near-mirror with a weak diffuse part.
 """
@@ -88,17 +89,21 @@ def white_plate(width=1024, height=768, shots=None):
 
 
 def occluded_plate(width=1024, height=768, shots=None):
+    # black sheets up to y = -10 mm: just above the plate's top edge, so they hide the
+    # plate from both cameras; the halo is seen above them, 30-70 mm from the spots
     black = dict(rho_d=0.03, room_albedo=0.03)
+    top, bottom = -10.0, -300.0
+    h = top - bottom
     sheets = [
         dict(name="sheet-front", role="occluder", material=black,
-             geometry=dict(shape="rect", center=[-20.0, -150.0, 110.0], normal=[0, 0, 1.0],
-                           u=[1.0, 0, 0], size=[260.0, 300.0])),
+             geometry=dict(shape="rect", center=[-20.0, bottom + h / 2, 110.0], normal=[0, 0, 1.0],
+                           u=[1.0, 0, 0], size=[260.0, h])),
         dict(name="sheet-side", role="occluder", material=black,
-             geometry=dict(shape="rect", center=[110.0, -150.0, -20.0], normal=[1.0, 0, 0],
-                           u=[0, 0, 1.0], size=[260.0, 300.0])),
+             geometry=dict(shape="rect", center=[110.0, bottom + h / 2, -20.0], normal=[1.0, 0, 0],
+                           u=[0, 0, 1.0], size=[260.0, h])),
     ]
-    pts = _plate_points(3, 2)
-    pts = [p + 0.0 for p in pts]
+    us = np.linspace(-60, 60, 3)
+    pts = [PLATE_C + u * PLATE_U + v * PLATE_V for v in (25.0, 55.0) for u in us]
     return _base("occluded-plate", [_plate()] + sheets, _shots(pts[: shots or len(pts)]),
                  "subtraction", width, height)
 

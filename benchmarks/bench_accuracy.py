@@ -1,0 +1,78 @@
+"""Accuracy table of the README: every built-in scene, both estimators, and the Mitsuba sample.
+
+Usage::
+
+    python benchmarks/bench_accuracy.py [--work DIR] [--scenes white-plate,...] [--models fit,paper]
+
+Simulates each built-in scene at its default size with default noise (seed 0),
+reconstructs it with each estimator, evaluates against the truth, and prints a
+Markdown table (also written to ``benchmarks/accuracy.md``). The bracketed
+white-plate (``--bracket``) and the Mitsuba 3 sample (``shared/samples``) are
+included.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from scatterscan.evaluate import evaluate
+from scatterscan.pipeline import reconstruct_scan
+from scatterscan.simulate.scenes import builtin_scene
+from scatterscan.simulate.writer import simulate_scan
+
+HERE = Path(__file__).resolve().parent
+SAMPLE = HERE.parent.parent / "shared" / "samples" / "mitsuba-plate"
+
+
+def _row(name, model, ev, seconds):
+    s = ev["summary"]
+    n_ok, n = s["n_ok"], s["n"]
+    fmt = (lambda v: "–" if v is None else f"{v:.3f}")
+    d2 = s["median_2d_px"]
+    d2s = " / ".join(fmt(v) for v in d2.values()) if d2 else "–"
+    statuses = sorted({r["status"] for r in ev["shots"] if r["status"] != "ok"})
+    return (f"| {name} | {model} | {n_ok}/{n} | {fmt(s['median_3d_mm'])} | {fmt(s['max_3d_mm'])} "
+            f"| {d2s} | {', '.join(statuses) or '–'} | {seconds / max(n, 1):.1f} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--work", type=Path, default=Path("bench-accuracy"))
+    ap.add_argument("--scenes", default="white-plate,white-plate-bracket,occluded-plate,spoon,cd-r")
+    ap.add_argument("--models", default="fit,paper")
+    ap.add_argument("--no-sample", action="store_true")
+    args = ap.parse_args()
+    args.work.mkdir(parents=True, exist_ok=True)
+    rows = []
+    jobs = []
+    for name in args.scenes.split(","):
+        bracket = name.endswith("-bracket")
+        scene = name.removesuffix("-bracket")
+        scan = args.work / name
+        if not scan.exists():
+            t = time.perf_counter()
+            simulate_scan(builtin_scene(scene), scan, bracket=bracket, seed=0)
+            print(f"simulated {name} in {time.perf_counter() - t:.0f} s", flush=True)
+        jobs.append((name, scan, scan.parent / f"{scan.name}.truth.csv"))
+    if not args.no_sample and SAMPLE.exists():
+        jobs.append(("mitsuba-plate (sample)", SAMPLE, SAMPLE.parent / "mitsuba-plate.truth.csv"))
+    for name, scan, truth in jobs:
+        for model in args.models.split(","):
+            out = args.work / f"out-{scan.name}-{model}"
+            t = time.perf_counter()
+            reconstruct_scan(scan, out, model=model)
+            dt = time.perf_counter() - t
+            ev = evaluate(out / "points.csv", truth)
+            rows.append(_row(name, model, ev, dt))
+            print(rows[-1], flush=True)
+    head = ("| scan | estimator | ok | median 3D (mm) | max 3D (mm) | median 2D (px, per camera) "
+            "| other status | s/shot |\n|---|---|---|---|---|---|---|---|")
+    table = head + "\n" + "\n".join(rows)
+    (HERE / "accuracy.md").write_text(table + "\n")
+    print(table)
+
+
+if __name__ == "__main__":
+    main()
