@@ -238,6 +238,16 @@ class _Problem:
         return x, rho2
 
     def evaluate(self, t, clamp):
+        """Loss at ``P(t)``, the best of two starts of the clamp's active set: ``clamp``
+        (e.g. the previous candidate's ``m``) and ``-b`` (a surface facing the beam)."""
+        best = self._evaluate(t, -self.beam.direction)
+        if clamp is not None:
+            other = self._evaluate(t, clamp)
+            if other[0] < best[0]:
+                best = other
+        return best
+
+    def _evaluate(self, t, clamp):
         """Loss at ``P(t)``: the clamp ``m . omega > 0`` is an active set, re-solved
         (at most ``clamp_passes`` times) until the direction of ``m`` is stable."""
         P = self.beam.at(t)

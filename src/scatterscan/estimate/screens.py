@@ -8,9 +8,10 @@ face seen by that camera: along each view ray of the mask, the first point that
 lies inside every other camera's mask (and inside the tank). For black sheets
 in front of the object this face is the sheet itself.
 
-The face is a height field over the mask. When it is planar (RMS < 1 mm, the
-usual case of a sheet) it becomes a polygon outline on the fitted plane,
-triangulated; otherwise a coarse triangle mesh of the height field.
+The face is a height field over the mask. When it is planar (90 % of its points
+within 1 mm of a robustly fitted plane, the usual case of a sheet) it becomes a
+polygon outline on that plane, triangulated; otherwise a coarse triangle mesh of
+the height field (slower: every triangle is a blocker).
 """
 
 from __future__ import annotations
@@ -163,12 +164,19 @@ def _face_polygons(cam: Camera, mask: NDArray, uv: NDArray, X: NDArray, stride_p
     """Faces of one camera: planar outlines ``[(P3 (k,3), tris, n, c)]`` and curved triangles."""
     if X.shape[0] < 10:
         return [], []
-    c = X.mean(0)
-    _, sv, vt = np.linalg.svd(X - c, full_matrices=False)
-    n = vt[-1]
-    rms = sv[-1] / np.sqrt(X.shape[0])
+    # robust plane: refit on the points within 1 mm (ragged mask edges give outliers)
+    inl = np.ones(X.shape[0], bool)
+    for _ in range(4):
+        c = X[inl].mean(0)
+        _, _, vt = np.linalg.svd(X[inl] - c, full_matrices=False)
+        n = vt[-1]
+        inl = np.abs((X - c) @ n) < 1.0
+        if inl.sum() < 10:
+            break
+    rms = float(np.sqrt(np.mean(((X[inl] - c) @ n) ** 2))) if inl.sum() >= 10 else np.inf
     faces, tris = [], []
-    if rms < 1.0:
+    if rms < 1.0 and inl.mean() > 0.9:
+        uv = uv[inl]
         # planar: outline of the face region on the plane
         region = np.zeros(mask.shape, np.uint8)
         ui = uv.astype(int)
