@@ -60,6 +60,9 @@ class ReconstructSettings:
     max_trails : int
         Trails looked for per image (the beam, and e.g. a mirror's reflected beam,
         which is masked out of the fit).
+    max_reduced_chi2 : float
+        A model fit worse than this is status ``poor_fit`` (its point stays in
+        ``report.json``): the forward model does not explain the images.
     fit : FitSettings
         Settings of the model fit.
     """
@@ -69,6 +72,7 @@ class ReconstructSettings:
     candidate_margin_mm: float = 10.0
     beam_gap_tol: float = 0.5
     max_trails: int = 2
+    max_reduced_chi2: float = 10.0
     fit: FitSettings = field(default_factory=FitSettings)
 
 
@@ -305,6 +309,11 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
                                               (t_lo, t_hi), medium, box, settings, mask_info)
         tm["estimate"] = time.perf_counter() - t
         rep["estimate"] = est
+        if settings.model == "fit" and not score <= settings.max_reduced_chi2:
+            rep["point_rejected"] = [float(x) for x in point]
+            raise ShotError("poor_fit", f"the model does not explain the images (reduced chi2 "
+                            f"{score:.1f} > {settings.max_reduced_chi2:g}): a surface or light "
+                            "the forward model lacks (glossy or mirror-like BRDF, occluders)")
         uv = {n: tuple(float(x) for x in cams[n].project(point)) for n in cams}
         row = PointRow(shot_id, "ok", tuple(float(x) for x in point), float(score), uv,
                        {"disagreement_mm": est.get("disagreement_mm", float("nan"))})
@@ -343,8 +352,9 @@ def _detect_trails(img: np.ndarray, mask: np.ndarray, max_trails: int) -> list[T
             band |= tr.trail_mask.astype(np.uint8)
         band = cv2.dilate(band, np.ones((5, 5), np.uint8))
         work = cv2.inpaint(work, band, 5, cv2.INPAINT_TELEA)
-        try:
-            tr = detect_trail(work, mask)
+        try:  # at the first scale only: a further trail is a thin line like the first
+            tr = detect_trail(work, mask, background_sigma_px=max(6.0, 0.015 * float(
+                np.hypot(*img.shape))))
         except TrailError:
             break
         if _trail_level(img, tr) < 0.05 * level0 or any(

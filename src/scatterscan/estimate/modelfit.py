@@ -11,7 +11,8 @@ is the surface normal). The radiance of pixel ``i`` of camera ``c`` is
 integrated along the view ray between the tank walls, clamped to ``m . omega > 0``,
 plus a constant ``c_c`` per camera (dark level, stray light). With ``m`` the model
 is linear, so for each ``t`` the unknowns ``(m, c)`` are solved by weighted least
-squares; the clamp is an active set taken from the previous solution.
+squares; the clamp is an active set, started from the previous candidate's
+solution and from a surface facing the beam, the better kept.
 
 Residual: ``chi2(t) = sum_i (y_i - yhat_i)^2 / var_i`` with the noise model
 ``var_i = a (yhat_i + y0) + (r yhat_i)^2``: Poisson with gain ``a`` measured from the
@@ -64,9 +65,9 @@ class FitView:
 class FitSettings:
     """Settings of the model fit (defaults documented in ``docs/estimator-fit.md``)."""
 
-    coarse_step_mm: float = 1.0
+    coarse_step_mm: float = 2.0
     fine_step_mm: float = 0.25
-    fine_halfwidth_mm: float = 2.0
+    fine_halfwidth_mm: float = 3.0
     n_pixels: int = 3000
     radius_mm: float = 90.0
     n_nodes: int = 32

@@ -1,0 +1,57 @@
+"""Time per stage of the reconstruction, end to end, for one two-camera shot.
+
+Usage::
+
+    python benchmarks/bench_reconstruct.py [--full] [--work DIR]
+
+Simulates one `white-plate` shot at the default 1024 x 768 (and with ``--full`` at
+the paper's 4948 x 3280), reconstructs it with both estimators and prints the time
+of every stage (from ``report.json``) and the time to merely read the images.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from scatterscan.imageio import read_image
+from scatterscan.pipeline import reconstruct_scan
+from scatterscan.scan import load_scan
+from scatterscan.simulate.scenes import builtin_scene
+from scatterscan.simulate.writer import simulate_scan
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--full", action="store_true", help="also the 4948 x 3280 shot")
+    ap.add_argument("--work", type=Path, default=Path("bench-reconstruct"))
+    args = ap.parse_args()
+    sizes = [(1024, 768)] + ([(4948, 3280)] if args.full else [])
+    print("| size | estimator | read images | trail | beam | estimate | total | "
+          "total / read |\n|---|---|---|---|---|---|---|---|")
+    for w, h in sizes:
+        scan = args.work / f"wp-{w}x{h}"
+        if not scan.exists():
+            simulate_scan(builtin_scene("white-plate", w, h, shots=1), scan, seed=0)
+        s = load_scan(scan)
+        t = time.perf_counter()
+        for files in s.shot_files(s.shot_ids[0]).values():
+            for p, _ in files:
+                read_image(p)
+        t_read = time.perf_counter() - t
+        for model in ("fit", "paper"):
+            out = args.work / f"out-{w}x{h}-{model}"
+            t = time.perf_counter()
+            reconstruct_scan(scan, out, model=model)
+            total = time.perf_counter() - t
+            rep = json.loads((out / "report.json").read_text())["shots"][0]
+            tm = rep["timings_s"]
+            print(f"| {w}x{h} | {model} | {t_read:.2f} s | {tm.get('trail', 0):.2f} s | "
+                  f"{tm.get('beam', 0):.3f} s | {tm.get('estimate', 0):.2f} s | {total:.2f} s | "
+                  f"{total / t_read:.0f}x |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

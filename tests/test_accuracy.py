@@ -1,0 +1,53 @@
+"""Accuracy of the default estimator on the built-in scenes at their default size and noise.
+
+These are the figures of the reconstruction issue; each simulates a full scene
+(1024 x 768, two cameras) and takes a few minutes on two cores.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from scatterscan.evaluate import evaluate
+from scatterscan.pipeline import reconstruct_scan
+from scatterscan.simulate.scenes import builtin_scene
+from scatterscan.simulate.writer import simulate_scan
+
+pytestmark = pytest.mark.slow
+
+
+def _run(tmp_path, name, **kw):
+    scan = tmp_path / name
+    sim = simulate_scan(builtin_scene(name, shots=kw.pop("shots", None)), scan, seed=0, **kw)
+    out = tmp_path / f"out-{name}"
+    reconstruct_scan(scan, out)
+    return evaluate(out / "points.csv", sim.truth_csv)
+
+
+def test_white_plate_masked(tmp_path):
+    ev = _run(tmp_path, "white-plate")
+    s = ev["summary"]
+    assert s["n"] == 12 and s["n_ok"] == 12
+    assert s["median_3d_mm"] <= 0.2
+    assert s["max_3d_mm"] <= 0.6
+    for cam, v in s["median_2d_px"].items():
+        assert v <= 0.5, cam
+
+
+def test_occluded_plate_by_subtraction(tmp_path):
+    ev = _run(tmp_path, "occluded-plate")
+    s = ev["summary"]
+    assert s["n_ok"] == s["n"] == 6
+    assert s["median_3d_mm"] <= 0.5
+    assert s["max_3d_mm"] <= 1.5
+
+
+def test_bracketed_white_plate_close_to_float(tmp_path):
+    """Four shots as 7-exposure 16-bit brackets vs the same shots as float images."""
+    a = _run(tmp_path / "f", "white-plate", shots=4)
+    b = _run(tmp_path / "b", "white-plate", shots=4, bracket=True)
+    assert b["summary"]["n_ok"] == 4
+    ma, mb = a["summary"]["median_3d_mm"], b["summary"]["median_3d_mm"]
+    assert np.isfinite(mb)
+    assert mb <= 1.2 * ma  # within 20 % of the float version
