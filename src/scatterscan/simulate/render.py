@@ -41,6 +41,11 @@ class RenderSettings:
         Relative jump between neighbours that marks a pixel for halo supersampling.
     spot_radius_px : float
         Pixels this close to the spot's projection are always supersampled.
+    halo_stride : int
+        Integrate the halo exactly on every ``halo_stride``-th pixel and interpolate
+        the smooth cells in between (rough cells are integrated exactly); ``0``
+        chooses 4 for pixels finer than 0.1 mm (full-size DSLR shots), 2 below 0.2 mm,
+        else 1 (the default 1024 x 768 shots are integrated at every pixel).
     """
 
     n_nodes: int = 32
@@ -49,6 +54,7 @@ class RenderSettings:
     tile_rows: int = 64
     edge_tol: float = 0.05
     spot_radius_px: float = 6.0
+    halo_stride: int = 0
 
 
 @dataclass
@@ -188,13 +194,19 @@ def render_camera(scene: Scene, camera: Camera, geo: ShotGeometry, surfaces: Sur
                           geo.power_at_spot, lobe, medium, surfaces, settings.n_nodes)
         return h, pid
 
+    stride = settings.halo_stride or _auto_stride(camera, geo.spot)
+    exact = np.ones((H, W), bool)
+    if stride > 1:
+        exact = _coarse_halo(camera, geo, settings, stride, _halo, halo, surf)
     for r0 in range(0, H, settings.tile_rows):
         r1 = min(H, r0 + settings.tile_rows)
         vv, uu = np.mgrid[r0:r1, 0:W].astype(np.float64)
         base = np.stack([uu.ravel(), vv.ravel()], axis=-1)
-        h, pid = _halo(base)
-        halo[r0:r1] = h.reshape(r1 - r0, W)
-        surf[r0:r1] = pid.reshape(r1 - r0, W)
+        sel = np.flatnonzero(exact[r0:r1].ravel())
+        if sel.size:
+            h, pid = _halo(base[sel])
+            halo[r0:r1].reshape(-1)[sel] = h
+            surf[r0:r1].reshape(-1)[sel] = pid
         idx = np.nonzero(near[r0:r1].ravel())[0]
         if idx.size:
             uv = (base[idx, None, :] + off_t[None]).reshape(-1, 2)
@@ -220,6 +232,50 @@ def render_camera(scene: Scene, camera: Camera, geo: ShotGeometry, surfaces: Sur
             h, _ = _halo((base[:, None, :] + off_h[None]).reshape(-1, 2))
             flat[sub] = h.reshape(sub.size, -1).mean(axis=1)
     return (halo + trail).astype(np.float32)
+
+
+def _auto_stride(camera: Camera, spot: np.ndarray) -> int:
+    """Halo grid stride: 4 for pixels finer than 0.1 mm (4948 px over 341 mm), 2 below 0.2 mm."""
+    uv = camera.project(spot)
+    side = camera.project(spot + camera.R[0])
+    px_per_mm = float(np.linalg.norm(side - uv)) if np.isfinite(side).all() else 0.0
+    return 4 if px_per_mm > 10.0 else 2 if px_per_mm > 5.0 else 1
+
+
+def _coarse_halo(camera, geo, settings, stride, halo_fn, halo, surf) -> np.ndarray:
+    """Halo on a grid of every ``stride``-th pixel, bilinearly interpolated in between.
+
+    Fills ``halo``/``surf`` and returns the pixels that still need an exact value:
+    those in a coarse cell that is not smooth (:func:`_rough_pixels` on the coarse
+    grid, or within ``8 * stride`` px of the spot, where 1/D varies fastest), and
+    the pixels beyond the last grid line.
+    """
+    from scipy.ndimage import map_coordinates
+
+    H, W = halo.shape
+    rows = np.arange(0, H, stride)
+    cols = np.arange(0, W, stride)
+    ch = np.empty((rows.size, cols.size))
+    cs = np.empty((rows.size, cols.size), np.int64)
+    block = max(1, settings.tile_rows // stride)
+    for i0 in range(0, rows.size, block):
+        rr = rows[i0 : i0 + block]
+        vv, uu = np.meshgrid(rr.astype(float), cols.astype(float), indexing="ij")
+        h, pid = halo_fn(np.stack([uu.ravel(), vv.ravel()], -1))
+        ch[i0 : i0 + rr.size] = h.reshape(rr.size, cols.size)
+        cs[i0 : i0 + rr.size] = pid.reshape(rr.size, cols.size)
+    rough = _rough_pixels(ch, cs, settings.edge_tol / 4)
+    rough = cv2.dilate(rough.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    vv, uu = np.mgrid[0:H, 0:W]
+    halo[:] = map_coordinates(ch, [vv / stride, uu / stride], order=1, mode="nearest")
+    surf[:] = cs[np.minimum(vv // stride, rows.size - 1), np.minimum(uu // stride, cols.size - 1)]
+    exact = rough[np.minimum(vv // stride, rows.size - 1), np.minimum(uu // stride, cols.size - 1)]
+    exact |= (vv > rows[-1]) | (uu > cols[-1])
+    uv0 = camera.project(geo.spot)
+    if np.isfinite(uv0).all():
+        exact |= np.hypot(uu - uv0[0], vv - uv0[1]) < 8 * stride * max(1.0, settings.spot_radius_px
+                                                                       / 6.0) * 3
+    return exact
 
 
 def _rough_pixels(img: np.ndarray, surf: np.ndarray, tol: float) -> np.ndarray:
