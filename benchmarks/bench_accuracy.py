@@ -29,7 +29,10 @@ SAMPLE = HERE.parent.parent / "shared" / "samples" / "mitsuba-plate"
 def _row(name, model, ev, seconds):
     s = ev["summary"]
     n_ok, n = s["n_ok"], s["n"]
-    fmt = (lambda v: "–" if v is None else f"{v:.3f}")
+
+    def fmt(v):
+        return "–" if v is None else f"{v:.3f}"
+
     d2 = s["median_2d_px"]
     d2s = " / ".join(fmt(v) for v in d2.values()) if d2 else "–"
     statuses = sorted({r["status"] for r in ev["shots"] if r["status"] != "ok"})

@@ -72,7 +72,7 @@ class ReconstructSettings:
     candidate_margin_mm: float = 10.0
     beam_gap_tol: float = 0.5
     max_trails: int = 2
-    max_reduced_chi2: float = 10.0
+    max_reduced_chi2: float = 3.0
     fit: FitSettings = field(default_factory=FitSettings)
 
 
@@ -444,6 +444,7 @@ def _estimate_fit(images, masks, trails, others, cams, beam, t_range, medium, bo
            "per_camera_t_mm": res.per_camera_t, "disagreement_mm": disagreement,
            "n_pixels": res.n_pixels, "noise_gain": res.noise_gain,
            "spot_hidden": dict(zip(names, hidden, strict=True)), "screens": screen_info,
+           "glossy": res.glossy,
            "t_grid": res.t_grid[::step].tolist(), "chi2_grid": res.chi2_grid[::step].tolist()}
     return res.point, res.reduced_chi2, est
 

@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from ..geometry.camera import Camera
 from ..geometry.lines import Line3D
 from ..geometry.primitives import Surfaces, empty_surfaces
-from ..physics.halo import halo_basis
+from ..physics.halo import Lobe, halo_basis, halo_radiance
 from ..physics.medium import Medium
 
 __all__ = ["FitView", "FitSettings", "FitResult", "fit_point", "noise_gain"]
@@ -75,6 +75,8 @@ class FitSettings:
     huber: float = 3.0
     irls: int = 3
     clamp_passes: int = 4
+    gloss_exponents: tuple[float, ...] = (10.0, 50.0, 200.0)
+    gloss_trigger: float = 3.0
     seed: int = 0
 
 
@@ -93,6 +95,7 @@ class FitResult:
     per_camera_t: dict[str, float] = field(default_factory=dict)
     n_pixels: dict[str, int] = field(default_factory=dict)
     noise_gain: dict[str, float] = field(default_factory=dict)
+    glossy: bool = False
 
     @property
     def reduced_chi2(self) -> float:
@@ -208,6 +211,8 @@ class _Problem:
         self.y_floor = 0.1 * float(np.median(np.maximum(self.y, 0.0)))
         self.v0 = (1e-6 * ymax) ** 2 + 1e-300
 
+    gloss: tuple[float, ...] = ()
+
     def basis(self, P, clamp):
         return halo_basis(self.o, self.d, self.sn, self.sf, P, self.medium, self.surfaces,
                           clamp=clamp, n_nodes=self.settings.n_nodes)
@@ -267,6 +272,33 @@ class _Problem:
             if nm == 0:
                 break
             clamp = m
+        if self.gloss and np.linalg.norm(best[1]) > 0:
+            best = self._with_gloss(P, best)
+        return best
+
+    def _with_gloss(self, P, best):
+        """Add glossy lobes about the mirror direction of the fitted normal (linear amplitudes).
+
+        Columns: the radiance of a unit Blinn-Phong lobe ``(e+2)/(2 pi) (n.h)^e (n.omega)``
+        for each exponent ``e``; negative amplitudes are dropped.
+        """
+        m = best[1]
+        n = m / np.linalg.norm(m)
+        b = self.beam.direction
+        G = self.basis(P, m)
+        cols = [halo_radiance(self.o, self.d, self.sn, self.sf, P, n, b, 1.0, Lobe(0.0, 1.0, e),
+                              self.medium, self.surfaces, self.settings.n_nodes)
+                for e in self.gloss]
+        keep = list(range(len(cols)))
+        while keep:
+            x, r2 = self.solve(np.concatenate([G, np.stack([cols[k] for k in keep], 1)], 1))
+            amps = x[3 : 3 + len(keep)]
+            if np.all(amps >= 0):
+                loss = float(r2.sum())
+                if loss < best[0]:
+                    return (loss, x[:3], r2)
+                return best
+            keep = [k for k, a in zip(keep, amps, strict=True) if a >= 0]
         return best
 
 
@@ -302,6 +334,17 @@ def fit_point(views: list[FitView], beam: Line3D, t_range: tuple[float, float], 
     seg = beam.at(np.array([t0, t1]))
     prob = _Problem(views, beam, seg, medium, (np.asarray(box[0]), np.asarray(box[1])),
                     surfaces, settings)
+    res = _search(prob, beam, t0, t1, settings)
+    if settings.gloss_exponents and res.reduced_chi2 > settings.gloss_trigger:
+        prob.gloss = tuple(settings.gloss_exponents)
+        glossy = _search(prob, beam, t0, t1, settings)
+        glossy.glossy = True
+        if glossy.chi2 < res.chi2:
+            return glossy
+    return res
+
+
+def _search(prob, beam, t0, t1, settings) -> FitResult:
     n = max(2, int(np.ceil((t1 - t0) / settings.coarse_step_mm)) + 1)
     grid = np.linspace(t0, t1, n)
     chi = np.empty(n)

@@ -54,7 +54,7 @@ def _camera_entry(cam, files: dict, nonlinear: bool) -> dict:
 
 def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket: bool = False,
                   seed: int = 0, force: bool = False, known_beam: bool = False,
-                  settings: RenderSettings = RenderSettings(),
+                  settings: RenderSettings | None = None,
                   progress: Callable[[str, int, int], None] | None = None) -> SimulationResult:
     """Render every shot of ``scene`` in every camera and write the scan folder.
 
@@ -80,6 +80,7 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
     SceneError
         Invalid geometry, or ``out`` exists without ``force``.
     """
+    settings = RenderSettings() if settings is None else settings
     out = Path(out)
     truth_csv = truth_path_for(out)
     if out.exists() and not out.is_dir():
