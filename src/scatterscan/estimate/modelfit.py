@@ -363,8 +363,12 @@ def _search(prob, beam, t0, t1, settings) -> FitResult:
     fine = np.arange(max(t0, grid[ib] - h), min(t1, grid[ib] + h) + 1e-9, settings.fine_step_mm)
     fchi = np.empty(fine.size)
     fms = np.zeros((fine.size, 3))
+    fper = np.zeros((fine.size, len(prob.names)))
+    cams = np.unique(prob.cam)
     for i, t in enumerate(fine):
-        fchi[i], fms[i], _ = prob.evaluate(t, ms[ib])
+        fchi[i], fms[i], r2 = prob.evaluate(t, ms[ib])
+        for k in range(len(prob.names)):
+            fper[i, k] = r2[prob.cam == cams[k]].sum()
     jb = int(np.argmin(fchi))
     t_best = float(fine[jb])
     if 0 < jb < fine.size - 1:
@@ -376,7 +380,11 @@ def _search(prob, beam, t0, t1, settings) -> FitResult:
     chi_best, m_best, _ = prob.evaluate(t_best, fms[jb])
     nm = np.linalg.norm(m_best)
     normal = m_best / nm if nm > 0 else np.zeros(3)
-    per_cam = {name: float(grid[int(np.argmin(percam[:, k]))]) for k, name in enumerate(prob.names)}
+    # each camera's own minimum along the beam (its share of the loss, on the fine
+    # grid when it lies there): their spread is the cameras' disagreement
+    ts_all = np.concatenate([grid, fine])
+    per_all = np.concatenate([percam, fper])
+    per_cam = {name: float(ts_all[int(np.argmin(per_all[:, k]))]) for k, name in enumerate(prob.names)}
     all_t = np.concatenate([grid, fine])
     all_chi = np.concatenate([chi, fchi])
     order = np.argsort(all_t)
