@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 
 from ..geometry.camera import Camera
 from ..geometry.lines import Line3D
-from ..geometry.primitives import Surfaces, empty_surfaces
+from ..geometry.primitives import Surfaces, box_intervals, empty_surfaces
 from ..physics.halo import Lobe, halo_basis, halo_radiance
 from ..physics.medium import Medium
 
@@ -100,15 +100,6 @@ class FitResult:
     @property
     def reduced_chi2(self) -> float:
         return self.chi2 / max(self.dof, 1)
-
-
-def _box_interval(o, d, lo, hi):
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a = (lo - o) / d
-        b = (hi - o) / d
-    a = np.where(np.isnan(a), -np.inf, a)
-    b = np.where(np.isnan(b), np.inf, b)
-    return np.maximum(np.max(np.minimum(a, b), -1), 0.0), np.min(np.maximum(a, b), -1)
 
 
 def noise_gain(image: NDArray, valid: NDArray) -> float:
@@ -179,7 +170,7 @@ class _Problem:
                 self.n_pixels[v.camera.name] = 0
                 continue
             o, d = v.camera.rays(uv)
-            sn, sf = _box_interval(o, d, *box)
+            sn, sf = box_intervals(o, d, *box)
             keep = sf > sn
             o, d, sn, sf, uv = o[keep], d[keep], sn[keep], sf[keep], uv[keep]
             y = v.image[np.round(uv[:, 1]).astype(int), np.round(uv[:, 0]).astype(int)]

@@ -21,22 +21,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..geometry.camera import Camera
-from ..geometry.primitives import Surfaces
+from ..geometry.primitives import Surfaces, box_intervals
 
 __all__ = ["hull_face_points", "screens_from_masks", "spot_hidden"]
 
 #: Outward offset of face outlines (px): half a pixel takes the contour of pixel centres to
 #: the pixel edges.
 OFFSET_PX = 0.5
-
-
-def _box_interval(o, d, lo, hi):
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a = (lo - o) / d
-        b = (hi - o) / d
-    a = np.where(np.isnan(a), -np.inf, a)
-    b = np.where(np.isnan(b), np.inf, b)
-    return np.maximum(np.max(np.minimum(a, b), -1), 0.0), np.min(np.maximum(a, b), -1)
 
 
 def _inside_masks(X: NDArray, cams: list[Camera], masks: list[NDArray]) -> NDArray:
@@ -70,7 +61,7 @@ def hull_face_points(cam: Camera, mask: NDArray, others: list[Camera], other_mas
     if uv.size == 0:
         return uv, np.zeros((0, 3))
     o, d = cam.rays(uv)
-    sn, sf = _box_interval(o, d, *box)
+    sn, sf = box_intervals(o, d, *box)
     n_steps = int(np.ceil(np.max(sf - sn) / step_mm)) + 1
     found = np.full(uv.shape[0], np.nan)
     for k0 in range(0, n_steps, 64):

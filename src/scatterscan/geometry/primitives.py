@@ -30,7 +30,8 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Surfaces", "empty_surfaces", "first_hit", "first_hits", "ray_box"]
+__all__ = ["Surfaces", "box_intervals", "empty_surfaces", "first_hit", "first_hits", "poly_shadow_interval",
+           "ray_box"]
 
 INF = np.inf
 EPS_T = 1e-6
@@ -77,6 +78,25 @@ def empty_surfaces() -> Surfaces:
         np.zeros((0, 7)),
         np.zeros((0, 8)),
     )
+
+
+def box_intervals(o, d, lo, hi) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Vectorised slab test of rays ``(..., 3)`` against a box.
+
+    Returns
+    -------
+    t0, t1 : ndarray
+        Entry (clipped at 0: the ray starts at ``o``) and exit parameters;
+        ``t0 >= t1`` where the ray misses.
+    """
+    o = np.asarray(o, dtype=np.float64)
+    d = np.asarray(d, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = (lo - o) / d
+        b = (hi - o) / d
+    a = np.where(np.isnan(a), -np.inf, a)
+    b = np.where(np.isnan(b), np.inf, b)
+    return np.maximum(np.max(np.minimum(a, b), axis=-1), 0.0), np.min(np.maximum(a, b), axis=-1)
 
 
 # --------------------------------------------------------------------------- helpers

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from ..geometry.camera import Camera
-from ..geometry.primitives import Surfaces, first_hit, first_hits
+from ..geometry.primitives import Surfaces, box_intervals, first_hit, first_hits
 from ..physics.halo import Lobe, halo_radiance
 from ..physics.medium import Medium
 from ..physics.trail import BeamSegment, spot_irradiance, trail_radiance
@@ -73,19 +73,6 @@ class ShotGeometry:
     beam_length: float
 
 
-def _box_interval(o, d, lo, hi):
-    """Vectorised slab test; returns ``(t0, t1)`` with ``t0 >= t1`` for a miss."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / d
-        a = (lo - o) * inv
-        b = (hi - o) * inv
-    a = np.where(np.isnan(a), -np.inf, a)
-    b = np.where(np.isnan(b), np.inf, b)
-    t0 = np.max(np.minimum(a, b), axis=-1)
-    t1 = np.min(np.maximum(a, b), axis=-1)
-    return np.maximum(t0, 0.0), t1
-
-
 def trace_shot(scene: Scene, shot: LaserShot, surfaces: Surfaces, prim_body: list[int],
                medium: Medium) -> ShotGeometry:
     """Follow the beam of ``shot`` to the first surface (and its mirror reflection)."""
@@ -101,7 +88,7 @@ def trace_shot(scene: Scene, shot: LaserShot, surfaces: Surfaces, prim_body: lis
         raise SceneError(f"{where}: origin {o.tolist()}: laser outside the tank "
                          f"{lo.tolist()}..{hi.tolist()}")
     d = shot.unit_direction()
-    _, t_exit = _box_interval(o[None], d[None], lo, hi)
+    _, t_exit = box_intervals(o[None], d[None], lo, hi)
     t, pid = first_hit(o, d, *surfaces.astuple(), 1e-9, float(t_exit[0]))
     if pid < 0:
         raise SceneError(f"{where}: the beam misses every target")
@@ -117,7 +104,7 @@ def trace_shot(scene: Scene, shot: LaserShot, surfaces: Surfaces, prim_body: lis
     segments = [BeamSegment(o, d, t, scene.power, w)]
     if body.material.rho_m > 0:
         r = d - 2 * (n @ d) * n
-        _, t2x = _box_interval(spot[None], r[None], lo, hi)
+        _, t2x = box_intervals(spot[None], r[None], lo, hi)
         t2, _ = first_hit(spot, r, *surfaces.astuple(), 1e-6, float(t2x[0]))
         t2 = min(t2, float(t2x[0]))
         segments.append(BeamSegment(spot, r, t2, power_at_spot * body.material.rho_m, w))
@@ -128,7 +115,7 @@ def view_rays(camera: Camera, uv: np.ndarray, scene: Scene, surfaces: Surfaces):
     """Rays of pixel positions ``(N, 2)``: origins, dirs, s_near, s_far (tank or surface), pid."""
     o, d = camera.rays(uv)
     lo, hi = scene.box
-    sn, sf = _box_interval(o, d, lo, hi)
+    sn, sf = box_intervals(o, d, lo, hi)
     miss = sf <= sn
     sf = np.where(miss, sn, sf)
     th, pid = first_hits(o, d, *surfaces.astuple(), sn, sf)
@@ -405,7 +392,7 @@ def check_scene(scene: Scene) -> tuple[Surfaces, list[int], Medium, list[Camera]
             raise SceneError(f"cameras[{i}] ({cs.name}): {e}") from None
         vv, uu = np.mgrid[0 : cam.height : complex(0, 17), 0 : cam.width : complex(0, 17)]
         o, d = cam.rays(np.stack([uu.ravel(), vv.ravel()], -1))
-        sn, sf = _box_interval(o, d, *scene.box)
+        sn, sf = box_intervals(o, d, *scene.box)
         if not np.any(sf > sn):
             raise SceneError(f"cameras[{i}] ({cs.name}): does not see the tank")
         cams.append(cam)
