@@ -137,9 +137,13 @@ def _plain(v):
     return v
 
 
-def _load_images(scan: Scan, shot_id: str, cams: list[Camera]) -> dict[str, np.ndarray]:
+def _load_images(scan: Scan, shot_id: str, cams: list[Camera],
+                 saturated: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    """Radiance of every camera of a shot; ``saturated`` (if given) receives the pixels
+    saturated in every exposure."""
     files = scan.shot_files(shot_id)
     out = {}
+    saturated = {} if saturated is None else saturated
     for cam in cams:
         if cam.name not in files:
             continue
@@ -159,6 +163,7 @@ def _load_images(scan: Scan, shot_id: str, cams: list[Camera]) -> dict[str, np.n
         if float(img.min()) < -0.01 * hi or np.mean(img < 0) > 0.01:
             raise ShotError("bad_image", f"{name}: negative radiance")
         out[cam.name] = np.maximum(img, 0.0)
+        saturated[cam.name] = np.asarray(hdr.saturated, bool)
     if not out:
         raise ShotError("bad_image", f"shot {shot_id}: no image for any camera")
     return out
@@ -268,7 +273,8 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
     try:
         t = time.perf_counter()
         cams = {c.name: c for c in scan.cameras()}
-        images = _load_images(scan, shot_id, list(cams.values()))
+        saturated: dict[str, np.ndarray] = {}
+        images = _load_images(scan, shot_id, list(cams.values()), saturated)
         tm["images"] = time.perf_counter() - t
         t = time.perf_counter()
         found: dict[str, list[Trail2D]] = {}
@@ -306,7 +312,8 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
             point, score, est = _estimate_paper(images, masks, trails, cams, beam, settings)
         else:
             point, score, est = _estimate_fit(images, masks, trails, others, cams, beam,
-                                              (t_lo, t_hi), medium, box, settings, mask_info)
+                                              (t_lo, t_hi), medium, box, settings, mask_info,
+                                              saturated)
         tm["estimate"] = time.perf_counter() - t
         rep["estimate"] = est
         if settings.model == "fit" and not score <= settings.max_reduced_chi2:
@@ -415,7 +422,7 @@ def _excluded(masks, trails, n, margin):
 
 
 def _estimate_fit(images, masks, trails, others, cams, beam, t_range, medium, box, settings,
-                  mask_info):
+                  mask_info, saturated=None):
     from .estimate.screens import screens_from_masks, spot_hidden
 
     names = list(images)
@@ -425,7 +432,11 @@ def _estimate_fit(images, masks, trails, others, cams, beam, t_range, medium, bo
         for tr in others.get(n, []):
             ex |= tr.trail_mask
         views.append(FitView(cams[n], images[n], ex))
-    hidden = [spot_hidden(images[n], masks[n], trails[n].trail_mask) if n in trails else True
+    saturated = saturated or {}
+    # the spot is seen where the mask holds pixels saturated in every exposure, or far
+    # brighter than the trail
+    hidden = [not (n in saturated and bool(np.any(saturated[n] & masks[n])))
+              and (spot_hidden(images[n], masks[n], trails[n].trail_mask) if n in trails else True)
               for n in names]
     screens, screen_info = None, []
     if any(hidden) and len(names) >= 2:

@@ -16,7 +16,7 @@ solution and from a surface facing the beam, the better kept.
 
 Residual: ``chi2(t) = sum_i (y_i - yhat_i)^2 / var_i`` with the noise model
 ``var_i = a (yhat_i + y0) + (r yhat_i)^2``: Poisson with gain ``a`` measured from the
-image itself (local residual variance against the local mean), a relative floor
+image itself per 32 px tile (local residual variance against the local mean), a relative floor
 ``r`` for model error, and a Poisson floor ``y0`` (10 % of the median pixel); the
 weights are iterated (IRLS) with the prediction, and the loss is Huber's
 (``k = 3`` sigma: a few pixels the model cannot explain, e.g. at the edge of an
@@ -28,6 +28,7 @@ minimum.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import cv2
@@ -102,14 +103,21 @@ class FitResult:
         return self.chi2 / max(self.dof, 1)
 
 
-def noise_gain(image: NDArray, valid: NDArray) -> float:
-    """Poisson gain ``a`` (variance = a * mean) measured from the image.
+def noise_gain(image: NDArray, valid: NDArray, block: int = 32) -> NDArray:
+    """Poisson gain map ``a`` (variance = a * mean), measured from the image itself.
 
     The residual of the image against its local mean (normalised Gaussian
     convolution over valid pixels, sigma 1.5 px) has variance ``a * I * c`` for a
     Poisson image, ``c`` the kernel's variance factor; ``a`` is the median of
     ``r^2 / (c I)`` divided by the median of a chi-square with one degree of
-    freedom (0.455).
+    freedom (0.455), taken per ``block x block`` tile (an HDR merge of a bracket
+    has a different gain wherever another exposure was used), tiles with too few
+    pixels taking the image's median.
+
+    Returns
+    -------
+    (H, W) ndarray
+        The gain of every pixel (0 where nothing could be measured).
     """
     img = np.where(valid, image, 0.0).astype(np.float64)
     w = valid.astype(np.float64)
@@ -120,11 +128,22 @@ def noise_gain(image: NDArray, valid: NDArray) -> float:
     mean = num / np.maximum(den, 1e-12)
     c = 1.0 - 2.0 * k2[4, 4] + np.sum(k2**2)
     good = valid & (den > 0.9) & (mean > 0)
+    H, W = image.shape
     if good.sum() < 50:
-        return 0.0
-    r2 = (img - mean)[good] ** 2
-    ratio = r2 / (c * mean[good])
-    return float(np.median(ratio) / 0.455)
+        return np.zeros((H, W))
+    ratio = np.full((H, W), np.nan)
+    ratio[good] = (img - mean)[good] ** 2 / (c * mean[good])
+    overall = float(np.nanmedian(ratio)) / 0.455
+    nb_r, nb_c = -(-H // block), -(-W // block)
+    pad = np.full((nb_r * block, nb_c * block), np.nan)
+    pad[:H, :W] = ratio
+    tiles = pad.reshape(nb_r, block, nb_c, block).transpose(0, 2, 1, 3).reshape(nb_r, nb_c, -1)
+    count = np.sum(np.isfinite(tiles), axis=-1)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # tiles without valid pixels
+        med = np.nanmedian(np.where(count[..., None] >= 64, tiles, np.nan), axis=-1) / 0.455
+    med = np.where(np.isfinite(med), med, overall)
+    return np.repeat(np.repeat(med, block, 0), block, 1)[:H, :W]
 
 
 def _select_pixels(view: FitView, seg: NDArray, radius_mm: float, n: int,
@@ -173,18 +192,20 @@ class _Problem:
             sn, sf = box_intervals(o, d, *box)
             keep = sf > sn
             o, d, sn, sf, uv = o[keep], d[keep], sn[keep], sf[keep], uv[keep]
-            y = v.image[np.round(uv[:, 1]).astype(int), np.round(uv[:, 0]).astype(int)]
-            gain = noise_gain(v.image, ~v.excluded)
+            rr, cc = np.round(uv[:, 1]).astype(int), np.round(uv[:, 0]).astype(int)
+            y = v.image[rr, cc]
+            gain_map = noise_gain(v.image, ~v.excluded)
+            gain = gain_map[rr, cc]
             O.append(o)
             D.append(d)
             SN.append(sn)
             SF.append(sf)
             Y.append(y.astype(np.float64))
             CAM.append(np.full(y.size, ci))
-            A.append(np.full(y.size, gain))
+            A.append(gain)
             self.names.append(v.camera.name)
             self.n_pixels[v.camera.name] = int(y.size)
-            self.gains[v.camera.name] = gain
+            self.gains[v.camera.name] = float(np.median(gain))
         if not O:
             raise ValueError("no pixel to fit: every pixel near the beam is masked")
         self.o = np.concatenate(O)
