@@ -28,7 +28,7 @@ from .results import PointRow, write_results
 from .scan import Scan, ScanError, load_scan
 
 __all__ = ["ShotError", "ReconstructSettings", "ScanResult", "reconstruct_scan",
-           "reconstruct_shot", "camera_masks", "DEFAULT_TANK"]
+           "reconstruct_shot", "camera_masks", "camera_radiance", "DEFAULT_TANK"]
 
 #: Medium box assumed when the manifest has no ``[tank]``: the paper's 60 cm tank.
 DEFAULT_TANK = (np.full(3, -300.0), np.full(3, 300.0))
@@ -137,6 +137,18 @@ def _plain(v):
     return v
 
 
+def camera_radiance(scan: Scan, files, cam: Camera):
+    """Merge one camera's files of a shot (``Scan.shot_files(...)[cam.name]``) into an HDR,
+    with the camera's channel and response, checking the image size.
+
+    Raises
+    ------
+    ImageError, HDRError
+    """
+    spec = scan.camera_spec(cam.name)
+    return merge_files(files, spec.channel, response=spec.response, shape=(cam.height, cam.width))
+
+
 def _load_images(scan: Scan, shot_id: str, cams: list[Camera],
                  saturated: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
     """Radiance of every camera of a shot; ``saturated`` (if given) receives the pixels
@@ -147,10 +159,8 @@ def _load_images(scan: Scan, shot_id: str, cams: list[Camera],
     for cam in cams:
         if cam.name not in files:
             continue
-        spec = scan.camera_spec(cam.name)
         try:
-            hdr = merge_files(files[cam.name], spec.channel, response=spec.response,
-                              shape=(cam.height, cam.width))
+            hdr = camera_radiance(scan, files[cam.name], cam)
         except (ImageError, HDRError) as e:
             raise ShotError("bad_image", str(e)) from None
         img = np.asarray(hdr.radiance, dtype=np.float64)

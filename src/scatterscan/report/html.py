@@ -146,8 +146,9 @@ def _error_table(ev: dict[str, Any]) -> str:
 
 
 def _shot_images(scan, shot_id: str) -> tuple[dict[str, np.ndarray], list[str]]:
-    from ..hdr import HDRError, merge_files
+    from ..hdr import HDRError
     from ..imageio import ImageError
+    from ..pipeline import camera_radiance
 
     out, notes = {}, []
     try:
@@ -157,10 +158,8 @@ def _shot_images(scan, shot_id: str) -> tuple[dict[str, np.ndarray], list[str]]:
     for cam in scan.cameras():
         if cam.name not in files:
             continue
-        spec = scan.camera_spec(cam.name)
         try:
-            hdr = merge_files(files[cam.name], spec.channel, response=spec.response,
-                              shape=(cam.height, cam.width))
+            hdr = camera_radiance(scan, files[cam.name], cam)
         except (ImageError, HDRError) as e:
             notes.append(f"{cam.name}: {e}")
             continue
