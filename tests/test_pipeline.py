@@ -163,3 +163,20 @@ def test_interrupted_run_keeps_finished_shots(scan_copy, tmp_path):
     assert [r["shot"] for r in rows] == ["p01"]
     assert rows[0]["status"] == "ok"
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
+
+
+def test_known_beam_that_misses_the_trail_is_beam_mismatch(tmp_path):
+    from scatterscan.scan import load_scan, write_manifest
+    from scatterscan.simulate.scenes import builtin_scene
+    from scatterscan.simulate.writer import simulate_scan
+
+    scan = tmp_path / "kb"
+    simulate_scan(builtin_scene("white-plate", 512, 384, shots=2), scan, known_beam=True)
+    data = load_scan(scan).manifest.model_dump(exclude_none=True)
+    d = np.asarray(data["shots"][1]["laser"]["direction"])
+    data["shots"][1]["laser"]["direction"] = (d + np.array([0.2, 0.0, -0.2])).tolist()
+    write_manifest(scan / "scan.toml", data)
+    res = reconstruct_scan(scan, tmp_path / "out")
+    assert res.rows[0].status == "ok"
+    assert res.rows[1].status == "beam_mismatch", res.report["shots"][1].get("reason")
+    assert "laser" in res.report["shots"][1]["reason"]
