@@ -223,7 +223,7 @@ def _beam(scan: Scan, shot_id: str, cams: dict[str, Camera], trails: dict[str, T
                             f"(gap {-overlap:.1f} mm)")
     elif info["source"] == "manifest":
         for n, g in ((n, info[f"ray_gap_mm_{n}"]) for n in trails):
-            px = _px_per_mm(cams[n], beam.point)
+            px = float(cams[n].image_length(beam.point, 1.0))
             if g * px > 20:
                 raise ShotError("beam_mismatch", f"shot {shot_id}: the trail in {n} is "
                                 f"{g:.1f} mm from the manifest's laser")
@@ -237,9 +237,6 @@ def _end_point(cam: Camera, tr: Trail2D) -> np.ndarray:
     o, d = cam.rays(np.asarray(tr.end, float))
     return o + 4000.0 * d if cam.model == "orthographic" else o + 1000.0 * d
 
-
-def _px_per_mm(cam: Camera, X: np.ndarray) -> float:
-    return float(np.linalg.norm(cam.project(X + cam.R[0]) - cam.project(X)))
 
 
 def _t_range(beam: Line3D, spans: dict, cams: dict[str, Camera], masks: dict[str, np.ndarray],

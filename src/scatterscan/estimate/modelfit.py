@@ -152,9 +152,7 @@ def _select_pixels(view: FitView, seg: NDArray, radius_mm: float, n: int,
     uv = cam.project(seg)
     if not np.isfinite(uv).all():
         return np.zeros((0, 2))
-    mid = seg.mean(axis=0)
-    side = cam.project(mid + radius_mm * cam.R[0])
-    r_px = float(np.linalg.norm(side - cam.project(mid)))
+    r_px = float(cam.image_length(seg.mean(axis=0), radius_mm))
     H, W = view.image.shape
     a, b = uv
     vv, uu = np.mgrid[0:H, 0:W]

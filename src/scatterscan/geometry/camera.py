@@ -244,6 +244,24 @@ class Camera:
         vv, uu = np.mgrid[0 : self.height, 0 : self.width].astype(np.float64)
         return np.stack([uu, vv], axis=-1)
 
+    def image_length(self, Xw: ArrayLike, mm: float) -> NDArray[np.float64]:
+        """Length in pixels of ``mm`` millimetres along the camera's x axis at world points.
+
+        Parameters
+        ----------
+        Xw : (..., 3) array_like
+            World points, mm.
+        mm : float
+            A length at those points, parallel to the image rows, mm.
+
+        Returns
+        -------
+        (...,) ndarray
+            ``|project(Xw + mm * x_axis) - project(Xw)|``, px (NaN behind a pinhole camera).
+        """
+        X = np.asarray(Xw, dtype=np.float64)
+        return np.linalg.norm(self.project(X + mm * self.R[0]) - self.project(X), axis=-1)
+
     def sees(self, Xw: ArrayLike) -> NDArray[np.bool_]:
         """Whether world points project inside the image (and in front)."""
         uv = self.project(Xw)

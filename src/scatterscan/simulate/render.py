@@ -137,18 +137,17 @@ def beam_footprint(camera: Camera, geo: ShotGeometry, scene: Scene) -> np.ndarra
     for seg in geo.segments:
         pts = seg.start + np.linspace(0.0, seg.length, 400)[:, None] * seg.direction
         uv = camera.project(pts)
-        side = camera.project(pts + 8 * w * camera.R[0])
-        ok = np.isfinite(uv).all(1) & np.isfinite(side).all(1)
+        reach = camera.image_length(pts, 8 * w)
+        ok = np.isfinite(uv).all(1) & np.isfinite(reach)
         if not ok.any():
             continue
-        r = np.linalg.norm(side[ok] - uv[ok], axis=1).max() + 3.0
+        r = reach[ok].max() + 3.0
         poly = np.round(uv[ok] * 16).astype(np.int32).reshape(-1, 1, 2)
         cv2.polylines(near, [poly], False, 1, thickness=max(1, int(np.ceil(2 * r))),
                       lineType=cv2.LINE_8, shift=4)
     uv = camera.project(geo.spot)
     if np.isfinite(uv).all():
-        side = camera.project(geo.spot + 8 * scene.beam_radius * camera.R[0])
-        r = int(np.ceil(np.linalg.norm(side - uv) + 3))
+        r = int(np.ceil(camera.image_length(geo.spot, 8 * scene.beam_radius) + 3))
         cv2.circle(near, (int(round(uv[0])), int(round(uv[1]))), r, 1, -1)
     return near.astype(bool)
 
@@ -223,9 +222,9 @@ def render_camera(scene: Scene, camera: Camera, geo: ShotGeometry, surfaces: Sur
 
 def _auto_stride(camera: Camera, spot: np.ndarray) -> int:
     """Halo grid stride: 4 for pixels finer than 0.1 mm (4948 px over 341 mm), 2 below 0.2 mm."""
-    uv = camera.project(spot)
-    side = camera.project(spot + camera.R[0])
-    px_per_mm = float(np.linalg.norm(side - uv)) if np.isfinite(side).all() else 0.0
+    px_per_mm = float(camera.image_length(spot, 1.0))
+    if not np.isfinite(px_per_mm):
+        px_per_mm = 0.0
     return 4 if px_per_mm > 10.0 else 2 if px_per_mm > 5.0 else 1
 
 
