@@ -21,6 +21,7 @@ from .detect.trail import Trail2D, TrailError, detect_trail
 from .estimate.modelfit import FitSettings, FitView, fit_point
 from .geometry.camera import Camera
 from .geometry.lines import Line3D, backproject_line, intersect_planes, ray_line_closest
+from .geometry.primitives import box_intervals
 from .hdr import HDRError, merge_files
 from .imageio import ImageError
 from .physics.medium import Medium
@@ -242,11 +243,7 @@ def _end_point(cam: Camera, tr: Trail2D) -> np.ndarray:
 def _t_range(beam: Line3D, spans: dict, cams: dict[str, Camera], masks: dict[str, np.ndarray],
              box, margin_mm: float) -> tuple[float, float]:
     t_end = min(s[1] for s in spans.values()) - margin_mm
-    lo, hi = box
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a = (lo - beam.point) / beam.direction
-        b = (hi - beam.point) / beam.direction
-    t_exit = float(np.nanmin(np.maximum(a, b)))
+    t_exit = float(box_intervals(beam.point, beam.direction, *box)[1])
     if not np.isfinite(t_exit) or t_exit <= t_end:
         raise ShotError("no_candidate", "the beam leaves the tank before reaching the object")
     ts = np.arange(t_end, t_exit, 0.5)
