@@ -7,20 +7,26 @@ the exact projection. The truth file is the reference set: ``n`` counts its
 shots, and a truth shot missing from ``points.csv`` counts as not ok (status
 ``"missing"``). Shots of ``points.csv`` that the truth lacks are listed but not
 counted.
+
+When the true surface is known (``NAME.surface.ply`` beside the truth file, as the
+simulator writes it, or any mesh given as ``surface``, e.g. a CAD model), the
+points also form a cloud: each ``ok`` point's distance to the surface (mm) and
+their mean, median, 95th percentile and maximum.
 """
 
 from __future__ import annotations
 
 import math
 import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from rich.table import Table
 
-from scatterscan.results import PointRow, TruthRow, read_points_csv, read_truth_csv
+from scatterscan.results import PointRow, ResultsError, TruthRow, read_points_csv, read_truth_csv
 
-__all__ = ["evaluate", "format_table"]
+__all__ = ["evaluate", "format_table", "surface_path_for_truth"]
 
 
 def _stats(errors: list[float]) -> dict[str, float | None]:
@@ -61,8 +67,16 @@ def _shot_entry(
     return entry
 
 
+def surface_path_for_truth(truth_csv: str | os.PathLike[str]) -> Path:
+    """``NAME.surface.ply`` beside ``NAME.truth.csv``."""
+    p = Path(truth_csv)
+    name = p.name[: -len(".truth.csv")] if p.name.endswith(".truth.csv") else p.stem
+    return p.with_name(f"{name}.surface.ply")
+
+
 def evaluate(
-    points_csv: str | os.PathLike[str], truth_csv: str | os.PathLike[str]
+    points_csv: str | os.PathLike[str], truth_csv: str | os.PathLike[str],
+    surface: str | os.PathLike[str] | None = None,
 ) -> dict[str, Any]:
     """Compare reconstructed points with the ground truth.
 
@@ -72,6 +86,9 @@ def evaluate(
         ``OUT/points.csv`` of a reconstruction.
     truth_csv : path-like
         ``NAME.truth.csv`` of the scan.
+    surface : path-like, optional
+        A mesh (PLY/OBJ) of the true surface; default ``NAME.surface.ply`` beside
+        the truth file when it exists.
 
     Returns
     -------
@@ -85,12 +102,15 @@ def evaluate(
         ``summary``: ``n``, ``n_ok``, ``n_failed``, ``n_missing``, ``n_extra``,
         ``median_3d_mm``, ``mean_3d_mm``, ``max_3d_mm``, ``p95_3d_mm``,
         ``rms_3d_mm``, and per camera ``median_2d_px``, ``mean_2d_px``,
-        ``max_2d_px``. Statistics without data are None.
+        ``max_2d_px``. Statistics without data are None. With a surface: each
+        evaluated shot's ``surface_mm``, ``surface`` (the path) and in ``summary``
+        ``surface_n``, ``surface_mean_mm``, ``surface_median_mm``,
+        ``surface_p95_mm``, ``surface_max_mm`` over all ``ok`` points.
 
     Raises
     ------
     scatterscan.results.ResultsError
-        Either file is missing or malformed.
+        Either file is missing or malformed, or the given surface cannot be read.
     """
     pts = read_points_csv(points_csv)
     truth = read_truth_csv(truth_csv)
@@ -119,9 +139,28 @@ def evaluate(
         "mean_2d_px": {c: s2[c]["mean"] for c in cams},
         "max_2d_px": {c: s2[c]["max"] for c in cams},
     }
+    surf_path = Path(surface) if surface is not None else surface_path_for_truth(truth_csv)
+    result_surface = None
+    if surface is not None or surf_path.is_file():
+        from .geometry.mesh import MeshError, point_mesh_distance, read_mesh
+
+        try:
+            tris = read_mesh(surf_path)
+        except MeshError as e:
+            raise ResultsError(str(e)) from None
+        ok_rows = [p for p in pts.rows if p.ok and p.xyz is not None]
+        dist = point_mesh_distance([p.xyz for p in ok_rows], tris) if ok_rows else np.zeros(0)
+        dmap = {p.shot: float(d) for p, d in zip(ok_rows, dist, strict=True)}
+        for sh in shots:
+            if sh["shot"] in dmap:
+                sh["surface_mm"] = dmap[sh["shot"]]
+        st = _stats(list(dist))
+        summary.update({"surface_n": len(dist), **{f"surface_{k}_mm": v for k, v in st.items()}})
+        result_surface = os.fspath(surf_path)
     return {
         "points": os.fspath(points_csv),
         "truth": os.fspath(truth_csv),
+        "surface": result_surface,
         "cameras": cams,
         "shots": shots,
         "missing_in_points": missing_in_points,
@@ -144,6 +183,9 @@ def format_table(result: dict[str, Any]) -> Table:
     table.add_column("3D error (mm)", justify="right")
     for c in cams:
         table.add_column(f"2D {c} (px)", justify="right")
+    surf = bool(result.get("surface"))
+    if surf:
+        table.add_column("to surface (mm)", justify="right")
     for s in result["shots"]:
         style = None if s["status"] == "ok" and s["in_truth"] else "red"
         status = s["status"] if s["in_truth"] else f"{s['status']} (no truth)"
@@ -152,6 +194,7 @@ def format_table(result: dict[str, Any]) -> Table:
             status,
             _f(s["error_3d_mm"]),
             *(_f(s["error_2d_px"][c]) for c in cams),
+            *([_f(s.get("surface_mm"))] if surf else []),
             style=style,
         )
     table.add_section()
@@ -161,10 +204,16 @@ def format_table(result: dict[str, Any]) -> Table:
             "",
             _f(summ[f"{key}_3d_mm"]),
             *(_f(summ[f"{key}_2d_px"][c]) for c in cams),
+            *([_f(summ[f"surface_{key}_mm"])] if surf else []),
             style="bold",
         )
-    table.add_row("95th pct", "", _f(summ["p95_3d_mm"]), *("" for _ in cams), style="bold")
+    table.add_row("95th pct", "", _f(summ["p95_3d_mm"]), *("" for _ in cams),
+                  *([_f(summ["surface_p95_mm"])] if surf else []), style="bold")
     caption = f"{summ['n_ok']}/{summ['n']} shots ok"
+    if result.get("surface"):
+        caption += (f"; distance to the surface over {summ['surface_n']} points: mean "
+                    f"{_f(summ['surface_mean_mm'])}, median {_f(summ['surface_median_mm'])}, "
+                    f"95th pct {_f(summ['surface_p95_mm'])}, max {_f(summ['surface_max_mm'])} mm")
     if result["missing_in_points"]:
         caption += f"; missing from points: {', '.join(result['missing_in_points'])}"
     if result["missing_in_truth"]:

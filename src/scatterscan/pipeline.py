@@ -1,8 +1,9 @@
 """One shot: images -> HDR -> mask / trail -> 3D beam -> candidates -> estimate -> point.
 
-A scan: every shot in turn; a shot that fails gets a ``status`` and the others
-go on. Results are rewritten (atomically) after every shot, so an interrupted
-run keeps what it finished.
+A scan (:func:`reconstruct_scan`, run by :mod:`scatterscan.batch`): every shot,
+serially or in parallel; a shot that fails gets a ``status`` and the others go
+on; every finished shot is journalled at once, so an interrupted run keeps what
+it finished and ``resume`` goes on from there.
 """
 
 from __future__ import annotations
@@ -25,8 +26,8 @@ from .geometry.primitives import box_intervals
 from .hdr import HDRError, merge_files
 from .imageio import ImageError
 from .physics.medium import Medium
-from .results import PointRow, write_results
-from .scan import Scan, ScanError, load_scan
+from .results import PointRow
+from .scan import Scan, ScanError
 
 __all__ = ["ShotError", "ReconstructSettings", "ScanResult", "reconstruct_scan",
            "reconstruct_shot", "camera_masks", "camera_radiance", "DEFAULT_TANK"]
@@ -496,37 +497,43 @@ def _estimate_paper(images, masks, trails, cams, beam, settings):
 
 def reconstruct_scan(scan_dir: str | Path, out_dir: str | Path, *, model: str = "fit",
                      settings: ReconstructSettings | None = None,
-                     progress: Callable[[int, int], None] | None = None) -> ScanResult:
+                     progress: Callable[[int, int], None] | None = None,
+                     workers: int = 1, scheduler: str | None = None, transfer: bool = False,
+                     resume: bool = False) -> ScanResult:
     """Reconstruct every shot of a scan and write ``points.csv``, ``points.ply``, ``report.json``.
+
+    Parameters
+    ----------
+    scan_dir, out_dir : str or Path
+        The scan folder and the results folder (created).
+    model : {"fit", "paper"}
+        The estimator (when ``settings`` is not given).
+    settings : ReconstructSettings, optional
+        All pipeline settings.
+    progress : callable, optional
+        ``progress(done, total)`` after every shot.
+    workers : int
+        Shots in parallel in this many local worker processes (a Dask ``LocalCluster``).
+    scheduler : str, optional
+        Address of a running Dask scheduler to run the shots on.
+    transfer : bool
+        Send each shot's files with its task (cluster workers without the scan folder).
+    resume : bool
+        Keep the shots already in ``OUT/journal.jsonl``; compute only the others.
 
     Raises
     ------
     ScanError
-        The manifest or a camera file is invalid (one line naming key or file).
+        The manifest or a camera file is invalid (one line naming key or file), or
+        ``resume`` finds results of another scan or other settings.
     """
-    scan = load_scan(scan_dir)
+    from .batch import run_scan
+
     settings = settings or ReconstructSettings(model=model)
     if settings.model != model and model != "fit":
         settings = ReconstructSettings(model=model, fit=settings.fit)
-    masks, mask_info = camera_masks(scan)
-    out = Path(out_dir)
-    rows: list[PointRow] = []
-    shots_rep = []
-    report = {"format": "scatterscan-results/1", "scan": str(Path(scan_dir).resolve()),
-              "settings": _settings_dict(settings), "masks": mask_info, "shots": shots_rep}
-    ids = scan.shot_ids
-    for i, sid in enumerate(ids):
-        try:
-            row, rep = reconstruct_shot(scan, sid, masks, settings, mask_info)
-        except Exception as e:  # noqa: BLE001 - a bad shot must not stop the batch
-            row, rep = PointRow(sid, "error"), {"shot": sid, "status": "error",
-                                                "reason": f"{type(e).__name__}: {e}"}
-        rows.append(row)
-        shots_rep.append(rep)
-        write_results(out, rows, scan.camera_names, report, extra_columns=["disagreement_mm"])
-        if progress:
-            progress(i + 1, len(ids))
-    return ScanResult(rows, report, out)
+    return run_scan(scan_dir, out_dir, settings, workers=workers, scheduler=scheduler,
+                    transfer=transfer, resume=resume, progress=progress)
 
 
 def _settings_dict(s: ReconstructSettings) -> dict:

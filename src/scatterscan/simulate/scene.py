@@ -298,38 +298,20 @@ def load_scene(path: str | Path) -> Scene:
 
 # ------------------------------------------------------------------- meshes & packing
 def read_mesh(path: Path) -> np.ndarray:
-    """Triangles ``(T, 3, 3)`` of a PLY (plyfile) or OBJ (``v``/``f`` lines) file."""
-    if not path.is_file():
-        raise SceneError(f"{path}: mesh file not found")
-    if path.suffix.lower() == ".ply":
-        from plyfile import PlyData
+    """Triangles ``(T, 3, 3)`` of a PLY or OBJ file (see :func:`scatterscan.geometry.mesh.read_mesh`).
 
-        ply = PlyData.read(str(path))
-        v = np.stack([ply["vertex"][k] for k in ("x", "y", "z")], axis=-1).astype(float)
-        faces = ply["face"].data
-        key = "vertex_indices" if "vertex_indices" in faces.dtype.names else faces.dtype.names[0]
-        polys = [np.asarray(f, dtype=np.int64) for f in faces[key]]
-    elif path.suffix.lower() == ".obj":
-        vs, polys = [], []
-        for line in path.read_text().splitlines():
-            parts = line.split()
-            if not parts:
-                continue
-            if parts[0] == "v":
-                vs.append([float(x) for x in parts[1:4]])
-            elif parts[0] == "f":
-                idx = [int(p.split("/")[0]) for p in parts[1:]]
-                polys.append(np.array([i - 1 if i > 0 else len(vs) + i for i in idx]))
-        v = np.asarray(vs, float)
-    else:
-        raise SceneError(f"{path}: meshes must be .ply or .obj")
-    tris = []
-    for f in polys:
-        for k in range(1, len(f) - 1):
-            tris.append(v[[f[0], f[k], f[k + 1]]])
-    if not tris:
-        raise SceneError(f"{path}: mesh has no faces")
-    return np.asarray(tris)
+    Raises
+    ------
+    SceneError
+        Missing file, unknown format or no faces.
+    """
+    from ..geometry.mesh import MeshError
+    from ..geometry.mesh import read_mesh as _read
+
+    try:
+        return _read(path)
+    except MeshError as e:
+        raise SceneError(str(e)) from None
 
 
 def pack_surfaces(scene: Scene) -> tuple[Surfaces, list[int]]:

@@ -15,6 +15,9 @@ keep the same horizontal field (``4948x3280`` is the paper's DSLR size).
   ``background``/``foreground`` images for background subtraction.
 * ``spoon``: a concave metal bowl (spherical cap, glossy and partly mirror-like).
 * ``cd-r``: a tilted 120 mm disk, near-mirror with a weak diffuse part.
+* ``sweep``: a galvanometer sweeping the beam over a white sphere (r = 70 mm) in a
+  16 x 16 raster of mirror angles (256 shots), masked like ``white-plate``; its
+  points make a point cloud, evaluated against ``NAME.surface.ply``.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import numpy as np
 
 from .scene import Scene, scene_from_dict
 
-__all__ = ["BUILTIN_SCENES", "builtin_scene", "rig_cameras"]
+__all__ = ["BUILTIN_SCENES", "builtin_scene", "rig_cameras", "galvo_directions"]
 
 FIELD_MM = 1024 / 3.0
 CAMERA_DISTANCE = 4000.0
@@ -145,11 +148,40 @@ def cd_r(width=1024, height=768, shots=None):
                  width, height)
 
 
+SWEEP_CENTER = np.array([0.0, -70.0, 0.0])
+SWEEP_RADIUS = 70.0
+
+
+def galvo_directions(origin, target, angles_deg) -> list[np.ndarray]:
+    """Beam directions of an ideal two-axis galvanometer at ``origin`` aimed at ``target``.
+
+    Mirror angles ``(a, b)`` (degrees) tilt the beam by ``tan a`` and ``tan b`` along two
+    axes orthogonal to the central direction (both pivots at ``origin``).
+    """
+    d0 = _unit(np.subtract(target, origin))
+    u = _unit(np.cross(d0, [0.0, 1.0, 0.0]))
+    v = np.cross(u, d0)
+    return [_unit(d0 + np.tan(np.radians(a)) * u + np.tan(np.radians(b)) * v) for a, b in angles_deg]
+
+
+def sweep(width=1024, height=768, shots=None, n=16, half_angle=5.0):
+    sphere = dict(name="sphere", role="target",
+                  geometry=dict(shape="sphere", center=SWEEP_CENTER.tolist(), radius=SWEEP_RADIUS),
+                  material=dict(rho_d=0.8))
+    a = np.linspace(-half_angle, half_angle, n)
+    angles = [(x, y) for y in a for x in a]
+    dirs = galvo_directions(LASER_ORIGIN, SWEEP_CENTER, angles)
+    sh = [dict(id=f"g{i + 1:03d}", origin=list(LASER_ORIGIN), direction=np.round(d, 9).tolist())
+          for i, d in enumerate(dirs)]
+    return _base("sweep", [sphere], sh[: shots or len(sh)], "mask", width, height)
+
+
 BUILTIN_SCENES = {
     "white-plate": white_plate,
     "occluded-plate": occluded_plate,
     "spoon": spoon,
     "cd-r": cd_r,
+    "sweep": sweep,
 }
 
 

@@ -19,13 +19,15 @@ import cv2
 import numpy as np
 
 from ..fileutil import atomic_write_text
+from ..geometry.mesh import write_mesh_ply
 from ..imageio import write_float_tiff, write_png, write_uint_tiff
 from ..scan import write_manifest
 from .render import RenderSettings, check_scene, object_masks, render_camera, room_light, trace_shot
 from .scene import Scene, SceneError
 from .sensor import auto_gain, expose_bracket, expose_float
+from .surface import target_triangles
 
-__all__ = ["SimulationResult", "simulate_scan", "truth_path_for"]
+__all__ = ["SimulationResult", "simulate_scan", "truth_path_for", "surface_path_for"]
 
 
 @dataclass
@@ -35,12 +37,19 @@ class SimulationResult:
     scan_dir: Path
     truth_csv: Path
     truth: list[dict] = field(default_factory=list)
+    surface_ply: Path | None = None
 
 
 def truth_path_for(scan_dir: str | Path) -> Path:
     """``NAME.truth.csv`` beside the folder ``NAME/``."""
     p = Path(scan_dir)
     return p.parent / f"{p.name}.truth.csv"
+
+
+def surface_path_for(scan_dir: str | Path) -> Path:
+    """``NAME.surface.ply`` beside the folder ``NAME/``: the targets' true surface."""
+    p = Path(scan_dir)
+    return p.parent / f"{p.name}.surface.ply"
 
 
 def _camera_entry(cam, files: dict, nonlinear: bool) -> dict:
@@ -63,7 +72,8 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
     scene : Scene
         The scene (validated).
     out : path
-        Scan folder to create; its truth goes to ``out.truth.csv`` beside it.
+        Scan folder to create; its truth goes to ``out.truth.csv`` beside it, and
+        the targets' true surface to ``out.surface.ply``.
     noise : bool
         Photon and read noise (seeded by ``seed``).
     bracket : bool
@@ -175,7 +185,13 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
             shutil.rmtree(out)
         tmp.rename(out)
         atomic_write_text(truth_csv, buf.getvalue())
+        surface_ply = None
+        tris = target_triangles(scene)
+        if len(tris):
+            surface_ply = write_mesh_ply(surface_path_for(out), tris)
+        elif surface_path_for(out).exists():
+            surface_path_for(out).unlink()
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return SimulationResult(out, truth_csv, truth)
+    return SimulationResult(out, truth_csv, truth, surface_ply)
