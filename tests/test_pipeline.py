@@ -180,3 +180,25 @@ def test_known_beam_that_misses_the_trail_is_beam_mismatch(tmp_path):
     assert res.rows[0].status == "ok"
     assert res.rows[1].status == "beam_mismatch", res.report["shots"][1].get("reason")
     assert "laser" in res.report["shots"][1]["reason"]
+
+
+def test_two_cameras_seeing_different_beams_never_give_a_point(tmp_path):
+    """The side image of another shot: any two image lines make *a* 3D line, and these
+    two beams share the laser's origin, so their trails cover overlapping parts of it;
+    the forward model then explains neither camera: ``poor_fit``, never ``ok``."""
+    from scatterscan.scan import load_scan, write_manifest
+    from scatterscan.simulate.scenes import builtin_scene
+    from scatterscan.simulate.writer import simulate_scan
+
+    sc = builtin_scene("white-plate", 320, 240)
+    sc = sc.model_copy(update={"shots": [sc.shots[1], sc.shots[11]]})
+    scan = tmp_path / "mix"
+    simulate_scan(sc, scan, seed=0)
+    data = load_scan(scan).manifest.model_dump(exclude_none=True)
+    data["shots"][0]["images"]["side"] = data["shots"][1]["images"]["side"]
+    data["shots"] = data["shots"][:1]
+    write_manifest(scan / "scan.toml", data)
+    res = reconstruct_scan(scan, tmp_path / "out")
+    assert res.rows[0].status in ("poor_fit", "beam_mismatch")
+    assert "different beams" in res.report["shots"][0]["reason"] or \
+        res.rows[0].status == "beam_mismatch"

@@ -325,7 +325,8 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
             rep["point_rejected"] = [float(x) for x in point]
             raise ShotError("poor_fit", f"the model does not explain the images (reduced chi2 "
                             f"{score:.1f} > {settings.max_reduced_chi2:g}): a surface or light "
-                            "the forward model lacks (glossy or mirror-like BRDF, occluders)")
+                            "the forward model lacks (glossy or mirror-like BRDF, occluders), or "
+                            "two cameras' trails of different beams")
         uv = {n: tuple(float(x) for x in cams[n].project(point)) for n in cams}
         row = PointRow(shot_id, "ok", tuple(float(x) for x in point), float(score), uv,
                        {"disagreement_mm": est.get("disagreement_mm", float("nan"))})
