@@ -1,0 +1,143 @@
+"""``calibrate`` commands through Typer: outputs, and errors as one line on stderr with exit code 2."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import tomllib
+
+import numpy as np
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from scatterscan.calibrate.cli import calibrate_app
+from scatterscan.imageio import write_png
+
+app = typer.Typer()
+app.add_typer(calibrate_app, name="calibrate")
+
+try:
+    runner = CliRunner(mix_stderr=False)
+except TypeError:  # click >= 8.2 keeps stderr apart already
+    runner = CliRunner()
+
+BOARD = ["--cols", "9", "--rows", "6", "--square-mm", "20"]
+
+
+def _one_error_line(r, *parts):
+    assert r.exit_code == 2, r.output
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    for p in parts:
+        assert p in lines[0], lines[0]
+
+
+@pytest.fixture(scope="module")
+def board_dir(board_set, tmp_path_factory):
+    d = tmp_path_factory.mktemp("boards")
+    for name, img in board_set.images[:6]:
+        write_png(d / name, np.clip(np.round(img * 65535), 0, 65535).astype(np.uint16), bits=16)
+    return d
+
+
+def test_cameras_writes_scan_in_place(board_dir, board_set, sim_scan, tmp_path):
+    scan = tmp_path / "scan"
+    shutil.copytree(sim_scan, scan)
+    before = (scan / "scan.toml").read_text()
+    r = runner.invoke(app, ["calibrate", "cameras", f"front={board_dir}", *BOARD, "--scan", str(scan),
+                            "--board-origin", "-100,-80,-300", "--json"])
+    assert r.exit_code == 0, r.stderr
+    rep = json.loads(r.stdout)
+    assert rep["cameras"][0]["rms_px"] < 0.1
+    after = (scan / "scan.toml").read_text()
+    data = tomllib.loads(after)
+    assert data["cameras"][0]["model"] == "pinhole" and data["cameras"][1] == tomllib.loads(before)["cameras"][1]
+    assert after.split("[[cameras]]")[0] == before.split("[[cameras]]")[0]  # the bytes before the cameras
+    assert after.split("[[shots]]", 1)[1] == before.split("[[shots]]", 1)[1]  # and the shots
+    np.testing.assert_allclose(data["cameras"][0]["t"], board_set.camera.t, atol=3.0)
+
+
+def test_cameras_errors(board_dir, tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    write_png(empty / "blank.png", np.full((480, 640), 100, np.uint8))
+    shutil.copy(board_dir / "img00.png", empty / "img00.png")
+    r = runner.invoke(app, ["calibrate", "cameras", str(empty), *BOARD])
+    _one_error_line(r, "no board found in 1 of 2 images: blank.png")
+    r = runner.invoke(app, ["calibrate", "cameras", str(empty), *BOARD, "--skip-missing"])
+    _one_error_line(r, "too few images with a board: 1 of 2")
+    r = runner.invoke(app, ["calibrate", "cameras", str(tmp_path / "nothing*.png"), *BOARD])
+    _one_error_line(r, "nothing*.png: no such folder")
+    r = runner.invoke(app, ["calibrate", "cameras", str(board_dir), "--board", "dots"])
+    _one_error_line(r, "--board: must be 'checkerboard' or 'charuco'")
+    r = runner.invoke(app, ["calibrate", "cameras", str(board_dir), *BOARD, "--board-origin", "1,2"])
+    _one_error_line(r, "--board-origin: expected three finite numbers")
+    r = runner.invoke(app, ["calibrate", "cameras", str(board_dir), *BOARD, "--orthographic",
+                            str(tmp_path / "missing.csv")])
+    _one_error_line(r, "missing.csv: cannot read")
+
+
+def test_beam_and_galvo_commands(sim_scan, tmp_path):
+    out = tmp_path / "beams.csv"
+    r = runner.invoke(app, ["calibrate", "beam", str(sim_scan), "-o", str(out)])
+    assert r.exit_code == 0, r.stderr
+    rows = list(csv.DictReader(out.open()))
+    assert [row["shot"] for row in rows] == ["p01"]
+    r = runner.invoke(app, ["calibrate", "beam", str(sim_scan), "--shot", "zz"])
+    _one_error_line(r, "no shot 'zz'")
+    # galvo: fit from a CSV of synthetic shots, then a sweep
+    from .test_galvo import _shots
+
+    th, beams = _shots(np.random.default_rng(1))
+    shots = tmp_path / "galvo_shots.csv"
+    with shots.open("w") as f:
+        f.write("shot,theta1,theta2,px,py,pz,dx,dy,dz\n")
+        for i, (t, b) in enumerate(zip(th, beams, strict=True)):
+            f.write(",".join(map(str, [f"c{i}", *t, *b.point, *b.direction])) + "\n")
+    model = tmp_path / "galvo.toml"
+    r = runner.invoke(app, ["calibrate", "galvo", str(shots), "-o", str(model)])
+    assert r.exit_code == 0, r.stderr
+    sweep = tmp_path / "sweep.csv"
+    sweep.write_text("shot,theta1,theta2\ns1,0,0\ns2,4,-4\n")
+    lasers = tmp_path / "lasers.toml"
+    r = runner.invoke(app, ["calibrate", "galvo", "--model", str(model), "--sweep", str(sweep),
+                            "--sweep-out", str(lasers), "--scan", str(sim_scan)])
+    assert r.exit_code == 0, r.stderr
+    shots_out = tomllib.loads(lasers.read_text())["shots"]
+    assert [s["id"] for s in shots_out] == ["s1", "s2"] and len(shots_out[0]["laser"]["origin"]) == 3
+    sweep.write_text("shot,theta1\ns1,0\n")
+    r = runner.invoke(app, ["calibrate", "galvo", "--model", str(model), "--sweep", str(sweep)])
+    _one_error_line(r, "sweep.csv: missing column 'theta2'")
+    r = runner.invoke(app, ["calibrate", "galvo"])
+    _one_error_line(r, "give either a calibration shots CSV")
+    model.write_text("[galvo]\nR = 1\n")
+    r = runner.invoke(app, ["calibrate", "galvo", "--model", str(model), "--sweep", str(sweep)])
+    _one_error_line(r, "galvo.T: missing required key")
+
+
+def test_medium_command_writes_the_scan(sim_scan, tmp_path):
+    scan = tmp_path / "scan"
+    shutil.copytree(sim_scan, scan)
+    before = (scan / "scan.toml").read_text()
+    r = runner.invoke(app, ["calibrate", "medium", str(scan), "--shot", "p01", "--write", "--json"])
+    assert r.exit_code == 0, r.stderr
+    est = json.loads(r.stdout.split("wrote")[0]) if "wrote" in r.stdout else json.loads(r.stdout)
+    after = (scan / "scan.toml").read_text()
+    assert tomllib.loads(after)["medium"]["sigma_t"] == pytest.approx(est["sigma_t"])
+    assert after.split("[medium]")[0] == before.split("[medium]")[0]
+    assert after.split("[tank]")[1] == before.split("[tank]")[1]
+    r = runner.invoke(app, ["calibrate", "medium", str(scan), "--shot", "p01", "--estimate-g", "maybe"])
+    _one_error_line(r, "--estimate-g: must be auto, yes or no")
+    r = runner.invoke(app, ["calibrate", "medium", str(tmp_path / "none"), "--shot", "p01"])
+    _one_error_line(r, "scan folder not found")
+
+
+def test_main_app_has_the_calibrate_commands():
+    from scatterscan.cli import app as main_app
+
+    r = CliRunner().invoke(main_app, ["calibrate", "--help"])
+    assert r.exit_code == 0, r.output
+    for cmd in ("cameras", "beam", "galvo", "medium"):
+        assert cmd in r.output
