@@ -319,7 +319,7 @@ def run_scan(scan_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str], 
     ScanError
         Invalid scan, or ``resume`` with a journal of another scan or other settings.
     """
-    from .pipeline import ScanResult, _settings_dict, camera_masks
+    from .pipeline import ScanResult, _settings_dict, camera_masks, combine_medium
 
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
@@ -350,6 +350,9 @@ def run_scan(scan_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str], 
     def flush() -> None:
         sids = ordered()
         report["shots"] = [done[s][1] for s in sids]
+        med = combine_medium(report["shots"])
+        if med is not None:
+            report["medium_from_scan"] = med
         write_results(out, [done[s][0] for s in sids], scan.camera_names, report,
                       extra_columns=_EXTRA_COLUMNS)
 

@@ -1,26 +1,56 @@
-"""Command-line interface: ``scatterscan simulate | reconstruct | evaluate | report | demo``.
+"""Command-line interface: ``scatterscan simulate | reconstruct | evaluate | report | view | demo``.
 
 Thin: every command parses its options and calls the Python API. Errors in the
 input are one line on stderr and exit code 2; a reconstruction where some shot
-failed exits 1.
+failed exits 1. ``--log-level`` (before the command) sets the level of the
+``scatterscan`` logger, whose records go to stderr through Rich.
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import os
 import re
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+if TYPE_CHECKING:  # pragma: no cover
+    from .report.html import ReportFiles
+
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="3D points on occluded surfaces from scattered laser light.")
 err = Console(stderr=True)
 out = Console()
+
+
+_LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+_log_handler: logging.Handler | None = None
+
+
+@app.callback()
+def _main(
+    log_level: Annotated[str, typer.Option(
+        "--log-level", help="Level of the `scatterscan` logger on stderr: "
+        "DEBUG, INFO, WARNING, ERROR or CRITICAL.")] = "WARNING",
+) -> None:
+    global _log_handler
+    level = log_level.strip().upper()
+    if level not in _LOG_LEVELS:
+        _fail(f"--log-level: must be one of {', '.join(_LOG_LEVELS)}, got {log_level!r}")
+    from rich.logging import RichHandler
+
+    logger = logging.getLogger("scatterscan")
+    if _log_handler is not None:
+        logger.removeHandler(_log_handler)
+    _log_handler = RichHandler(console=err, show_path=False, markup=False, rich_tracebacks=False)
+    logger.addHandler(_log_handler)
+    logger.setLevel(level)
 
 
 def _fail(msg: str, code: int = 2) -> None:
@@ -120,6 +150,16 @@ def reconstruct(
     model: Annotated[str, typer.Option(help="Estimator: 'fit' (default) or 'paper'.")] = "fit",
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+    html_report: Annotated[bool, typer.Option("--report", help="Also write OUTPUT/report.html "
+                                              "(as `scatterscan report OUTPUT`).")] = False,
+    workers: Annotated[int, typer.Option(min=1, help="Shots in parallel in N local worker "
+                                         "processes (a Dask LocalCluster).")] = 1,
+    scheduler: Annotated[str | None, typer.Option(help="Run the shots on the Dask cluster at "
+                                                  "this address, e.g. tcp://head:8786.")] = None,
+    transfer: Annotated[bool, typer.Option(help="Send each shot's files with its task (cluster "
+                                           "workers that cannot see the scan folder).")] = False,
+    resume: Annotated[bool, typer.Option(help="Keep the shots already finished in "
+                                         "OUTPUT/journal.jsonl; compute the rest.")] = False,
 ) -> None:
     """Find the occluded reflecting point of every shot: OUTPUT/points.csv, .ply, report.json."""
     from .pipeline import reconstruct_scan
@@ -131,17 +171,22 @@ def reconstruct(
         with _progress(quiet) as prog:
             task = prog.add_task("reconstruct", total=None)
             res = reconstruct_scan(
-                scan, output, model=model,
+                scan, output, model=model, workers=workers, scheduler=scheduler,
+                transfer=transfer, resume=resume,
                 progress=lambda d, t: prog.update(task, completed=d, total=t))
     except ScanError as e:
         _fail(str(e))
     n_ok = sum(r.status == "ok" for r in res.rows)
+    report_path = _write_report(output, None, None, quiet or json_out).html if html_report else None
     if json_out:
-        out.print_json(json.dumps({"shots": len(res.rows), "ok": n_ok,
-                                   "failed": {r.shot: r.status for r in res.rows
-                                              if r.status != "ok"}}))
+        summary = {"shots": len(res.rows), "ok": n_ok,
+                   "failed": {r.shot: r.status for r in res.rows if r.status != "ok"}}
+        if report_path is not None:
+            summary["report"] = str(report_path)
+        out.print_json(json.dumps(summary))
     elif not quiet:
-        out.print(f"{n_ok}/{len(res.rows)} shots ok -> {output}")
+        out.print(f"{n_ok}/{len(res.rows)} shots ok -> {output}"
+                  + (f" (report: {report_path})" if report_path is not None else ""))
         for r in res.rows:
             if r.status != "ok":
                 err.print(f"  {r.shot}: {r.status}", highlight=False, markup=False)
@@ -153,14 +198,16 @@ def evaluate(
     points: Annotated[Path, typer.Argument(help="OUT/points.csv")],
     truth: Annotated[Path, typer.Argument(help="NAME.truth.csv")],
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
+    surface: Annotated[Path | None, typer.Option(help="Mesh (PLY/OBJ) of the true surface; "
+                                                 "default NAME.surface.ply beside the truth.")] = None,
 ) -> None:
-    """Per-shot and summary errors (3D mm, 2D px per camera) against the truth."""
+    """Per-shot and summary errors (3D mm, 2D px per camera, distance to the surface)."""
     from .evaluate import evaluate as _evaluate
     from .evaluate import format_table
     from .results import ResultsError
 
     try:
-        res = _evaluate(points, truth)
+        res = _evaluate(points, truth, surface=surface)
     except (ResultsError, OSError, ValueError) as e:
         _fail(str(e))
     if json_out:
@@ -169,19 +216,76 @@ def evaluate(
         out.print(format_table(res))
 
 
+def _write_report(results: Path, truth: Path | None, png: Path | None, quiet: bool) -> ReportFiles:
+    """``write_report`` with a progress bar over the shots; input errors exit 2."""
+    from .report.html import write_report
+
+    try:
+        with _progress(quiet) as prog:
+            task = prog.add_task("report", total=None)
+            return write_report(results, truth, png_dir=png,
+                                progress=lambda d, t: prog.update(task, completed=d, total=t))
+    except (OSError, ValueError) as e:
+        _fail(str(e))
+
+
 @app.command()
 def report(
     results: Annotated[Path, typer.Argument(help="Results folder of `reconstruct`.")],
     truth: Annotated[Path | None, typer.Option(help="NAME.truth.csv for the error table.")] = None,
+    png: Annotated[Path | None, typer.Option("--png", help="Also write every figure as a PNG "
+                                             "file into this folder.")] = None,
+    quiet: Annotated[bool, typer.Option(help="No progress bar, no message.")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the written files as JSON.")] = False,
 ) -> None:
-    """Write RESULTS/report.html (self-contained) with the figures of every shot."""
-    from .report.html import write_report_html
+    """Write RESULTS/report.html (self-contained, offline) with the figures of every shot."""
+    files = _write_report(results, truth, png, quiet or json_out)
+    if json_out:
+        out.print_json(json.dumps({"report": str(files.html), "bytes": files.html.stat().st_size,
+                                   "png": [str(p) for p in files.pngs]}))
+    elif not quiet:
+        out.print(f"wrote {files.html}" + (f" and {len(files.pngs)} PNG files in {png}" if png else ""),
+                  markup=False, highlight=False)
 
+
+def _display_available() -> bool:
+    """Whether a browser window can be shown: always on macOS and Windows, else X11 / Wayland."""
+    if sys.platform in ("darwin", "win32"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+@app.command()
+def view(
+    ply: Annotated[Path, typer.Argument(help="A PLY file, e.g. OUT/points.ply.")],
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="HTML file to write "
+                                                "(default: a temporary file).")] = None,
+    open_browser: Annotated[bool, typer.Option("--open/--no-open", help="Open the page in a "
+                                               "browser (only where a display is available).")] = True,
+    quiet: Annotated[bool, typer.Option(help="No message.")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the written file as JSON.")] = False,
+) -> None:
+    """Quick look: a self-contained interactive 3D view (HTML) of a PLY file's points."""
+    import tempfile
+    import webbrowser
+
+    from .report.interactive import write_ply_view
+
+    if output is None:
+        fd, name = tempfile.mkstemp(prefix=f"scatterscan-view-{ply.stem}-", suffix=".html")
+        os.close(fd)
+        output = Path(name)
     try:
-        p = write_report_html(results, truth=truth)
+        p = write_ply_view(ply, output)
     except (OSError, ValueError) as e:
         _fail(str(e))
-    out.print(f"wrote {p}")
+    opened = bool(open_browser and _display_available()
+                  and webbrowser.open(p.resolve().as_uri()))
+    if json_out:
+        out.print_json(json.dumps({"view": str(p), "opened": opened}))
+    elif not quiet:
+        out.print(f"wrote {p}" + (" (opened in the browser)" if opened else ""),
+                  markup=False, highlight=False)
 
 
 @app.command()
@@ -212,6 +316,11 @@ def demo(
     s = res["summary"]
     out.print(f"scan: {scan_dir}  results: {res_dir}  "
               f"median 3D error {s['median_3d_mm']:.3f} mm over {s['n_ok']}/{s['n']} shots")
+
+
+from .calibrate.cli import calibrate_app  # noqa: E402 - registered after the commands above
+
+app.add_typer(calibrate_app, name="calibrate")
 
 
 def main() -> None:  # pragma: no cover

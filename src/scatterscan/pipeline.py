@@ -29,7 +29,7 @@ from .physics.medium import Medium
 from .results import PointRow
 from .scan import Scan, ScanError
 
-__all__ = ["ShotError", "ReconstructSettings", "ScanResult", "reconstruct_scan",
+__all__ = ["ShotError", "ReconstructSettings", "ScanResult", "reconstruct_scan", "combine_medium",
            "reconstruct_shot", "camera_masks", "camera_radiance", "DEFAULT_TANK"]
 
 #: Medium box assumed when the manifest has no ``[tank]``: the paper's 60 cm tank.
@@ -65,6 +65,10 @@ class ReconstructSettings:
     max_reduced_chi2 : float
         A model fit worse than this is status ``poor_fit`` (its point stays in
         ``report.json``): the forward model does not explain the images.
+    estimate_medium : bool
+        Also estimate ``sigma_t`` (and ``g`` where measurable) from the trail's decay
+        along the beam (``medium_from_scan`` per shot and for the scan in
+        ``report.json``); the estimators keep using the manifest's medium.
     fit : FitSettings
         Settings of the model fit.
     """
@@ -75,6 +79,7 @@ class ReconstructSettings:
     beam_gap_tol: float = 0.5
     max_trails: int = 2
     max_reduced_chi2: float = 3.0
+    estimate_medium: bool = True
     fit: FitSettings = field(default_factory=FitSettings)
 
 
@@ -312,6 +317,11 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
                          "source": "manifest" if scan.medium is not None else "paper default"}
         rep["tank"] = {"min": box[0].tolist(), "max": box[1].tolist(),
                        "source": "manifest" if scan.tank is not None else "paper default"}
+        if settings.estimate_medium:
+            t = time.perf_counter()
+            rep["medium_from_scan"] = _medium_from_trail(images, cams, beam, trails, masks, box,
+                                                         medium)
+            tm["medium"] = time.perf_counter() - t
         t = time.perf_counter()
         if settings.model == "paper":
             point, score, est = _estimate_paper(images, masks, trails, cams, beam, settings)
@@ -336,6 +346,46 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
         rep["status"] = e.status
         rep["reason"] = str(e)
         return PointRow(shot_id, e.status), rep
+
+
+def _medium_from_trail(images, cams, beam, trails, masks, box, medium) -> dict[str, Any]:
+    """sigma_t (and g where measurable) from the trail's decay along the beam."""
+    from .calibrate.errors import CalibrationError
+    from .calibrate.medium import estimate_medium
+
+    try:
+        est = estimate_medium({n: images[n] for n in trails}, cams, beam, trails=trails,
+                              masks=masks, box=box, albedo=medium.albedo, g=medium.g,
+                              sigma_t0=medium.sigma_t)
+    except (CalibrationError, ValueError, np.linalg.LinAlgError) as e:
+        return {"error": str(e)}
+    return {"sigma_t": est.sigma_t, "sigma_t_std": est.sigma_t_std, "g": est.g,
+            "g_std": est.g_std, "g_estimated": est.g_estimated,
+            "reduced_chi2": est.reduced_chi2, "n_slices": est.n_slices}
+
+
+def combine_medium(shot_reports: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The scan's ``sigma_t`` (and ``g``) from its shots: inverse-variance weighted means.
+
+    Returns None when no shot has an estimate.
+    """
+    est = [r["medium_from_scan"] for r in shot_reports
+           if isinstance(r.get("medium_from_scan"), dict) and "sigma_t" in r["medium_from_scan"]
+           and np.isfinite(r["medium_from_scan"].get("sigma_t_std") or np.nan)
+           and r["medium_from_scan"]["sigma_t_std"] > 0]
+    if not est:
+        return None
+    w = np.array([1.0 / e["sigma_t_std"] ** 2 for e in est])
+    st = np.array([e["sigma_t"] for e in est])
+    out: dict[str, Any] = {"sigma_t": float(w @ st / w.sum()),
+                           "sigma_t_std": float(1.0 / np.sqrt(w.sum())),
+                           "sigma_t_spread": float(np.std(st)), "n_shots": len(est)}
+    ge = [e for e in est if e.get("g_estimated") and (e.get("g_std") or 0) > 0]
+    if ge:
+        wg = np.array([1.0 / e["g_std"] ** 2 for e in ge])
+        out["g"] = float(wg @ np.array([e["g"] for e in ge]) / wg.sum())
+        out["g_std"] = float(1.0 / np.sqrt(wg.sum()))
+    return out
 
 
 def _trail_info(tr: Trail2D) -> dict:

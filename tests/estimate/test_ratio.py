@@ -12,8 +12,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from scatterscan.estimate import ratio as ratio_mod
+from scatterscan.estimate._reference_ratio import reference_best_pivot, reference_ray, reference_scores
 from scatterscan.estimate.candidates import candidate_pixels
-from scatterscan.estimate.ratio import RatioSettings, paper_scores, sample_bilinear
+from scatterscan.estimate.ratio import RatioResult, RatioSettings, paper_scores, sample_bilinear
 
 SHARED = Path(__file__).resolve().parents[2].parent / "shared"
 SAMPLE = SHARED / "samples" / "mitsuba-plate"
@@ -295,6 +297,159 @@ def test_samples_touching_the_excluded_mask_are_dropped() -> None:
     # half-way between centres: u = 4.5 and 5.5 use column 5
     half = paper_scores(img, [[2.5, 5.0]], excl, cfg).details[0]
     np.testing.assert_array_equal(half.k, [1.0] + list(np.arange(4.0, 17.0)))
+
+
+# ------------------------------------------- the Numba kernel vs the NumPy reference
+
+
+def assert_same_as_reference(res: RatioResult, ref: RatioResult) -> None:
+    """Per-ray errors and the winner's rays bit for bit, scores within rounding of the sum."""
+    np.testing.assert_array_equal(res.direction_errors, ref.direction_errors)
+    np.testing.assert_array_equal(res.n_directions_used, ref.n_directions_used)
+    np.testing.assert_array_equal(np.isnan(res.scores), np.isnan(ref.scores))
+    ok = np.isfinite(ref.scores)
+    np.testing.assert_allclose(res.scores[ok], ref.scores[ok], rtol=1e-12, atol=0.0)
+    assert res.best == ref.best
+    assert len(res.details) == len(ref.details)
+    for a, b in zip(res.details, ref.details, strict=True):
+        assert (a.pivot, a.used, a.angle_rad) == (b.pivot, b.used, b.angle_rad)
+        np.testing.assert_array_equal([a.error], [b.error])
+        np.testing.assert_array_equal(a.k, b.k)
+        np.testing.assert_array_equal(a.intensity, b.intensity)
+        np.testing.assert_array_equal(a.points, b.points)
+
+
+def random_case(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, RatioSettings]:
+    """A small random image (integer-valued for ties 1 time in 3), mask, candidates, settings."""
+    rng = np.random.default_rng(seed)
+    h, w = (int(x) for x in rng.integers(2, 40, 2))
+    img = rng.uniform(0.0, 10.0, (h, w))
+    if seed % 3 == 0:
+        img = np.round(img)  # many equal terms, equal medians and equal scores
+    excl = rng.random((h, w)) < rng.uniform(0.0, 0.4)
+    if seed % 5 == 0:
+        excl[:, : w // 2] = True  # whole directions without a valid sample
+    cand = rng.uniform(-4.0, max(h, w) + 4.0, (int(rng.integers(1, 10)), 2))  # some outside the image
+    if seed % 4 == 0:
+        cand = np.round(cand)  # samples on pixel centres and on the border
+    cfg = RatioSettings(
+        n_directions=int(rng.integers(1, 10)),
+        ray_length_px=[None, 7.0, 3.3][seed % 3],
+        spacing_px=float(rng.choice([0.5, 1.0, 1.7])),
+        min_samples=int(rng.integers(2, 7)),
+        max_samples=[None, 3, 6, 16][seed % 4],
+    )
+    return img, excl, cand, cfg
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_numba_kernel_equals_the_numpy_reference(seed: int) -> None:
+    img, excl, cand, cfg = random_case(seed)
+    assert_same_as_reference(paper_scores(img, cand, excl, cfg), reference_scores(img, cand, excl, cfg))
+
+
+def test_reference_on_a_realistic_halo_with_thinning() -> None:
+    """Long rays (n >> max_samples), the trail and the mask excluded, 1/k halo with noise."""
+    p0 = np.array([60.3, 45.8])
+    img, _, excl, cand = scene((96, 128), p0, math.radians(110.0), 9.0)
+    img = img * (1.0 + 0.02 * np.random.default_rng(3).standard_normal(img.shape))
+    for cfg in (RatioSettings(), RatioSettings(n_directions=12, max_samples=24), RatioSettings(max_samples=None)):
+        assert_same_as_reference(paper_scores(img, cand, excl, cfg), reference_scores(img, cand, excl, cfg))
+
+
+def test_rays_leaving_the_image_and_excluded_directions() -> None:
+    h, w = 20, 30
+    img = np.random.default_rng(5).uniform(1.0, 2.0, (h, w))
+    excl = np.zeros((h, w), bool)
+    excl[:, 20:] = True  # every sample to the right of u = 19 is excluded
+    cand = np.array(
+        [
+            [0.0, 0.0],  # a corner: most rays leave at once
+            [29.0, 19.0],  # the other corner, inside the excluded band
+            [25.0, 10.0],  # inside the band, short rays: every sample excluded
+            [-3.0, 10.0],  # left of the image: only the rays towards +u enter
+            [15.0, 25.0],  # below the image
+            [10.0, 10.0],
+            [19.0, 5.0],  # next to the band: the rays towards +u have no valid sample
+        ]
+    )
+    cfg = RatioSettings(n_directions=8, min_samples=2, max_samples=None)
+    res = paper_scores(img, cand, excl, cfg)
+    assert_same_as_reference(res, reference_scores(img, cand, excl, cfg))
+    assert np.isnan(res.direction_errors[1, :3]).all()  # towards +u, +v: out at once or excluded
+    assert np.isfinite(res.direction_errors[1, 4])  # towards -u: out of the band after 10 px
+    assert np.isnan(res.direction_errors[3, 4])  # from u = -3 towards -u: never inside
+    assert np.isfinite(res.direction_errors[3, 0])  # towards +u: enters the image
+    assert np.isnan(res.direction_errors[6, 0]) and np.isfinite(res.direction_errors[6, 4])
+    short = RatioSettings(n_directions=8, min_samples=2, ray_length_px=4.0)
+    res = paper_scores(img, cand, excl, short)
+    assert_same_as_reference(res, reference_scores(img, cand, excl, short))
+    assert np.isnan(res.scores[2]) and res.n_directions_used[2] == 0  # all its samples excluded
+    one = paper_scores(img, cand[6:], excl, cfg)
+    assert one.details[0].k.size == 0 and one.details[0].pivot == -1 and not one.details[0].used
+
+
+def test_ties_resolve_to_the_first_pivot_and_the_first_candidate() -> None:
+    h, w = 16, 16
+    zero = np.zeros((h, w))
+    excl = np.zeros((h, w), bool)
+    cand = np.array([[5.0, 5.0], [8.0, 7.5], [10.0, 3.0]])
+    cfg = RatioSettings(n_directions=6, min_samples=3)
+    res = paper_scores(zero, cand, excl, cfg)
+    assert_same_as_reference(res, reference_scores(zero, cand, excl, cfg))
+    assert res.best == 0 and (res.scores == 0.0).all()
+    assert all(ray.pivot == 0 for ray in res.details)
+    # an exact 1/k ray: every pivot predicts the others exactly (up to rounding)
+    k = np.arange(1.0, 40.0)
+    err, piv = ratio_mod._best_pivot(k, 3.0 / k, k.size, np.empty(k.size), np.empty(k.size), np.empty(k.size))
+    assert (err, piv) == reference_best_pivot(k, 3.0 / k)
+    # equal samples: many equal terms in every median
+    vals = np.repeat([1.0, 2.0, 1.0, 4.0], 10)
+    k = np.arange(1.0, 41.0)
+    got = ratio_mod._best_pivot(k, vals, k.size, np.empty(k.size), np.empty(k.size), np.empty(k.size))
+    assert got == reference_best_pivot(k, vals)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    n=st.integers(2, 140),
+    seed=st.integers(0, 2**31 - 1),
+    levels=st.sampled_from([0, 2, 5, 1000]),
+)
+def test_best_pivot_equals_brute_force(n: int, seed: int, levels: int) -> None:
+    """The pruned pivot search and its selection-based median against ``np.median`` per pivot."""
+    rng = np.random.default_rng(seed)
+    k = np.sort(rng.uniform(0.5, 200.0, n))
+    vals = rng.uniform(0.0, 1.0, n) if levels == 0 else rng.integers(0, levels, n).astype(np.float64) / k
+    got = ratio_mod._best_pivot(k, vals, n, np.empty(n), np.empty(n), np.empty(n))
+    assert got == reference_best_pivot(k, vals)
+    # the median behind it, for a threshold at or above the lower middle term, and none
+    cnt = n - 1
+    terms = rng.integers(0, max(levels, 2), cnt).astype(np.float64)
+    lo = (cnt - 1) // 2
+    for thr in (float(np.sort(terms)[lo + int(rng.integers(0, cnt - lo))]), np.inf):
+        n_le = int((terms <= thr).sum())
+        assert n_le > lo
+        assert ratio_mod._median_below(terms.copy(), cnt, thr, n_le, np.empty(cnt)) == np.median(terms)
+
+
+def test_ray_samples_match_the_reference_ray() -> None:
+    rng = np.random.default_rng(11)
+    img = rng.uniform(0.0, 5.0, (25, 33))
+    excl = rng.random(img.shape) < 0.15
+    codes = ratio_mod._corner_codes(excl)
+    cfg = RatioSettings(n_directions=13, max_samples=9)
+    dirs = np.stack([np.cos(cfg.angles_rad), np.sin(cfg.angles_rad)], axis=-1)
+    cand = rng.uniform(-2.0, 35.0, (20, 2))
+    steps = ratio_mod._ray_steps(img.shape, cand, dirs, cfg)
+    k, vals = np.empty(64), np.empty(64)
+    for c, pc in enumerate(cand):
+        for d in range(dirs.shape[0]):
+            n = ratio_mod._ray_samples(img, codes, pc[0], pc[1], dirs[d, 0], dirs[d, 1], steps[c, d], 1.0, 9, k, vals)
+            k_ref, v_ref = reference_ray(img, excl, pc, dirs[d], cfg)
+            np.testing.assert_array_equal(k[:n], k_ref)
+            np.testing.assert_array_equal(vals[:n], v_ref)
 
 
 # ------------------------------------------------ the Mitsuba sample (no accuracy claim)

@@ -29,9 +29,21 @@ both the pivot set and the sample set. ``max_samples=None`` is the literal refer
 valid samples, every pivot. Both paths run the same code, so with ``max_samples >= n`` the
 results are identical, bit for bit.
 
-Everything is vectorised over (candidate, direction) rows, pivots and samples; rows are
-processed in chunks that bound the temporary arrays to a few MB. The median is exact (a
-sort of each pivot's errors), equal to ``np.median`` of the ``n - 1`` terms.
+Implementation
+--------------
+The hot path is one Numba kernel (:func:`_score_kernel`, ``parallel=True``) over the
+``K x N`` (candidate, direction) rows: per row it walks the ray (the exclusion test per
+sample, then bilinear values for the kept samples only, :func:`_ray_samples`), thins it to
+``max_samples`` and runs the pivot step (:func:`_best_pivot`): for each pivot the ``n - 1``
+errors go into a preallocated buffer, and their exact median (equal to ``np.median``) is
+found by an ``O(n)`` selection (:func:`_select`). The pivot at 2/3 of the ray is evaluated
+first; its median bounds the minimum, and a pivot with at most ``(n - 2) // 2`` terms
+``<=`` that bound (or the best so far) cannot win and skips the selection, which a
+division-free count with a rounding margin (:func:`_count_le_bound`) decides for most
+pivots. None of this changes a result: the arithmetic is that of the plain NumPy reference
+(:mod:`scatterscan.estimate._reference_ratio`), operation for operation, so the per-ray
+errors, pivots and samples agree with it bit for bit (tested); only the sum of eq. (12) may
+differ in its last bits. ``benchmarks/bench_score.py`` times the two (18-44x, median 29x, on 2 shared cores).
 
 See ``docs/estimator-paper.md`` for the derivation and the estimator's known failure modes.
 """
@@ -40,6 +52,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -49,9 +62,6 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-# Element budgets of one chunk's largest temporary arrays (float64 / int64 each).
-_SAMPLE_BUDGET = 1 << 21  # rows x samples along the rays
-_PIVOT_BUDGET = 1 << 18  # rows x pivots x samples in eq. (11)
 
 
 @dataclass(frozen=True)
@@ -253,13 +263,16 @@ def paper_scores(
     k_cand = cand.shape[0]
     if k_cand == 0:
         return RatioResult(np.zeros(0), np.zeros(0, np.int64), np.zeros((0, n_dir)), -1, (), cfg)
+    img, cand = np.ascontiguousarray(img), np.ascontiguousarray(cand)  # one compiled signature
     angles = cfg.angles_rad
     dirs = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
-    origins = np.repeat(cand, n_dir, axis=0)
-    row_dirs = np.tile(dirs, (k_cand, 1))
+    steps = _ray_steps(img.shape, cand, dirs, cfg)
     codes = _corner_codes(excl)
-    errors, _, _ = _score_rows(img, codes, origins, row_dirs, cfg)
-    errors = errors.reshape(k_cand, n_dir)
+    errors = np.empty((k_cand, n_dir))
+    pivots = np.empty((k_cand, n_dir), np.int64)
+    max_samples = 0 if cfg.max_samples is None else int(cfg.max_samples)
+    _score_kernel(img, codes, cand, dirs, steps, float(cfg.spacing_px), int(cfg.min_samples), max_samples,
+                  4 * nb.get_num_threads(), errors, pivots)
     used = np.isfinite(errors)
     n_used = used.sum(axis=1).astype(np.int64)
     total = np.where(used, errors, 0.0).sum(axis=1)
@@ -267,7 +280,7 @@ def paper_scores(
     best = int(np.nanargmin(scores)) if np.isfinite(scores).any() else -1
     details: tuple[RayDetail, ...] = ()
     if best >= 0:
-        details = _details(img, codes, cand[best], dirs, angles, cfg)
+        details = _details(img, codes, cand[best], dirs, angles, steps[best], errors[best], pivots[best], cfg)
     return RatioResult(scores, n_used, errors, best, details, cfg)
 
 
@@ -368,123 +381,347 @@ def _ray_extent(origins: FloatArray, dirs: FloatArray, w: int, h: int) -> FloatA
     return np.where(t_hi >= t_lo, t_hi, -np.inf)
 
 
-def _ray_samples(
-    img: FloatArray,
-    codes: NDArray[np.uint8],
-    origins: FloatArray,
-    dirs: FloatArray,
-    cfg: RatioSettings,
-) -> tuple[FloatArray, FloatArray, IntArray]:
-    """The used samples of each ray, compacted to the left: ``k``, ``I`` (R, M) and ``n`` (R,).
 
-    Samples are generated only up to each ray's exit from the image (a ragged, flattened
-    set). Columns ``>= n`` of a row are padding (``k = 1``, ``I = 0``).
+def _ray_steps(shape: tuple[int, ...], cand: FloatArray, dirs: FloatArray, cfg: RatioSettings) -> IntArray:
+    """Number of sample positions ``s = 1 .. steps`` of every ray, shape (K, N).
+
+    The ray stops at ``ray_length_px`` or where it leaves the pixel-centre hull
+    (:func:`_ray_extent`); ``0`` for rays that never enter it.
     """
-    h, w = img.shape
-    n_rows = origins.shape[0]
-    reach = _ray_extent(origins, dirs, w, h)
+    h, w = shape
+    k_cand, n_dir = cand.shape[0], dirs.shape[0]
+    origins = np.repeat(cand, n_dir, axis=0)
+    row_dirs = np.tile(dirs, (k_cand, 1))
+    reach = _ray_extent(origins, row_dirs, w, h)
     if cfg.ray_length_px is not None:
         reach = np.minimum(reach, cfg.ray_length_px)
     steps = np.floor(np.maximum(reach, 0.0) / cfg.spacing_px + 1e-9).astype(np.int64)
-    first = np.cumsum(steps) - steps
-    row = np.repeat(np.arange(n_rows), steps)
-    radius = (np.arange(row.size) - first[row] + 1).astype(np.float64) * cfg.spacing_px
-    u = origins[row, 0] + radius * dirs[row, 0]
-    v = origins[row, 1] + radius * dirs[row, 1]
-    vals, ok = _bilinear(img, codes, u, v)
-    keep = np.flatnonzero(ok)
-    row, radius, vals = row[keep], radius[keep], vals[keep]
-    n = np.bincount(row, minlength=n_rows).astype(np.int64)
-    width = int(n.max()) if n_rows else 0
-    if width == 0:
-        return np.ones((n_rows, 0)), np.zeros((n_rows, 0)), n
-    start = np.cumsum(n) - n
-    m = width if cfg.max_samples is None else min(width, cfg.max_samples)
-    q = np.arange(m)
-    if m < width:
-        # Evenly spread ranks round(q (n-1) / (M-1)) where n > M; the first n elsewhere.
-        step = (n - 1).astype(np.float64)[:, None] / (m - 1)
-        sel = np.where((n > m)[:, None], np.floor(q * step + 0.5).astype(np.int64), q)
-        n = np.minimum(n, m)
-    else:
-        sel = np.broadcast_to(q, (n_rows, m))
-    good = q < n[:, None]
-    idx = start[:, None] + np.where(good, sel, 0)
-    idx = np.minimum(idx, radius.size - 1)
-    k = np.where(good, radius[idx], 1.0)
-    intensity = np.where(good, vals[idx], 0.0)
-    return k, intensity, n
+    return steps.reshape(k_cand, n_dir)
 
 
-def _pivot_errors(k: FloatArray, vals: FloatArray, n: IntArray) -> tuple[FloatArray, IntArray]:
-    """``min_i median_{j != i} |I_j - I_i k_i / k_j|`` per row, and the best pivot ``i``.
-
-    ``k``, ``vals``: (R, M), valid in the first ``n`` columns (``n >= 2``). The (R, M, M)
-    error array (pivot ``i`` on axis 1, sample ``j`` on axis 2) gets ``+inf`` at ``j == i``
-    and ``j >= n`` and is sorted along ``j`` (NumPy's SIMD sort is faster than a
-    multi-``kth`` partition here); the median of the ``n - 1`` valid terms is then read at
-    positions ``(n-2)//2`` and ``(n-1)//2``, exactly as ``np.median`` would give it.
-    """
-    n_rows, m = k.shape
-    err = np.divide((vals * k)[:, :, None], k[:, None, :])  # I'(p_j) for pivot i (eq. 10)
-    np.subtract(vals[:, None, :], err, out=err)
-    np.abs(err, out=err)
-    j = np.arange(m)
-    if (n < m).any():
-        np.copyto(err, np.inf, where=(j[None, :] >= n[:, None])[:, None, :])
-    err[:, j, j] = np.inf
-    err.sort(axis=-1)
-    cnt = n - 1  # valid terms per pivot
-    a = np.broadcast_to(((cnt - 1) // 2)[:, None, None], (n_rows, m, 1))
-    b = np.broadcast_to((cnt // 2)[:, None, None], (n_rows, m, 1))
-    med = 0.5 * (
-        np.take_along_axis(err, a, axis=-1)[..., 0] + np.take_along_axis(err, b, axis=-1)[..., 0]
-    )  # eq. (11)
-    med = np.where(j[None, :] < n[:, None], med, np.inf)
-    pivot = np.argmin(med, axis=1)
-    return med[np.arange(n_rows), pivot], pivot.astype(np.int64)
-
-
-def _score_rows(
+@nb.njit(cache=True, error_model="numpy")
+def _ray_samples(
     img: FloatArray,
     codes: NDArray[np.uint8],
-    origins: FloatArray,
-    dirs: FloatArray,
-    cfg: RatioSettings,
-    keep_samples: bool = False,
-) -> tuple[FloatArray, IntArray, list[tuple[int, FloatArray, FloatArray, IntArray]]]:
-    """Per (candidate, direction) row: ``min_i Err`` (NaN if skipped), the pivot, the samples.
+    ou: float,
+    ov: float,
+    du: float,
+    dv: float,
+    steps: int,
+    spacing: float,
+    max_samples: int,
+    k: FloatArray,
+    vals: FloatArray,
+) -> int:
+    """Fill ``k[:n]``, ``vals[:n]`` with the used samples of one ray and return ``n``.
 
-    Rays are sampled in chunks of rows; within a chunk the usable rows are taken in
-    decreasing ``n`` so that each slice of eq. (11) pads little (``M`` = its largest ``n``)
-    and holds at most ``_PIVOT_BUDGET`` error terms. ``keep_samples``: also return each
-    chunk's ``(first row, k, I, n)``.
+    Samples ``s = 1 .. steps`` at distance ``k = s * spacing`` from ``(ou, ov)`` along
+    ``(du, dv)``; a sample is valid when inside the pixel-centre hull and none of the pixels
+    with a non-zero bilinear weight is excluded (``codes``: :func:`_corner_codes`). With
+    ``max_samples > 0`` and more valid samples than that, the ranks
+    ``floor(q (n-1)/(M-1) + 0.5)`` are kept (in place: the rank of ``q`` is ``>= q``); only
+    those are interpolated. ``k`` must hold ``steps`` elements, ``vals`` ``min(steps, M)``.
     """
-    n_rows = origins.shape[0]
     h, w = img.shape
-    diag = float(np.hypot(h - 1, w - 1))
-    length = diag if cfg.ray_length_px is None else min(diag, cfg.ray_length_px)
-    per_row = max(1, int(length / cfg.spacing_px))
-    chunk = max(1, _SAMPLE_BUDGET // per_row)
-    errors = np.full(n_rows, np.nan)
-    pivots = np.full(n_rows, -1, np.int64)
-    samples: list[tuple[int, FloatArray, FloatArray, IntArray]] = []
-    for lo in range(0, n_rows, chunk):
-        hi = min(lo + chunk, n_rows)
-        k, vals, n = _ray_samples(img, codes, origins[lo:hi], dirs[lo:hi], cfg)
-        if keep_samples:
-            samples.append((lo, k, vals, n))
-        usable = np.flatnonzero(n >= cfg.min_samples)
-        order = usable[np.argsort(-n[usable], kind="stable")]
-        i = 0
-        while i < order.size:
-            m = int(n[order[i]])
-            rows = order[i : i + max(1, _PIVOT_BUDGET // (m * m))]
-            err, piv = _pivot_errors(k[rows, :m], vals[rows, :m], n[rows])
-            errors[lo + rows] = err
-            pivots[lo + rows] = piv
-            i += rows.size
-    return errors, pivots, samples
+    n = 0
+    for s in range(1, steps + 1):  # pass 1: which samples are valid
+        r = float(s) * spacing
+        u = ou + r * du
+        v = ov + r * dv
+        if not (u >= 0.0 and u <= w - 1 and v >= 0.0 and v <= h - 1):
+            continue
+        x0 = min(int(u), w - 2)  # u >= 0: truncation is floor
+        y0 = min(int(v), h - 2)
+        c = codes[y0, x0]
+        if c != 0:
+            fx = u - x0
+            fy = v - y0
+            if (c & 1) != 0 and fx < 1.0 and fy < 1.0:
+                continue
+            if (c & 2) != 0 and fx > 0.0 and fy < 1.0:
+                continue
+            if (c & 4) != 0 and fx < 1.0 and fy > 0.0:
+                continue
+            if (c & 8) != 0 and fx > 0.0 and fy > 0.0:
+                continue
+        k[n] = r
+        n += 1
+    if max_samples > 0 and n > max_samples:
+        step = float(n - 1) / (max_samples - 1)
+        for q in range(max_samples):
+            k[q] = k[int(np.floor(q * step + 0.5))]
+        n = max_samples
+    for q in range(n):  # pass 2: the intensities of the samples kept (same k, same u, v)
+        u = ou + k[q] * du
+        v = ov + k[q] * dv
+        x0 = min(int(u), w - 2)
+        y0 = min(int(v), h - 2)
+        fx = u - x0
+        fy = v - y0
+        top = img[y0, x0]
+        top += fx * (img[y0, x0 + 1] - top)
+        bot = img[y0 + 1, x0]
+        bot += fx * (img[y0 + 1, x0 + 1] - bot)
+        vals[q] = top + fy * (bot - top)
+    return n
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _select(a: FloatArray, n: int, kth: int) -> float:
+    """Partially order ``a[:n]`` in place so that ``a[kth]`` is its ``kth`` smallest; return it.
+
+    Quickselect (Hoare partition, median-of-three pivot), ``O(n)`` expected: afterwards
+    ``a[:kth] <= a[kth] <= a[kth+1:n]``.
+    """
+    lo = 0
+    hi = n - 1
+    while hi > lo:
+        mid = (lo + hi) // 2
+        if a[mid] < a[lo]:
+            a[mid], a[lo] = a[lo], a[mid]
+        if a[hi] < a[lo]:
+            a[hi], a[lo] = a[lo], a[hi]
+        if a[hi] < a[mid]:
+            a[hi], a[mid] = a[mid], a[hi]
+        pivot = a[mid]
+        i = lo
+        j = hi
+        while i <= j:
+            while a[i] < pivot:
+                i += 1
+            while a[j] > pivot:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if kth <= j:
+            hi = j
+        elif kth >= i:
+            lo = i
+        else:  # a[j+1 .. i-1] all equal the pivot
+            break
+    return a[kth]
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _pivot_terms(k: FloatArray, vals: FloatArray, n: int, i: int, thr: float, buf: FloatArray) -> int:
+    """``buf[:n-1]`` = the terms ``|I_j - I_i k_i / k_j|``, ``j != i``, of eq. (11); how many are ``<= thr``.
+
+    All ``n`` terms are computed (a loop LLVM vectorises), then the ``j == i`` one is
+    overwritten by the last; the median does not depend on the order.
+    """
+    c = vals[i] * k[i]  # I'(p_j) = c / k_j (eq. 10)
+    n_le = 0
+    for j in range(n):
+        e = abs(vals[j] - c / k[j])
+        buf[j] = e
+        n_le += e <= thr
+    n_le -= buf[i] <= thr
+    buf[i] = buf[n - 1]
+    return n_le
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _count_le_bound(k: FloatArray, vals: FloatArray, inv_k: FloatArray, n: int, i: int, thr: float) -> int:
+    """An upper bound of the number of terms ``|I_j - I_i k_i / k_j| <= thr``, ``j != i``, without division.
+
+    Each term is approximated with ``inv_k = 1 / k`` (products instead of quotients, ~3x
+    faster) and counted when it is ``<= thr + 1e-14 (|I_j| + |x_j|) + 1e-300``: the margin
+    exceeds the rounding difference to the exact term (a few ulps of ``|I_j|`` and of
+    ``x_j = I_i k_i / k_j``), so no exact term ``<= thr`` is missed (an infinite or NaN
+    approximation compares as ``inf <= inf``: counted).
+    """
+    c = vals[i] * k[i]
+    m = 0
+    for j in range(n):
+        x = c * inv_k[j]
+        m += abs(vals[j] - x) <= thr + (1e-14 * (abs(vals[j]) + abs(x)) + 1e-300)
+    x = c * inv_k[i]
+    m -= abs(vals[i] - x) <= thr + (1e-14 * (abs(vals[i]) + abs(x)) + 1e-300)
+    return m
+
+
+_TOP_R = 12  # up to this many terms beyond the lower middle one: a top-r insertion, else quickselect
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _median_below(buf: FloatArray, cnt: int, thr: float, n_le: int, low: FloatArray) -> float:
+    """Exact median of ``buf[:cnt]`` (``np.median``'s value) when more than ``(cnt - 1) // 2`` are ``<= thr``.
+
+    ``n_le`` is the number of terms ``<= thr``; the lower middle order statistic (rank
+    ``lo = (cnt - 1) // 2``) is among them, the ``r``-th largest with ``r = n_le - lo``. The
+    upper one (``cnt`` even) is the next one up: the ``(r - 1)``-th largest term ``<= thr``,
+    or the smallest term ``> thr`` when ``r = 1``. With ``r <= _TOP_R`` (the usual case
+    after pruning) the ``r`` largest terms ``<= thr`` are kept sorted in ``low[:r]`` by
+    insertion; otherwise the terms ``<= thr`` are copied to ``low`` (branch-free) and
+    :func:`_select` finds rank ``lo`` among them. ``thr = inf``: a plain median.
+    """
+    lo = (cnt - 1) // 2
+    hi = cnt // 2
+    r = n_le - lo
+    above = np.inf
+    if r <= _TOP_R:
+        fill = 0  # low[:fill] ascending: the largest terms <= thr seen so far
+        for j in range(cnt):
+            e = buf[j]
+            if e > thr:
+                if e < above:
+                    above = e
+                continue
+            if fill < r:
+                p = fill
+                fill += 1
+            elif e > low[0]:
+                p = 0
+                while p + 1 < r and low[p + 1] < e:  # drop low[0], shift the smaller ones down
+                    low[p] = low[p + 1]
+                    p += 1
+                low[p] = e
+                continue
+            else:
+                continue
+            while p > 0 and low[p - 1] > e:  # insert while filling
+                low[p] = low[p - 1]
+                p -= 1
+            low[p] = e
+        a = low[0]
+        if hi == lo:
+            return a
+        b = low[1] if r >= 2 else above
+        return 0.5 * (a + b)
+    m = 0
+    for j in range(cnt):
+        e = buf[j]
+        low[m] = e
+        m += e <= thr
+        if e > thr and e < above:
+            above = e
+    a = _select(low, n_le, lo)
+    if hi == lo:
+        return a
+    if n_le > hi:
+        b = low[hi]
+        for j in range(hi + 1, n_le):
+            if low[j] < b:
+                b = low[j]
+    else:
+        b = above
+    return 0.5 * (a + b)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _best_pivot(
+    k: FloatArray, vals: FloatArray, n: int, buf: FloatArray, low: FloatArray, inv_k: FloatArray
+) -> tuple[float, int]:
+    """``min_i median_{j != i} |I_j - I_i k_i / k_j|`` over the ``n >= 2`` samples, and its ``i``.
+
+    The median of the ``n - 1`` terms is exact (the mean of the two middle order
+    statistics when ``n - 1`` is even, as ``np.median``); on ties the first pivot wins.
+    ``buf``, ``low`` and ``inv_k`` (scratch) hold at least ``n`` elements.
+
+    Pruning, which changes no result: the pivot at 2/3 of the ray (where the best one
+    usually is) is evaluated first, giving a bound ``B`` (a median of this ray, so
+    ``>= min``). Scanning the pivots in order with ``thr = min(best so far, B)``, a pivot
+    with at most ``(n - 2) // 2`` terms ``<= thr`` has its lower middle term, hence its
+    median, ``> thr`` (``a, b > thr`` implies ``fl(a + b) / 2 > thr``): it is neither a new
+    best nor the first minimiser, and skips the selection. The first minimiser is never
+    skipped (its median is ``<= thr``) and no earlier pivot reaches its value. The count
+    is first bounded without division (:func:`_count_le_bound`); only the pivots that
+    bound does not rule out get their exact terms.
+    """
+    for j in range(n):
+        inv_k[j] = 1.0 / k[j]
+    cnt = n - 1
+    lo = (cnt - 1) // 2
+    _pivot_terms(k, vals, n, (2 * (n - 1)) // 3, np.inf, buf)
+    bound = _median_below(buf, cnt, np.inf, cnt, low)
+    best = np.inf
+    pivot = -1
+    for i in range(n):
+        thr = min(best, bound)
+        if _count_le_bound(k, vals, inv_k, n, i, thr) <= lo:
+            continue
+        n_le = _pivot_terms(k, vals, n, i, thr, buf)
+        if n_le <= lo:
+            continue
+        med = _median_below(buf, cnt, thr, n_le, low)  # eq. (11)
+        if med < best:
+            best = med
+            pivot = i
+    return best, pivot
+
+
+@nb.njit(parallel=True, cache=True, error_model="numpy")
+def _score_kernel(
+    img: FloatArray,
+    codes: NDArray[np.uint8],
+    cand: FloatArray,
+    dirs: FloatArray,
+    steps: IntArray,
+    spacing: float,
+    min_samples: int,
+    max_samples: int,
+    n_blocks: int,
+    errors: FloatArray,
+    pivots: IntArray,
+) -> None:
+    """Eqs. (10)-(11) for every (candidate, direction) row, in parallel over the rows.
+
+    Writes ``errors[c, d] = min_i Err_psi,i`` (NaN when the ray has fewer than
+    ``min_samples`` used samples) and ``pivots[c, d]`` (``-1`` then). The rows are dealt
+    round-robin to ``n_blocks`` blocks (a few per thread), each with its own buffers.
+    """
+    k_cand = cand.shape[0]
+    n_dir = dirs.shape[0]
+    n_rows = k_cand * n_dir
+    width = 1
+    for c in range(k_cand):
+        for d in range(n_dir):
+            width = max(width, steps[c, d])
+    n_blocks = max(1, min(n_rows, n_blocks))
+    for blk in nb.prange(n_blocks):
+        k = np.empty(width)
+        vals = np.empty(width)
+        buf = np.empty(width)
+        low = np.empty(width)
+        inv_k = np.empty(width)
+        for row in range(blk, n_rows, n_blocks):
+            c = row // n_dir
+            d = row - c * n_dir
+            n = _ray_samples(img, codes, cand[c, 0], cand[c, 1], dirs[d, 0], dirs[d, 1], steps[c, d], spacing,
+                             max_samples, k, vals)
+            if n >= min_samples:
+                err, piv = _best_pivot(k, vals, n, buf, low, inv_k)
+                errors[c, d] = err
+                pivots[c, d] = piv
+            else:
+                errors[c, d] = np.nan
+                pivots[c, d] = -1
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _candidate_samples(
+    img: FloatArray,
+    codes: NDArray[np.uint8],
+    pc: FloatArray,
+    dirs: FloatArray,
+    steps: IntArray,
+    spacing: float,
+    max_samples: int,
+) -> tuple[FloatArray, FloatArray, IntArray]:
+    """The used samples of one candidate's ``N`` rays: ``k``, ``I`` (N, max steps) and ``n`` (N,)."""
+    n_dir = dirs.shape[0]
+    width = 1
+    for d in range(n_dir):
+        width = max(width, steps[d])
+    k = np.zeros((n_dir, width))
+    vals = np.zeros((n_dir, width))
+    n = np.zeros(n_dir, np.int64)
+    for d in range(n_dir):
+        n[d] = _ray_samples(img, codes, pc[0], pc[1], dirs[d, 0], dirs[d, 1], steps[d], spacing, max_samples,
+                            k[d], vals[d])
+    return k, vals, n
 
 
 def _details(
@@ -493,26 +730,27 @@ def _details(
     pc: FloatArray,
     dirs: FloatArray,
     angles: FloatArray,
+    steps: IntArray,
+    errors: FloatArray,
+    pivots: IntArray,
     cfg: RatioSettings,
 ) -> tuple[RayDetail, ...]:
-    """The rays of one candidate, as used by the score."""
-    origins = np.repeat(pc[None], dirs.shape[0], axis=0)
-    errors, pivots, samples = _score_rows(img, codes, origins, dirs, cfg, keep_samples=True)
+    """The rays of one candidate as used by the score (its ``errors`` and ``pivots`` rows)."""
+    max_samples = 0 if cfg.max_samples is None else int(cfg.max_samples)
+    k, vals, n = _candidate_samples(img, codes, pc, dirs, steps, float(cfg.spacing_px), max_samples)
     out = []
-    for lo, k, vals, n in samples:
-        for r in range(k.shape[0]):
-            d = lo + r
-            kd, vd = k[r, : n[r]].copy(), vals[r, : n[r]].copy()
-            used = bool(np.isfinite(errors[d]))
-            out.append(
-                RayDetail(
-                    angle_rad=float(angles[d]),
-                    k=kd,
-                    intensity=vd,
-                    points=pc + kd[:, None] * dirs[d],
-                    pivot=int(pivots[d]) if used else -1,
-                    error=float(errors[d]),
-                    used=used,
-                )
+    for d in range(dirs.shape[0]):
+        kd, vd = k[d, : n[d]].copy(), vals[d, : n[d]].copy()
+        used = bool(np.isfinite(errors[d]))
+        out.append(
+            RayDetail(
+                angle_rad=float(angles[d]),
+                k=kd,
+                intensity=vd,
+                points=pc + kd[:, None] * dirs[d],
+                pivot=int(pivots[d]) if used else -1,
+                error=float(errors[d]),
+                used=used,
             )
+        )
     return tuple(out)

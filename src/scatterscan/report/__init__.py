@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["write_report_html", "render_report_html"]
+__all__ = ["write_report_html", "render_report_html", "write_report", "ReportFiles"]
 
 
 def __getattr__(name: str):  # lazy: matplotlib is imported only when a report is made

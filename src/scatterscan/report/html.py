@@ -1,26 +1,73 @@
 """``RESULTS/report.html``: a self-contained page of a reconstruction.
 
-One HTML file with no external references: inline CSS, figures as base64 PNG.
-It holds a summary (scan, shots ok / failed with reasons, settings), the error
-table against the truth when given, a 3D scatter of the points in the tank, and
-per shot and camera the input on a log scale with the object mask, the detected
-trail and its extension and the reconstructed point, plus χ² along the beam.
+One HTML file with no external reference, that works offline: inline CSS, figures
+as base64 PNG (:mod:`scatterscan.report.figures`, matplotlib) and one interactive 3D
+view (:mod:`scatterscan.report.interactive`, plotly, with the plotly.js bundle
+inlined: 4.8 MB of the page; each figure adds about 100 kB).
+
+The page holds
+
+- a summary: scan, shots ok / failed with their reasons, settings, object masks, and
+  links to every shot;
+- the error table against the truth (``--truth``);
+- all points in an interactive 3D view with the tank box, the cameras and the beams
+  (the paper's Figs. 8f, 9d-h), the true and the rejected points;
+- per shot: the point, truth and error, and per camera
+
+  * the input on a log scale with a colour bar, the object and trail masks overlaid,
+    the detected 2D trail and its extension, the point, the truth and the profile
+    rays (Fig. 10a);
+  * the candidates coloured by score with the winner marked (Fig. 8e);
+  * the intensity along the best directions with the model's curve (Fig. 10b-g);
+
+  and the score along the beam.
+
+What the pipeline does not keep in ``report.json`` is recomputed here from the scan,
+the masks and the stored trails, beam and estimate: the trail band (as
+:func:`scatterscan.detect.trail.detect_trail` builds it from the stored trail), for
+``--model paper`` the candidates and their scores
+(:func:`scatterscan.estimate.ratio.paper_scores`, whose winner is the stored one) and
+the rays of the winner (:class:`scatterscan.estimate.ratio.RayDetail`); for the
+default ``fit`` estimator the candidates are the beam positions of the χ² scan
+(``t_grid``, ``chi2_grid``) projected into each image, and the profiles compare the
+measured radiance with the fitted model ``G(P) . m + c`` (the stored spot ``P`` and
+intensity vector ``m``; the per-camera constant ``c`` is not kept, it is taken as the
+median residual along the rays; glossy lobes, when the fit used them, are left out).
+
+:func:`write_report` also writes every figure as a PNG file (``--png DIR``).
 """
 
 from __future__ import annotations
 
+import base64
 import json
+import logging
+import math
 import os
+import re
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from html import escape
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
-from ..fileutil import atomic_write_text
+from ..fileutil import atomic_write_bytes, atomic_write_text
 from . import figures
 
-__all__ = ["write_report_html", "render_report_html"]
+__all__ = ["write_report_html", "render_report_html", "write_report", "ReportFiles",
+           "PROFILE_RAYS"]
+
+log = logging.getLogger(__name__)
+
+#: Rays per camera shown in the profile figures (the paper's Fig. 10 shows six).
+PROFILE_RAYS = 6
+
+#: ``progress(done, total)`` after every shot.
+Progress = Callable[[int, int], None]
 
 _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:1.5em auto;
@@ -36,6 +83,7 @@ tr.bad td{color:#b00}tr.sum td{font-weight:bold;background:#fafafa}
 .figs img{max-width:100%;border:1px solid #ddd}
 pre{background:#f6f6f6;padding:.6em;font-size:.8em;overflow:auto;max-height:24em}
 .note{color:#666;font-size:.9em}
+nav a{margin-right:.6em}
 """
 
 
@@ -111,11 +159,11 @@ def _summary(rep: dict[str, Any], scan, results: Path) -> str:
                      f"<td class='l'>{escape(str(s.get('status')))}</td>"
                      f"<td class='l'>{escape(str(s.get('reason', '')))}</td></tr>")
         h.append("</tbody></table>")
-    h.append("<h3>Settings</h3><pre>"
-             + escape(json.dumps(rep.get("settings", {}), indent=2)) + "</pre>")
+    h.append("<details><summary><b>Settings</b></summary><pre>"
+             + escape(json.dumps(rep.get("settings", {}), indent=2)) + "</pre></details>")
     if rep.get("masks"):
-        h.append("<h3>Object masks</h3><pre>"
-                 + escape(json.dumps(rep["masks"], indent=2)) + "</pre>")
+        h.append("<details><summary><b>Object masks</b></summary><pre>"
+                 + escape(json.dumps(rep["masks"], indent=2)) + "</pre></details>")
     return "\n".join(h)
 
 
@@ -145,6 +193,31 @@ def _error_table(ev: dict[str, Any]) -> str:
     return "\n".join(h)
 
 
+
+# --------------------------------------------------------------------------- figures kept
+
+
+@dataclass
+class _Figures:
+    """The report's figures in page order: ``(file name, base64 PNG)``."""
+
+    items: list[tuple[str, str]] = field(default_factory=list)
+
+    def img(self, b64: str, name: str, alt: str) -> str:
+        """The ``<img>`` of a figure, kept under a unique PNG file name."""
+        base = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_") or "figure"
+        fname, k = f"{base}.png", 1
+        taken = {n for n, _ in self.items}
+        while fname in taken:
+            k += 1
+            fname = f"{base}_{k}.png"
+        self.items.append((fname, b64))
+        return _img(b64, alt)
+
+
+# --------------------------------------------------------------------------- recomputation
+
+
 def _shot_images(scan, shot_id: str) -> tuple[dict[str, np.ndarray], list[str]]:
     from ..hdr import HDRError
     from ..imageio import ImageError
@@ -168,7 +241,157 @@ def _shot_images(scan, shot_id: str) -> tuple[dict[str, np.ndarray], list[str]]:
     return out, notes
 
 
-def _shot_section(s: dict[str, Any], scan, masks, point_rows, truth_rows) -> str:
+def _trail_band(info: dict[str, Any], mask: np.ndarray, width_fwhm: float = 3.0) -> np.ndarray | None:
+    """The trail band the pipeline left out of the estimate, rebuilt from ``report.json``.
+
+    As :func:`scatterscan.detect.trail.detect_trail` builds ``trail_mask`` (its default
+    ``trail_mask_width`` of 3 FWHMs, plus 1 px each side): from the trail's start to the
+    first mask pixel on its extension. None when the stored trail lacks a field.
+    """
+    from ..detect.trail import _band, _first_hit
+
+    try:
+        start = np.asarray(info["start"], float)
+        end = np.asarray(info["end"], float)
+        d = np.asarray(info["direction"], float)
+        width = float(info["width_px"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    hit = _first_hit(mask, end, d)
+    stop = end if hit is None else hit[1]
+    normal = np.array([-d[1], d[0]])
+    return _band(mask.shape, start, stop, d, normal, 0.5 * width_fwhm * width + 1.0)
+
+
+def _beam_line(s: dict[str, Any]):
+    from ..geometry.lines import Line3D
+
+    b = s.get("beam") or {}
+    if "point" not in b or "direction" not in b:
+        return None
+    d = np.asarray(b["direction"], float)
+    return Line3D(np.asarray(b["point"], float), d / np.linalg.norm(d))
+
+
+def _ray_segment(origin: np.ndarray, direction: np.ndarray, length: float) -> np.ndarray:
+    return np.array([origin, origin + length * direction])
+
+
+def _paper_camera(img: np.ndarray, cam, mask: np.ndarray, band: np.ndarray | None,
+                  trail: dict[str, Any]) -> dict[str, Any] | None:
+    """Candidates, scores and the winner's best rays of one camera (``--model paper``)."""
+    from ..estimate.candidates import candidate_pixels
+    from ..estimate.ratio import RatioSettings, paper_scores
+
+    cand = candidate_pixels(trail["point"], trail["direction"], trail["end"], mask)
+    if len(cand) == 0:
+        return None
+    excl = mask | band if band is not None else mask
+    res = paper_scores(img, cand, excl, RatioSettings())
+    used = sorted((r for r in res.details if r.used), key=lambda r: r.error)[:PROFILE_RAYS]
+    panels, rays = [], []
+    for j, r in enumerate(used):
+        colour = figures.RAY_COLOURS[j % len(figures.RAY_COLOURS)]
+        panels.append({"k": r.k, "measured": r.intensity, "model": r.fitted(), "colour": colour,
+                       "label": f"ψ {math.degrees(r.angle_rad):.1f}°, Err {r.error:.3g}"})
+        rays.append((np.array([r.points[0] - r.k[0] * np.array([math.cos(r.angle_rad),
+                                                                 math.sin(r.angle_rad)]),
+                               r.points[-1]]), colour))
+    return {"candidates": cand, "scores": res.scores, "best": res.best,
+            "best_uv": cand[res.best] if res.best >= 0 else None, "panels": panels, "rays": rays}
+
+
+def _fit_screens(s: dict[str, Any], scan, masks: dict[str, np.ndarray], mask_info: dict[str, Any],
+                 box) -> Any:
+    """The occluders the fit used (visual-hull faces), when some camera's spot was hidden."""
+    from ..estimate.screens import screens_from_masks
+
+    est = s.get("estimate") or {}
+    hidden = est.get("spot_hidden") or {}
+    cams = [c for c in scan.cameras() if c.name in hidden and c.name in masks]
+    if len(cams) < 2 or not any(hidden.get(c.name) for c in cams):
+        return None
+    surf, _ = screens_from_masks(cams, [masks[c.name] for c in cams], [bool(hidden[c.name]) for c in cams],
+                                 box, margins_px=[int((mask_info.get(c.name) or {}).get("margin_px", 0))
+                                                  for c in cams])
+    return surf
+
+
+def _fit_camera(img: np.ndarray, cam, excluded: np.ndarray, point: np.ndarray, m: np.ndarray,
+                medium, box, surfaces, n_nodes: int,
+                base_angle: float) -> tuple[list[dict[str, Any]], list[tuple[np.ndarray, str]], str | None]:
+    """Measured vs model radiance along :data:`PROFILE_RAYS` rays from the spot (``fit``).
+
+    The rays start at the projected spot, one along the trail's extension and the
+    others evenly around it, out to the image border (the fit itself uses the pixels
+    within ``FitSettings.radius_mm`` of the beam); a sample is the pixel the ray
+    crosses (as the fit takes whole pixels), left out where the fit left it out (mask,
+    trail bands). The model is ``G(P) . m + c`` with the
+    fit's kernel (:func:`scatterscan.physics.halo.halo_basis`); ``c`` is the median
+    residual of the samples. Each panel's ``|res|`` is the median absolute residual of
+    its ray relative to the median radiance of all the camera's samples.
+    """
+    from ..geometry.primitives import box_intervals, empty_surfaces
+    from ..physics.halo import halo_basis
+
+    H, W = img.shape
+    uv0 = np.asarray(cam.project(point), float)
+    if not np.all(np.isfinite(uv0)):
+        return [], [], "the point does not project into the image"
+    r_px = float(np.hypot(H, W))  # to the border: the model holds over the whole image
+    step = max(1.0, r_px / 300.0)
+    k = np.arange(2.0, r_px + 1e-9, step)
+    rays = []
+    for j in range(PROFILE_RAYS):
+        a = base_angle + 2.0 * math.pi * j / PROFILE_RAYS
+        d = np.array([math.cos(a), math.sin(a)])
+        pts = uv0 + k[:, None] * d
+        col, row = np.rint(pts[:, 0]).astype(np.int64), np.rint(pts[:, 1]).astype(np.int64)
+        ok = (col >= 0) & (col < W) & (row >= 0) & (row < H)
+        ok[ok] &= ~excluded[row[ok], col[ok]]
+        # a pixel once per ray
+        key = row * W + col
+        _, first = np.unique(np.where(ok, key, -1), return_index=True)
+        sel = np.zeros(k.size, bool)
+        sel[first] = True
+        ok &= sel
+        if ok.sum() >= 5:
+            rays.append((a, d, k[ok], col[ok], row[ok]))
+    if not rays:
+        return [], [], "no unmasked pixel around the spot"
+    cols = np.concatenate([r[3] for r in rays])
+    rows = np.concatenate([r[4] for r in rays])
+    o, dr = cam.rays(np.stack([cols, rows], -1).astype(np.float64))
+    sn, sf = box_intervals(o, dr, *box)
+    sf = np.maximum(sf, sn)
+    G = halo_basis(o, dr, sn, sf, point, medium, surfaces if surfaces is not None else empty_surfaces(),
+                   clamp=m, n_nodes=n_nodes)
+    model = G @ m
+    y = img[rows, cols]
+    c = float(np.median(y - model))
+    model = model + c
+    panels, segs, i = [], [], 0
+    level = max(float(np.median(np.abs(y))), 1e-300)  # the camera's typical halo radiance
+    for j, (a, d, kk, _, _) in enumerate(rays):
+        n = kk.size
+        colour = figures.RAY_COLOURS[j % len(figures.RAY_COLOURS)]
+        ym, mm = y[i : i + n], model[i : i + n]
+        i += n
+        rel = float(np.median(np.abs(ym - mm))) / level
+        panels.append({"k": kk, "measured": ym, "model": mm, "colour": colour,
+                       "label": f"{math.degrees(a - base_angle):.0f}° from the beam, "
+                                f"|res| {100 * rel:.1f} %"})
+        segs.append((_ray_segment(uv0, d, float(kk[-1])), colour))
+    return panels, segs, None
+
+
+# --------------------------------------------------------------------------- shot section
+
+
+def _shot_section(s: dict[str, Any], scan, masks, point_rows, truth_rows, figs: _Figures,
+                  mask_info: dict[str, Any], settings: dict[str, Any]) -> str:
+    from ..geometry.lines import ray_line_closest
+
     sid = str(s.get("shot"))
     status = str(s.get("status"))
     h = [f"<h2 id='shot-{escape(sid)}'>Shot {escape(sid)}: "
@@ -176,6 +399,7 @@ def _shot_section(s: dict[str, Any], scan, masks, point_rows, truth_rows) -> str
     if s.get("reason"):
         h.append(f"<p class='fail'>{escape(str(s['reason']))}</p>")
     est = s.get("estimate") or {}
+    model = est.get("model")
     row = point_rows.get(sid)
     xyz = None
     rejected = False
@@ -192,7 +416,7 @@ def _shot_section(s: dict[str, Any], scan, masks, point_rows, truth_rows) -> str
         info.append("truth (mm): " + ", ".join(_f(v, 2) for v in tr.xyz))
         if xyz is not None:
             info.append(f"3D error: {_f(np.linalg.norm(xyz - np.asarray(tr.xyz)))} mm")
-    if est.get("model") == "fit":
+    if model == "fit":
         info.append(f"reduced χ²: {_f(est.get('reduced_chi2'))}")
     if est.get("disagreement_mm") is not None:
         info.append(f"camera disagreement: {_f(est.get('disagreement_mm'))} mm")
@@ -201,51 +425,189 @@ def _shot_section(s: dict[str, Any], scan, masks, point_rows, truth_rows) -> str
                                          for k, v in s["timings_s"].items()))
     if info:
         h.append("<p>" + " &middot; ".join(info) + "</p>")
-    if est.get("model") == "paper" and est.get("per_camera"):
+    if model == "paper" and est.get("per_camera"):
         h.append("<table><thead><tr><th class='l'>camera</th><th>u</th><th>v</th>"
-                 "<th>score</th></tr></thead><tbody>")
+                 "<th>score</th><th>candidates</th></tr></thead><tbody>")
         for c, v in est["per_camera"].items():
             uv = v.get("uv", [None, None])
             h.append(f"<tr><td class='l'>{escape(c)}</td><td>{_f(uv[0], 1)}</td>"
-                     f"<td>{_f(uv[1], 1)}</td><td>{_f(v.get('score'))}</td></tr>")
+                     f"<td>{_f(uv[1], 1)}</td><td>{_f(v.get('score'), 4)}</td>"
+                     f"<td>{_f(v.get('n_candidates'), 0)}</td></tr>")
         h.append("</tbody></table>")
 
     images, notes = _shot_images(scan, sid)
     for n in notes:
         h.append(f"<p class='note'>image not shown: {escape(n)}</p>")
-    figs = []
     trails = s.get("trails") or {}
+    others = s.get("other_trails") or {}
+    beam = _beam_line(s)
+    t_truth = None
+    if tr is not None and beam is not None:
+        t_truth = float(beam.param(np.asarray(tr.xyz, float)))
+    # the fit's model, shared by the cameras
+    fit_ctx = None
+    if model == "fit" and xyz is not None and est.get("m") is not None and images:
+        from ..physics.medium import Medium
+
+        med = s.get("medium") or {}
+        box = _tank_box(scan, {"shots": [s]})
+        try:
+            medium = Medium(float(med["sigma_t"]), float(med["albedo"]), float(med["g"]))
+        except (KeyError, TypeError, ValueError):
+            medium = Medium()
+        fs = settings.get("fit") or {}
+        fit_ctx = {"medium": medium, "box": box, "m": np.asarray(est["m"], float),
+                   "n_nodes": int(fs.get("n_nodes", 32)),
+                   "surfaces": _fit_screens(s, scan, masks, mask_info, box),
+                   "margin": int(settings.get("mask_margin_px", 2))}
+        if est.get("glossy"):
+            h.append("<p class='note'>the fit added glossy lobes; the profiles show its "
+                     "Lambertian part only</p>")
+    paper_series, paper_best = {}, {}
     for cam in scan.cameras():
         if cam.name not in images:
             continue
+        img, mask = images[cam.name], masks.get(cam.name)
+        trail = trails.get(cam.name)
+        band = _trail_band(trail, mask) if trail is not None and mask is not None else None
         uv = cam.project(xyz) if xyz is not None else None
         tuv = None
         if tr is not None:
             tuv = tr.uv.get(cam.name) or tuple(cam.project(np.asarray(tr.xyz, float)))
-        b64 = figures.image_figure(images[cam.name], title=f"{sid} / {cam.name}",
-                                   mask=masks.get(cam.name), trail=trails.get(cam.name),
-                                   point_uv=uv, truth_uv=tuv, rejected=rejected)
-        figs.append(_img(b64, f"shot {sid} camera {cam.name}"))
+        cand_html, prof_html, rays, prof_note = None, None, [], None
+        tag = f"{sid} / {cam.name}"
+        if model == "paper" and trail is not None and mask is not None:
+            pc = _paper_camera(img, cam, mask, band, trail)
+            if pc is not None:
+                rays = pc["rays"]
+                stored = (est.get("per_camera") or {}).get(cam.name, {}).get("uv")
+                if stored is not None and pc["best_uv"] is not None and \
+                        float(np.linalg.norm(np.asarray(stored) - pc["best_uv"])) > 1e-6:
+                    h.append(f"<p class='note'>{escape(cam.name)}: the recomputed winner differs "
+                             "from report.json's (other settings?)</p>")
+                cand_html = figs.img(figures.candidates_figure(
+                    img, pc["candidates"], pc["scores"], title=f"{tag}: candidates by score",
+                    best_uv=pc["best_uv"], truth_uv=tuv, mask=mask,
+                    score_label="Err(pc), eq. 12 (lower wins)"),
+                    f"{sid}_{cam.name}_candidates", f"shot {sid} camera {cam.name} candidates")
+                prof_html = figs.img(figures.profiles_figure(
+                    pc["panels"], title=f"{tag}: intensity along the winner's best rays"),
+                    f"{sid}_{cam.name}_profiles", f"shot {sid} camera {cam.name} profiles")
+                if beam is not None:
+                    X, _ = ray_line_closest(beam, cam, pc["candidates"])
+                    paper_series[cam.name] = (beam.param(X), pc["scores"])
+                    if pc["best"] >= 0:
+                        paper_best[cam.name] = float(beam.param(X[pc["best"]]))
+        elif model == "fit" and beam is not None and est.get("t_grid") and est.get("chi2_grid"):
+            tg = np.asarray(est["t_grid"], float)
+            cuv = cam.project(beam.at(tg))
+            inside = np.all(np.isfinite(cuv), axis=1) & (cuv[:, 0] >= -0.5) & (cuv[:, 0] <= cam.width - 0.5) \
+                & (cuv[:, 1] >= -0.5) & (cuv[:, 1] <= cam.height - 0.5)
+            if inside.any():
+                chi = np.asarray([np.nan if v is None else v for v in est["chi2_grid"]], float)
+                cand_html = figs.img(figures.candidates_figure(
+                    img, cuv[inside], chi[inside], title=f"{tag}: candidates on the beam by χ²",
+                    best_uv=uv, truth_uv=tuv, mask=mask, score_label="χ² (lower wins)"),
+                    f"{sid}_{cam.name}_candidates", f"shot {sid} camera {cam.name} candidates")
+            if fit_ctx is not None and mask is not None:
+                m = mask.astype(np.uint8)
+                if fit_ctx["margin"] > 0:
+                    kk = 2 * fit_ctx["margin"] + 1
+                    m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (kk, kk)))
+                excluded = m.astype(bool)
+                for t_info in [trail] + list(others.get(cam.name) or []):
+                    if t_info is not None:
+                        b = _trail_band(t_info, mask)
+                        if b is not None:
+                            excluded |= b
+                base = 0.0
+                if trail is not None:
+                    base = math.atan2(float(trail["direction"][1]), float(trail["direction"][0]))
+                panels, rays, prof_note = _fit_camera(
+                    img, cam, excluded, xyz, fit_ctx["m"], fit_ctx["medium"], fit_ctx["box"],
+                    fit_ctx["surfaces"], fit_ctx["n_nodes"], base)
+                if panels:
+                    prof_html = figs.img(figures.profiles_figure(
+                        panels, title=f"{tag}: measured vs model radiance along rays from the spot",
+                        model_label="model G·m + c", xlabel="distance from the spot (px)",
+                        ylabel="radiance"),
+                        f"{sid}_{cam.name}_profiles", f"shot {sid} camera {cam.name} profiles")
+        img_html = figs.img(figures.image_figure(
+            img, title=tag, mask=mask, trail=trail, point_uv=uv, truth_uv=tuv, rejected=rejected,
+            trail_mask=band, rays=rays), f"{sid}_{cam.name}_image", f"shot {sid} camera {cam.name}")
+        h.append(f"<h3>{escape(sid)} / {escape(cam.name)}</h3>")
+        if prof_note:
+            h.append(f"<p class='note'>profiles not shown: {escape(prof_note)}</p>")
+        h.append("<div class='figs'>" + "\n".join(x for x in (img_html, cand_html, prof_html) if x)
+                 + "</div>")
+    score_html = None
     if est.get("t_grid") and est.get("chi2_grid"):
-        t_truth = None
-        beam = s.get("beam") or {}
-        if tr is not None and "point" in beam and "direction" in beam:
-            d = np.asarray(beam["direction"], float)
-            t_truth = float(np.dot(np.asarray(tr.xyz, float) - np.asarray(beam["point"]), d)
-                            / np.dot(d, d))
         b64 = figures.chi2_figure(est["t_grid"], est["chi2_grid"], title=f"{sid}: χ² along "
                                   "the beam", t_best=est.get("t_mm"),
                                   per_camera=est.get("per_camera_t_mm"),
                                   candidates=s.get("candidates_t_mm"), t_truth=t_truth)
-        figs.append(_img(b64, f"shot {sid} chi2 along the beam"))
-    if figs:
-        h.append("<div class='figs'>" + "\n".join(figs) + "</div>")
+        score_html = figs.img(b64, f"{sid}_chi2", f"shot {sid} chi2 along the beam")
+    elif paper_series:
+        b64 = figures.score_figure(paper_series, title=f"{sid}: score along the beam",
+                                   best=paper_best, t_truth=t_truth)
+        score_html = figs.img(b64, f"{sid}_score", f"shot {sid} score along the beam")
+    if score_html:
+        h.append(f"<h3>{escape(sid)}: along the beam</h3><div class='figs'>{score_html}</div>")
     return "\n".join(h)
 
 
-def render_report_html(results: str | os.PathLike[str],
-                       truth: str | os.PathLike[str] | None = None) -> str:
-    """The report page of a results folder, as an HTML string (see :func:`write_report_html`)."""
+# --------------------------------------------------------------------------- the page
+
+
+def _points_section(scan, rep: dict[str, Any], pts, truth_rows, ev, figs: _Figures | None) -> str:
+    """The interactive 3D view (and, for ``--png``, its static twin)."""
+    from ..geometry.primitives import box_intervals
+    from . import interactive
+
+    box = _tank_box(scan, rep)
+    errs = {e["shot"]: e.get("error_3d_mm") for e in (ev or {}).get("shots", [])}
+    ok_rows = [r for r in pts.rows if r.ok and r.xyz is not None]
+    ok_pts = np.array([r.xyz for r in ok_rows], float).reshape(-1, 3)
+    labels = [f"shot {r.shot}" + (f", error {_f(errs.get(r.shot))} mm" if r.shot in errs else "")
+              for r in ok_rows]
+    rej = [(str(s.get("shot")), s["point_rejected"]) for s in rep["shots"]
+           if s.get("point_rejected") is not None]
+    rej_pts = np.array([p for _, p in rej], float).reshape(-1, 3)
+    tpts = np.array([r.xyz for r in truth_rows.values()], float).reshape(-1, 3) if truth_rows else None
+    beams = []
+    by_shot = {r.shot: r for r in pts.rows}
+    for s in rep["shots"]:
+        line = _beam_line(s)
+        if line is None:
+            continue
+        o = line.point - 1e5 * line.direction
+        t0, t1 = box_intervals(o, line.direction, *box)
+        if not float(t1) > float(t0):
+            continue
+        a, b = o + float(t0) * line.direction, o + float(t1) * line.direction
+        r = by_shot.get(str(s.get("shot")))
+        if r is not None and r.ok and r.xyz is not None:
+            b = np.asarray(r.xyz, float)
+        beams.append(np.array([a, b]))
+    fig = interactive.points_figure(
+        ok_pts, box=box, labels=labels, truth=tpts,
+        truth_labels=[f"truth {k}" for k in truth_rows] if truth_rows else None,
+        rejected=rej_pts if rej else None, rejected_labels=[f"shot {k} (rejected)" for k, _ in rej],
+        cameras=list(scan.cameras()), beams=beams,
+        title=f"{len(ok_pts)} reconstructed points" + (" and the truth" if tpts is not None else ""))
+    h = ["<h2 id='points'>Points in the tank</h2>",
+         "<p class='note'>drag to rotate, scroll to zoom; click a legend entry to show or hide it "
+         "(the beams are hidden at first)</p>",
+         interactive.figure_div(fig)]
+    if figs is not None:
+        figs.items.append(("points3d.png", figures.scatter3d_figure(
+            ok_pts, box=box, truth=tpts,
+            title="reconstructed points" + (" and truth" if tpts is not None else ""))))
+    return "\n".join(h)
+
+
+def _build(results: str | os.PathLike[str], truth: str | os.PathLike[str] | None,
+           progress: Progress | None, static_3d: bool) -> tuple[str, _Figures]:
     from ..evaluate import evaluate
     from ..pipeline import camera_masks
     from ..results import read_points_csv, read_truth_csv
@@ -255,34 +617,111 @@ def render_report_html(results: str | os.PathLike[str],
     rep = _load_report(res)
     pts = read_points_csv(res / "points.csv")
     scan = load_scan(rep["scan"])
-    masks, _ = camera_masks(scan)
+    masks, mask_info = camera_masks(scan)
+    mask_info = rep.get("masks") or mask_info
     ev, truth_rows = None, {}
     if truth is not None:
         tt = read_truth_csv(truth)
         truth_rows = {r.shot: r for r in tt.rows}
         ev = evaluate(res / "points.csv", truth)
     point_rows = {r.shot: r for r in pts.rows}
+    figs = _Figures()
 
     parts = [_summary(rep, scan, res)]
+    shots = rep["shots"]
+    parts.append("<nav><b>shots:</b> <a href='#points'>3D view</a>"
+                 + "".join(f"<a href='#shot-{escape(str(s.get('shot')))}'>{escape(str(s.get('shot')))}</a>"
+                           for s in shots) + "</nav>")
     if ev is not None:
         parts.append(_error_table(ev))
-    ok_pts = np.array([r.xyz for r in pts.rows if r.ok and r.xyz is not None], float)
-    tpts = np.array([r.xyz for r in truth_rows.values()], float) if truth_rows else None
-    parts.append("<h2>Points in the tank</h2><div class='figs'>" + _img(
-        figures.scatter3d_figure(ok_pts, box=_tank_box(scan, rep), truth=tpts,
-                                 title="reconstructed points" + (" and truth" if tpts is not None
-                                                                 else "")),
-        "3D scatter of the points") + "</div>")
-    for s in rep["shots"]:
-        parts.append(_shot_section(s, scan, masks, point_rows, truth_rows))
+    parts.append(_points_section(scan, rep, pts, truth_rows, ev, figs if static_3d else None))
+    settings = rep.get("settings") or {}
+    for i, s in enumerate(shots):
+        t0 = time.perf_counter()
+        parts.append(_shot_section(s, scan, masks, point_rows, truth_rows, figs, mask_info, settings))
+        log.debug("report: shot %s in %.2f s", s.get("shot"), time.perf_counter() - t0)
+        if progress is not None:
+            progress(i + 1, len(shots))
     name = escape(str(scan.name or Path(rep["scan"]).name))
-    return ("<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'>"
+    text = ("<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'>"
+            "<meta name='viewport' content='width=device-width, initial-scale=1'>"
             f"<title>scatterscan report: {name}</title><style>{_CSS}</style></head><body>\n"
             + "\n".join(parts) + "\n</body></html>\n")
+    return text, figs
+
+
+def render_report_html(results: str | os.PathLike[str],
+                       truth: str | os.PathLike[str] | None = None, *,
+                       progress: Progress | None = None) -> str:
+    """The report page of a results folder, as an HTML string (see :func:`write_report`)."""
+    return _build(results, truth, progress, static_3d=False)[0]
+
+
+@dataclass(frozen=True)
+class ReportFiles:
+    """What :func:`write_report` wrote.
+
+    Attributes
+    ----------
+    html : Path
+        ``RESULTS/report.html``.
+    pngs : list of Path
+        The figures as PNG files (empty without ``png_dir``).
+    """
+
+    html: Path
+    pngs: list[Path] = field(default_factory=list)
+
+
+def write_report(results: str | os.PathLike[str], truth: str | os.PathLike[str] | None = None, *,
+                 png_dir: str | os.PathLike[str] | None = None,
+                 progress: Progress | None = None) -> ReportFiles:
+    """Write ``RESULTS/report.html`` (self-contained) and optionally every figure as PNG.
+
+    Parameters
+    ----------
+    results : path-like
+        A results folder of ``scatterscan reconstruct`` (``report.json``, ``points.csv``).
+    truth : path-like, optional
+        ``NAME.truth.csv``: adds the error table and the true points.
+    png_dir : path-like, optional
+        Also write the figures there as PNG files (matplotlib, for papers):
+        ``SHOT_CAMERA_image.png``, ``SHOT_CAMERA_candidates.png``,
+        ``SHOT_CAMERA_profiles.png``, ``SHOT_chi2.png`` (``fit``) or ``SHOT_score.png``
+        (``paper``) and ``points3d.png`` (a static view of the 3D points).
+    progress : callable, optional
+        ``progress(done, total)`` after every shot.
+
+    Returns
+    -------
+    ReportFiles
+
+    Raises
+    ------
+    OSError
+        The folder or ``report.json`` is missing or unreadable, or a file cannot be written.
+    ValueError
+        ``report.json``, ``points.csv``, the truth file or the scan is invalid
+        (one line naming the file).
+    """
+    t0 = time.perf_counter()
+    text, figs = _build(results, truth, progress, static_3d=png_dir is not None)
+    html_path = atomic_write_text(Path(results) / "report.html", text)
+    pngs = []
+    if png_dir is not None:
+        d = Path(png_dir)
+        d.mkdir(parents=True, exist_ok=True)
+        for name, b64 in figs.items:
+            pngs.append(atomic_write_bytes(d / name, base64.b64decode(b64)))
+    log.info("wrote %s (%d bytes, %d figures) in %.1f s", html_path, html_path.stat().st_size,
+             len(figs.items), time.perf_counter() - t0)
+    return ReportFiles(html_path, pngs)
 
 
 def write_report_html(results: str | os.PathLike[str],
-                      truth: str | os.PathLike[str] | None = None) -> Path:
+                      truth: str | os.PathLike[str] | None = None, *,
+                      png_dir: str | os.PathLike[str] | None = None,
+                      progress: Progress | None = None) -> Path:
     """Write ``RESULTS/report.html`` (self-contained) and return its path.
 
     Parameters
@@ -291,6 +730,10 @@ def write_report_html(results: str | os.PathLike[str],
         A results folder of ``scatterscan reconstruct`` (``report.json``, ``points.csv``).
     truth : path-like, optional
         ``NAME.truth.csv``: adds the error table and the true points.
+    png_dir : path-like, optional
+        Also write every figure there as a PNG file (see :func:`write_report`).
+    progress : callable, optional
+        ``progress(done, total)`` after every shot.
 
     Raises
     ------
@@ -300,5 +743,4 @@ def write_report_html(results: str | os.PathLike[str],
         ``report.json``, ``points.csv``, the truth file or the scan is invalid
         (one line naming the file).
     """
-    text = render_report_html(results, truth)
-    return atomic_write_text(Path(results) / "report.html", text)
+    return write_report(results, truth, png_dir=png_dir, progress=progress).html
