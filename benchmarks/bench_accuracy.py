@@ -6,7 +6,9 @@ Usage::
 
 Simulates each built-in scene at its default size with default noise (seed 0),
 reconstructs it with each estimator, evaluates against the truth, and prints a
-Markdown table (also written to ``benchmarks/accuracy.md``). The bracketed
+Markdown table (also written to ``benchmarks/accuracy.md``): shots ok, 3D and 2D
+errors, how often the 1-sigma interval (``sigma_mm``) holds the true point, and the
+error of sigma_t estimated from the trail (``medium_from_scan``). The bracketed
 white-plate (``--bracket``) and the Mitsuba 3 sample (``shared/samples``) are
 included.
 """
@@ -14,6 +16,7 @@ included.
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -26,7 +29,15 @@ HERE = Path(__file__).resolve().parent
 SAMPLE = HERE.parent.parent / "shared" / "samples" / "mitsuba-plate"
 
 
-def _row(name, model, ev, seconds):
+def _medium(out: Path, truth_sigma_t: float | None) -> str:
+    rep = json.loads((out / "report.json").read_text())
+    med = rep.get("medium_from_scan")
+    if not med or truth_sigma_t is None:
+        return "–"
+    return f"{(med['sigma_t'] / truth_sigma_t - 1) * 100:+.1f} %"
+
+
+def _row(name, model, ev, seconds, medium="–"):
     s = ev["summary"]
     n_ok, n = s["n_ok"], s["n"]
 
@@ -36,8 +47,10 @@ def _row(name, model, ev, seconds):
     d2 = s["median_2d_px"]
     d2s = " / ".join(fmt(v) for v in d2.values()) if d2 else "–"
     statuses = sorted({r["status"] for r in ev["shots"] if r["status"] != "ok"})
+    cov = s.get("sigma_coverage")
+    covs = "–" if cov is None else f"{cov * 100:.0f} % of {s['sigma_n']}"
     return (f"| {name} | {model} | {n_ok}/{n} | {fmt(s['median_3d_mm'])} | {fmt(s['max_3d_mm'])} "
-            f"| {d2s} | {', '.join(statuses) or '–'} | {seconds / max(n, 1):.1f} |")
+            f"| {d2s} | {', '.join(statuses) or '–'} | {covs} | {medium} | {seconds / max(n, 1):.1f} |")
 
 
 def main() -> None:
@@ -50,10 +63,12 @@ def main() -> None:
     args.work.mkdir(parents=True, exist_ok=True)
     rows = []
     jobs = []
+    sigma_t: dict[str, float] = {}
     for name in args.scenes.split(","):
         bracket = name.endswith("-bracket")
         scene = name.removesuffix("-bracket")
         scan = args.work / name
+        sigma_t[name] = builtin_scene(scene, shots=1).medium.sigma_t
         if not scan.exists():
             t = time.perf_counter()
             simulate_scan(builtin_scene(scene), scan, bracket=bracket, seed=0)
@@ -61,6 +76,11 @@ def main() -> None:
         jobs.append((name, scan, scan.parent / f"{scan.name}.truth.csv"))
     if not args.no_sample and SAMPLE.exists():
         jobs.append(("mitsuba-plate (sample)", SAMPLE, SAMPLE.parent / "mitsuba-plate.truth.csv"))
+        from scatterscan.scan import load_scan
+
+        med = load_scan(SAMPLE).medium
+        if med is not None:
+            sigma_t["mitsuba-plate (sample)"] = med.sigma_t
     for name, scan, truth in jobs:
         for model in args.models.split(","):
             out = args.work / f"out-{scan.name}-{model}"
@@ -68,10 +88,11 @@ def main() -> None:
             reconstruct_scan(scan, out, model=model)
             dt = time.perf_counter() - t
             ev = evaluate(out / "points.csv", truth)
-            rows.append(_row(name, model, ev, dt))
+            rows.append(_row(name, model, ev, dt, _medium(out, sigma_t.get(name))))
             print(rows[-1], flush=True)
     head = ("| scan | estimator | ok | median 3D (mm) | max 3D (mm) | median 2D (px, per camera) "
-            "| other status | s/shot |\n|---|---|---|---|---|---|---|---|")
+            "| other status | 1σ coverage | σt from the trail | s/shot |\n"
+            "|---|---|---|---|---|---|---|---|---|---|")
     table = head + "\n" + "\n".join(rows)
     (HERE / "accuracy.md").write_text(table + "\n")
     print(table)

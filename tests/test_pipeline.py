@@ -34,6 +34,12 @@ def test_reconstruct_small_scan_accuracy(small_scan, tmp_path):
                            "u_front", "v_front", "u_side", "v_side"]
     assert (out / "points.ply").stat().st_size > 0
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
+    # the medium from the trail's decay (the scene's sigma_t is 1.23e-4 /mm)
+    med = res.report["medium_from_scan"]
+    assert med["n_shots"] == 2
+    assert med["sigma_t"] == pytest.approx(1.23e-4, rel=0.10)
+    for shot in res.report["shots"]:
+        assert shot["medium_from_scan"]["sigma_t"] == pytest.approx(1.23e-4, rel=0.15)
 
 
 def test_cli_reconstruct_exit_codes(scan_copy, tmp_path):

@@ -157,12 +157,17 @@ def test_points_ply(tmp_path: Path) -> None:
     assert not ply.text and ply.byte_order == "<"
     assert p.read_bytes().startswith(b"ply\nformat binary_little_endian 1.0\n")
     v = ply["vertex"]
-    assert [prop.name for prop in v.properties] == ["x", "y", "z", "score"]
+    assert [prop.name for prop in v.properties] == ["x", "y", "z", "score", "sigma"]
     assert all(prop.val_dtype in ("f4", "float32", "float") for prop in v.properties)
     assert v.count == 2  # only the ok points
     np.testing.assert_array_equal(v["x"], np.float32([0.1 + 0.2, 1.0]))
     np.testing.assert_array_equal(v["z"], np.float32([1e-7, 3.0]))
     assert v["score"][0] == np.float32(0.93) and np.isnan(v["score"][1])
+    assert v["sigma"][0] == np.float32(0.25) and np.isnan(v["sigma"][1])
+    # without any sigma_mm: exactly the spec's x y z score
+    plain = [PointRow("a", "ok", (1.0, 2.0, 3.0), 0.5)]
+    v2 = PlyData.read(write_points_ply(tmp_path / "p2.ply", plain))["vertex"]
+    assert [prop.name for prop in v2.properties] == ["x", "y", "z", "score"]
 
 
 def test_points_ply_empty(tmp_path: Path) -> None:

@@ -49,7 +49,7 @@ log = logging.getLogger(__name__)
 #: Name of the per-shot journal in a results folder.
 JOURNAL_NAME = "journal.jsonl"
 _JOURNAL_FORMAT = "scatterscan-journal/1"
-_EXTRA_COLUMNS = ["disagreement_mm"]
+_EXTRA_COLUMNS = ["disagreement_mm", "sigma_mm"]
 #: Seconds to wait for a ``--scheduler`` to answer.
 CONNECT_TIMEOUT_S = 20.0
 

@@ -61,6 +61,13 @@ def _shot_entry(
     d = np.subtract(p.xyz, t.xyz)
     entry["delta_mm"] = d.tolist()
     entry["error_3d_mm"] = float(np.linalg.norm(d))
+    try:
+        sig = float(p.extra.get("sigma_mm", "nan"))
+    except (TypeError, ValueError):
+        sig = float("nan")
+    if math.isfinite(sig):
+        entry["sigma_mm"] = sig
+        entry["within_sigma"] = entry["error_3d_mm"] <= sig
     for c in cams:
         if c in p.uv and c in t.uv:
             entry["error_2d_px"][c] = float(math.dist(p.uv[c], t.uv[c]))
@@ -102,7 +109,9 @@ def evaluate(
         ``summary``: ``n``, ``n_ok``, ``n_failed``, ``n_missing``, ``n_extra``,
         ``median_3d_mm``, ``mean_3d_mm``, ``max_3d_mm``, ``p95_3d_mm``,
         ``rms_3d_mm``, and per camera ``median_2d_px``, ``mean_2d_px``,
-        ``max_2d_px``. Statistics without data are None. With a surface: each
+        ``max_2d_px``; where ``points.csv`` has ``sigma_mm``: each shot's ``sigma_mm``
+        and ``within_sigma`` (3D error <= sigma), ``sigma_n``, ``sigma_coverage`` (the
+        fraction within) and ``median_sigma_mm``. Statistics without data are None. With a surface: each
         evaluated shot's ``surface_mm``, ``surface`` (the path) and in ``summary``
         ``surface_n``, ``surface_mean_mm``, ``surface_median_mm``,
         ``surface_p95_mm``, ``surface_max_mm`` over all ``ok`` points.
@@ -139,6 +148,12 @@ def evaluate(
         "mean_2d_px": {c: s2[c]["mean"] for c in cams},
         "max_2d_px": {c: s2[c]["max"] for c in cams},
     }
+    with_sigma = [s for s in evaluated if "within_sigma" in s]
+    summary["sigma_n"] = len(with_sigma)
+    summary["sigma_coverage"] = (float(np.mean([s["within_sigma"] for s in with_sigma]))
+                                 if with_sigma else None)
+    summary["median_sigma_mm"] = (float(np.median([s["sigma_mm"] for s in with_sigma]))
+                                  if with_sigma else None)
     surf_path = Path(surface) if surface is not None else surface_path_for_truth(truth_csv)
     result_surface = None
     if surface is not None or surf_path.is_file():
@@ -210,6 +225,9 @@ def format_table(result: dict[str, Any]) -> Table:
     table.add_row("95th pct", "", _f(summ["p95_3d_mm"]), *("" for _ in cams),
                   *([_f(summ["surface_p95_mm"])] if surf else []), style="bold")
     caption = f"{summ['n_ok']}/{summ['n']} shots ok"
+    if summ.get("sigma_coverage") is not None:
+        caption += (f"; 1-sigma intervals (median {_f(summ['median_sigma_mm'])} mm) hold the truth "
+                    f"in {summ['sigma_coverage'] * 100:.0f} % of {summ['sigma_n']}")
     if result.get("surface"):
         caption += (f"; distance to the surface over {summ['surface_n']} points: mean "
                     f"{_f(summ['surface_mean_mm'])}, median {_f(summ['surface_median_mm'])}, "

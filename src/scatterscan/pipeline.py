@@ -339,7 +339,8 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
                             "two cameras' trails of different beams")
         uv = {n: tuple(float(x) for x in cams[n].project(point)) for n in cams}
         row = PointRow(shot_id, "ok", tuple(float(x) for x in point), float(score), uv,
-                       {"disagreement_mm": est.get("disagreement_mm", float("nan"))})
+                       {"disagreement_mm": est.get("disagreement_mm", float("nan")),
+                        "sigma_mm": est.get("sigma_mm", float("nan"))})
         rep["status"] = "ok"
         return row, rep
     except ShotError as e:
@@ -509,6 +510,7 @@ def _estimate_fit(images, masks, trails, others, cams, beam, t_range, medium, bo
     est = {"model": "fit", "t_mm": res.t, "reduced_chi2": res.reduced_chi2, "chi2": res.chi2,
            "dof": res.dof, "normal": res.normal.tolist(), "m": res.m.tolist(),
            "per_camera_t_mm": res.per_camera_t, "disagreement_mm": disagreement,
+           "sigma_mm": res.t_sigma,
            "n_pixels": res.n_pixels, "noise_gain": res.noise_gain,
            "spot_hidden": dict(zip(names, hidden, strict=True)), "screens": screen_info,
            "glossy": res.glossy,

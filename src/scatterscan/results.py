@@ -230,15 +230,33 @@ def write_points_csv(
     return atomic_write_text(path, points_csv_text(rows, cameras, extra_columns))
 
 
+def _number(v: Any) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
 def write_points_ply(path: str | os.PathLike[str], rows: Iterable[PointRow]) -> Path:
-    """Write the ``ok`` points as a binary little-endian PLY (x y z score, float32)."""
+    """Write the ``ok`` points as a binary little-endian PLY (x y z score, float32).
+
+    When a row has the extra ``sigma_mm`` (the point's 1-sigma uncertainty), a vertex
+    property ``sigma`` (float32, NaN where unknown) follows ``score``.
+    """
     from plyfile import PlyData, PlyElement
 
     ok = [r for r in rows if r.ok]
-    v = np.zeros(len(ok), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("score", "<f4")])
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("score", "<f4")]
+    with_sigma = any("sigma_mm" in r.extra for r in ok)
+    if with_sigma:
+        fields.append(("sigma", "<f4"))
+    v = np.zeros(len(ok), dtype=fields)
     for i, r in enumerate(ok):
         x, y, z = _finite3(r.xyz, f"shot {r.shot}")
-        v[i] = (x, y, z, np.nan if r.score is None else r.score)
+        vals = (x, y, z, np.nan if r.score is None else r.score)
+        if with_sigma:
+            vals += (_number(r.extra.get("sigma_mm")),)
+        v[i] = vals
     ply = PlyData([PlyElement.describe(v, "vertex")], text=False, byte_order="<")
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         ply.write(fh)

@@ -83,7 +83,12 @@ class FitSettings:
 
 @dataclass
 class FitResult:
-    """Outcome of :func:`fit_point`."""
+    """Outcome of :func:`fit_point`.
+
+    ``t_sigma`` is the 1-sigma uncertainty of ``t`` (mm along the beam): the width of the
+    chi-square parabola at its minimum (``Delta chi2 = 1``) with the noise model rescaled
+    to a reduced chi-square of 1; NaN when the minimum lies at the end of the search.
+    """
 
     t: float
     point: NDArray[np.float64]
@@ -97,6 +102,7 @@ class FitResult:
     n_pixels: dict[str, int] = field(default_factory=dict)
     noise_gain: dict[str, float] = field(default_factory=dict)
     glossy: bool = False
+    t_sigma: float = float("nan")
 
     @property
     def reduced_chi2(self) -> float:
@@ -381,10 +387,12 @@ def _search(prob, beam, t0, t1, settings) -> FitResult:
             fper[i, k] = r2[prob.cam == cams[k]].sum()
     jb = int(np.argmin(fchi))
     t_best = float(fine[jb])
+    curvature = float("nan")
     if 0 < jb < fine.size - 1:
         sl = slice(max(0, jb - 2), min(fine.size, jb + 3))
         c2, c1, _ = np.polyfit(fine[sl] - fine[jb], fchi[sl], 2)
         if c2 > 0:
+            curvature = float(c2)
             t_best = float(np.clip(fine[jb] - c1 / (2 * c2), fine[jb] - settings.fine_step_mm,
                                    fine[jb] + settings.fine_step_mm))
     chi_best, m_best, _ = prob.evaluate(t_best, fms[jb])
@@ -399,5 +407,10 @@ def _search(prob, beam, t0, t1, settings) -> FitResult:
     all_chi = np.concatenate([chi, fchi])
     order = np.argsort(all_t)
     dof = int(prob.y.size - 3 - prob.onehot.shape[1])
+    # 1-sigma along the beam: Delta chi2 = 1 on the parabola, with the noise model
+    # rescaled so that the reduced chi2 is 1 (it is < 1 where the 3 % floor over-states
+    # the noise, > 1 where the model misses something)
+    t_sigma = (float(np.sqrt(max(chi_best, 0.0) / max(dof, 1) / curvature))
+               if np.isfinite(curvature) else float("nan"))
     return FitResult(t_best, beam.at(t_best), m_best, normal, chi_best, dof, all_t[order],
-                     all_chi[order], per_cam, prob.n_pixels, prob.gains)
+                     all_chi[order], per_cam, prob.n_pixels, prob.gains, t_sigma=t_sigma)
