@@ -2,11 +2,14 @@
 
 Usage::
 
-    python benchmarks/bench_reconstruct.py [--full] [--work DIR]
+    python benchmarks/bench_reconstruct.py [--full] [--work DIR] [--profile]
 
 Simulates one `white-plate` shot at the default 1024 x 768 (and with ``--full`` at
 the paper's 4948 x 3280), reconstructs it with both estimators and prints the time
-of every stage (from ``report.json``) and the time to merely read the images.
+of every stage (from ``report.json``) and the time to merely read the images, as a
+Markdown table (also written to ``benchmarks/reconstruct.md``, quoted in
+``docs/performance.md``). ``--profile`` runs the fit of the largest size under
+pyinstrument and appends its call tree (functions over 2 % of the time).
 """
 
 from __future__ import annotations
@@ -27,10 +30,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--full", action="store_true", help="also the 4948 x 3280 shot")
     ap.add_argument("--work", type=Path, default=Path("bench-reconstruct"))
+    ap.add_argument("--profile", action="store_true", help="pyinstrument call tree of the fit")
     args = ap.parse_args()
     sizes = [(1024, 768)] + ([(4948, 3280)] if args.full else [])
-    print("| size | estimator | read images | trail | beam | estimate | total | "
-          "total / read |\n|---|---|---|---|---|---|---|---|")
+    lines = ["| size | estimator | read images | images → radiance | trail | beam | medium | estimate "
+             "| total | total / read |", "|---|---|---|---|---|---|---|---|---|---|"]
+    print("\n".join(lines))
     for w, h in sizes:
         scan = args.work / f"wp-{w}x{h}"
         if not scan.exists():
@@ -48,9 +53,25 @@ def main() -> None:
             total = time.perf_counter() - t
             rep = json.loads((out / "report.json").read_text())["shots"][0]
             tm = rep["timings_s"]
-            print(f"| {w}x{h} | {model} | {t_read:.2f} s | {tm.get('trail', 0):.2f} s | "
-                  f"{tm.get('beam', 0):.3f} s | {tm.get('estimate', 0):.2f} s | {total:.2f} s | "
-                  f"{total / t_read:.0f}x |", flush=True)
+            lines.append(f"| {w}x{h} | {model} | {t_read:.2f} s | {tm.get('images', 0):.2f} s | "
+                         f"{tm.get('trail', 0):.2f} s | {tm.get('beam', 0):.3f} s | "
+                         f"{tm.get('medium', 0):.2f} s | {tm.get('estimate', 0):.2f} s | "
+                         f"{total:.2f} s | {total / t_read:.0f}x |")
+            print(lines[-1], flush=True)
+    text = "\n".join(lines) + "\n"
+    if args.profile:
+        from pyinstrument import Profiler
+
+        w, h = sizes[-1]
+        prof = Profiler(interval=0.005)
+        prof.start()
+        reconstruct_scan(args.work / f"wp-{w}x{h}", args.work / f"out-{w}x{h}-profile", model="fit")
+        prof.stop()
+        tree = prof.output_text(unicode=False, color=False, show_all=False)
+        kept = [ln for ln in tree.splitlines() if ln.strip()]
+        text += f"\nProfile of the fit, {w}x{h} (pyinstrument):\n\n```\n" + "\n".join(kept[:80]) + "\n```\n"
+        print(text.split("\n\nProfile", 1)[1])
+    (Path(__file__).with_name("reconstruct.md")).write_text(text)
 
 
 if __name__ == "__main__":

@@ -133,13 +133,80 @@ def _brdf(lobe, n, wi, w):
 
 
 @nb.njit(cache=True)
-def _visible_pieces(p0, o, d, sn, sf, polys, poly_nv, lo, hi, pieces):
+def _poly_cones(p0, polys, poly_nv):
+    """Per polygon, the cone from ``p0`` that holds it: unit axis and the sine of its
+    half-angle (2.0: no cone, the half-angle reaches 90 degrees)."""
+    P = polys.shape[0]
+    cones = np.empty((P, 4))
+    for i in range(P):
+        nv = poly_nv[i]
+        cx = 0.0
+        cy = 0.0
+        cz = 0.0
+        for k in range(nv):
+            cx += polys[i, k, 0] / nv
+            cy += polys[i, k, 1] / nv
+            cz += polys[i, k, 2] / nv
+        ax = cx - p0[0]
+        ay = cy - p0[1]
+        az = cz - p0[2]
+        an = math.sqrt(ax * ax + ay * ay + az * az)
+        cones[i, 3] = 2.0
+        if an < 1e-9:
+            cones[i, 0] = 1.0
+            cones[i, 1] = 0.0
+            cones[i, 2] = 0.0
+            continue
+        ax /= an
+        ay /= an
+        az /= an
+        cones[i, 0] = ax
+        cones[i, 1] = ay
+        cones[i, 2] = az
+        cmin = 1.0
+        for k in range(nv):
+            vx = polys[i, k, 0] - p0[0]
+            vy = polys[i, k, 1] - p0[1]
+            vz = polys[i, k, 2] - p0[2]
+            vn = math.sqrt(vx * vx + vy * vy + vz * vz)
+            if vn < 1e-9:
+                cmin = -1.0
+                break
+            c = (vx * ax + vy * ay + vz * az) / vn
+            if c < cmin:
+                cmin = c
+        if cmin > 1e-6:  # half-angle below 90 degrees: the cone is convex
+            cones[i, 3] = math.sqrt(max(0.0, 1.0 - cmin * cmin))
+    return cones
+
+
+@nb.njit(cache=True)
+def _visible_pieces(p0, o, d, sn, sf, polys, poly_nv, cones, lo, hi, pieces):
     """Visible sub-intervals of ``[sn, sf]`` (polygon shadows cut out); returns count.
 
-    ``lo``, ``hi`` (P,) and ``pieces`` (P + 1, 2) are scratch buffers.
+    ``lo``, ``hi`` (P,) and ``pieces`` (P + 1, 2) are scratch buffers. A polygon whose
+    cone from ``p0`` (``cones``, :func:`_poly_cones`) misses the plane through ``p0``
+    and the ray cannot shadow it and is skipped (exact culling: the same result).
     """
+    # normal of the plane through p0 that holds the ray
+    r0 = o[0] - p0[0]
+    r1 = o[1] - p0[1]
+    r2 = o[2] - p0[2]
+    q0 = r1 * d[2] - r2 * d[1]
+    q1 = r2 * d[0] - r0 * d[2]
+    q2 = r0 * d[1] - r1 * d[0]
+    qn = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
+    cull = qn > 1e-9
+    if cull:
+        q0 /= qn
+        q1 /= qn
+        q2 /= qn
     m = 0
     for i in range(polys.shape[0]):
+        if cull and cones[i, 3] <= 1.0:
+            if abs(cones[i, 0] * q0 + cones[i, 1] * q1 + cones[i, 2] * q2) > \
+                    cones[i, 3] * (1.0 + 1e-9) + 1e-12:
+                continue
         a, b = poly_shadow_interval(p0, o, d, polys[i], poly_nv[i], sn, sf)
         if b > a:
             # insertion sort by start
@@ -173,7 +240,7 @@ def _visible_pieces(p0, o, d, sn, sf, polys, poly_nv, lo, hi, pieces):
 
 @nb.njit(cache=True)
 def _halo_ray(o, d, sn, sf, p0, n, wi, E, lobe, mode, mclamp, sigma_t, sigma_s, g,
-              polys, poly_nv, disks, spheres, n_nodes, glx, glw, out, lo, hi, pieces, w, x):
+              polys, poly_nv, cones, disks, spheres, n_nodes, glx, glw, out, lo, hi, pieces, w, x):
     """Integrate one ray. ``mode 0``: BRDF radiance into ``out[0]``;
     ``mode 1``: Lambertian basis ``int w omega`` into ``out[0:3]`` (clamped to
     ``mclamp . omega > 0`` unless ``mclamp`` is zero)."""
@@ -225,7 +292,7 @@ def _halo_ray(o, d, sn, sf, p0, n, wi, E, lobe, mode, mclamp, sigma_t, sigma_s, 
             return
         if sb <= sa:
             return
-    npieces = _visible_pieces(p0, o, d, sa, sb, polys, poly_nv, lo, hi, pieces)
+    npieces = _visible_pieces(p0, o, d, sa, sb, polys, poly_nv, cones, lo, hi, pieces)
     phi_total = math.atan((sb - s0) / D) - math.atan((sa - s0) / D)
     curved = disks.shape[0] + spheres.shape[0] > 0
     for ip in range(npieces):
@@ -280,6 +347,7 @@ def _halo_many(origins, dirs, s_near, s_far, p0, n, wi, E, lobe, mode, mclamp, s
     chunk = 256
     nchunks = (N + chunk - 1) // chunk
     P = polys.shape[0]
+    cones = _poly_cones(p0, polys, poly_nv)
     for c in nb.prange(nchunks):
         lo = np.empty(P + 1)
         hi = np.empty(P + 1)
@@ -288,8 +356,8 @@ def _halo_many(origins, dirs, s_near, s_far, p0, n, wi, E, lobe, mode, mclamp, s
         x = np.empty(3)
         for i in range(c * chunk, min(N, (c + 1) * chunk)):
             _halo_ray(origins[i], dirs[i], s_near[i], s_far[i], p0, n, wi, E, lobe, mode, mclamp,
-                      sigma_t, sigma_s, g, polys, poly_nv, disks, spheres, n_nodes, glx, glw,
-                      res[i], lo, hi, pieces, w, x)
+                      sigma_t, sigma_s, g, polys, poly_nv, cones, disks, spheres, n_nodes, glx,
+                      glw, res[i], lo, hi, pieces, w, x)
     return res
 
 
