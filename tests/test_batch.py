@@ -147,6 +147,17 @@ def test_dask_cluster_equals_serial(tiny_scan, serial, cluster, tmp_path, transf
     assert _shots_without_timings(out) == _shots_without_timings(serial)
 
 
+def test_dask_refills_the_slots_one_by_one(tiny_scan, serial, cluster, tmp_path, monkeypatch):
+    """With one shot in flight at a time every later shot goes out as one comes back."""
+    import scatterscan.batch
+
+    monkeypatch.setattr(scatterscan.batch, "SLOTS_PER_THREAD", 0.1)
+    out = tmp_path / "out"
+    res = reconstruct_scan(tiny_scan, out, scheduler=cluster.scheduler_address)
+    assert [r.shot for r in res.rows] == ["p01", "p02"]
+    assert _points(out) == _points(serial)
+
+
 def test_local_workers_equal_serial(tiny_scan, serial, tmp_path):
     pytest.importorskip("distributed")
     out = tmp_path / "out"

@@ -26,6 +26,7 @@ with another scan or other settings is refused.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import logging
 import os
@@ -50,6 +51,8 @@ log = logging.getLogger(__name__)
 JOURNAL_NAME = "journal.jsonl"
 _JOURNAL_FORMAT = "scatterscan-journal/1"
 _EXTRA_COLUMNS = ["disagreement_mm", "sigma_mm"]
+#: Shots in flight per worker thread (a new one is sent when one comes back).
+SLOTS_PER_THREAD = 2.0
 #: Seconds to wait for a ``--scheduler`` to answer.
 CONNECT_TIMEOUT_S = 20.0
 
@@ -252,7 +255,7 @@ def _run_dask(scan: Scan, ids: list[str], masks, settings, mask_info, *, workers
         threads = max(1, (os.cpu_count() or 1) // workers)
     try:
         [masks_f] = client.scatter([masks], broadcast=True)
-        n_slots = max(1, 2 * sum(client.nthreads().values()))
+        n_slots = max(1, int(SLOTS_PER_THREAD * sum(client.nthreads().values())))
         pending = iter(ids)
         futures: dict[Any, str] = {}
 
@@ -267,7 +270,7 @@ def _run_dask(scan: Scan, ids: list[str], masks, settings, mask_info, *, workers
             futures[f] = sid
             return f
 
-        first = [submit(sid) for sid, _ in zip(pending, range(n_slots), strict=False)]
+        first = [submit(sid) for sid in itertools.islice(pending, n_slots)]
         ac = as_completed(first)
         for f in ac:  # bounded in flight: a new shot goes out when one comes back
             sid = futures.pop(f)

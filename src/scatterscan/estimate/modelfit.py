@@ -41,7 +41,15 @@ from ..geometry.primitives import Surfaces, box_intervals, empty_surfaces
 from ..physics.halo import Lobe, halo_basis, halo_radiance
 from ..physics.medium import Medium
 
-__all__ = ["FitView", "FitSettings", "FitResult", "fit_point", "noise_gain"]
+__all__ = ["FitView", "FitSettings", "FitResult", "fit_point", "noise_gain", "SIGMA_CALIBRATION"]
+
+#: Factor on the statistical width of the chi-square minimum that makes the 1-sigma
+#: interval hold the truth 68 % of the time. Calibrated once on simulated scans (the
+#: `sweep` benchmark, 62 shots at 512 x 384: 1.0 held it 40 %, 1.5 66 %) and checked on
+#: the other built-in scenes by ``benchmarks/bench_accuracy.py``; never on the Mitsuba
+#: sample. The statistical width alone is too narrow because the fit's residual error is
+#: not only photon noise (quadrature and sampling of the model, the beam's own error).
+SIGMA_CALIBRATION = 1.5
 
 
 @dataclass
@@ -409,8 +417,8 @@ def _search(prob, beam, t0, t1, settings) -> FitResult:
     dof = int(prob.y.size - 3 - prob.onehot.shape[1])
     # 1-sigma along the beam: Delta chi2 = 1 on the parabola, with the noise model
     # rescaled so that the reduced chi2 is 1 (it is < 1 where the 3 % floor over-states
-    # the noise, > 1 where the model misses something)
-    t_sigma = (float(np.sqrt(max(chi_best, 0.0) / max(dof, 1) / curvature))
+    # the noise, > 1 where the model misses something), times the calibration factor
+    t_sigma = (SIGMA_CALIBRATION * float(np.sqrt(max(chi_best, 0.0) / max(dof, 1) / curvature))
                if np.isfinite(curvature) else float("nan"))
     return FitResult(t_best, beam.at(t_best), m_best, normal, chi_best, dof, all_t[order],
                      all_chi[order], per_cam, prob.n_pixels, prob.gains, t_sigma=t_sigma)
