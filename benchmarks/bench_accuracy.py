@@ -3,12 +3,14 @@
 Usage::
 
     python benchmarks/bench_accuracy.py [--work DIR] [--scenes white-plate,...] [--models fit,paper]
+                                        [--resume]
 
 Simulates each built-in scene at its default size with default noise (seed 0),
 reconstructs it with each estimator, evaluates against the truth, and prints a
 Markdown table (also written to ``benchmarks/accuracy.md``): shots ok, 3D and 2D
 errors, how often the 1-sigma interval (``sigma_mm``) holds the true point, and the
-error of sigma_t estimated from the trail (``medium_from_scan``). The bracketed
+error of sigma_t estimated from the trail (``medium_from_scan``), and the time per
+shot (the sum of the stages in ``report.json``). The bracketed
 white-plate (``--bracket``) and the Mitsuba 3 sample (``shared/samples``) are
 included.
 """
@@ -34,7 +36,10 @@ def _medium(out: Path, truth_sigma_t: float | None) -> str:
     med = rep.get("medium_from_scan")
     if not med or truth_sigma_t is None:
         return "–"
-    return f"{(med['sigma_t'] / truth_sigma_t - 1) * 100:+.1f} %"
+    if med.get("sigma_t") is None:
+        return f"none usable of {med.get('n_rejected', 0)}"
+    return (f"{(med['sigma_t'] / truth_sigma_t - 1) * 100:+.1f} % ({med['n_shots']} of "
+            f"{med['n_shots'] + med.get('n_rejected', 0)} shots)")
 
 
 def _row(name, model, ev, seconds, medium="–"):
@@ -59,6 +64,8 @@ def main() -> None:
     ap.add_argument("--scenes", default="white-plate,white-plate-bracket,occluded-plate,spoon,cd-r")
     ap.add_argument("--models", default="fit,paper")
     ap.add_argument("--no-sample", action="store_true")
+    ap.add_argument("--resume", action="store_true",
+                    help="keep the shots already reconstructed in --work (same settings)")
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -84,9 +91,9 @@ def main() -> None:
     for name, scan, truth in jobs:
         for model in args.models.split(","):
             out = args.work / f"out-{scan.name}-{model}"
-            t = time.perf_counter()
-            reconstruct_scan(scan, out, model=model)
-            dt = time.perf_counter() - t
+            reconstruct_scan(scan, out, model=model, resume=args.resume)
+            shots = json.loads((out / "report.json").read_text())["shots"]
+            dt = sum(sum(s.get("timings_s", {}).values()) for s in shots)
             ev = evaluate(out / "points.csv", truth)
             rows.append(_row(name, model, ev, dt, _medium(out, sigma_t.get(name))))
             print(rows[-1], flush=True)

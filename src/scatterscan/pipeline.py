@@ -32,6 +32,9 @@ from .scan import Scan, ScanError
 __all__ = ["ShotError", "ReconstructSettings", "ScanResult", "reconstruct_scan", "combine_medium",
            "reconstruct_shot", "camera_masks", "camera_radiance", "DEFAULT_TANK"]
 
+#: A shot's trail profile fit worse than this is not used for the scan's medium.
+MEDIUM_MAX_REDUCED_CHI2 = 10.0
+
 #: Medium box assumed when the manifest has no ``[tank]``: the paper's 60 cm tank.
 DEFAULT_TANK = (np.full(3, -300.0), np.full(3, 300.0))
 
@@ -360,27 +363,44 @@ def _medium_from_trail(images, cams, beam, trails, masks, box, medium) -> dict[s
                               sigma_t0=medium.sigma_t)
     except (CalibrationError, ValueError, np.linalg.LinAlgError) as e:
         return {"error": str(e)}
-    return {"sigma_t": est.sigma_t, "sigma_t_std": est.sigma_t_std, "g": est.g,
-            "g_std": est.g_std, "g_estimated": est.g_estimated,
-            "reduced_chi2": est.reduced_chi2, "n_slices": est.n_slices}
+    # usable: the trail model explains the profile (the same gate as the point's fit) and
+    # the estimate is not at its lower bound (a profile rising towards the object: the
+    # halo of a glossy spot or a mirror's reflected beam along the trail)
+    out = {"sigma_t": est.sigma_t, "sigma_t_std": est.sigma_t_std, "g": est.g,
+           "g_std": est.g_std, "g_estimated": est.g_estimated,
+           "reduced_chi2": est.reduced_chi2, "n_slices": est.n_slices}
+    out["usable"] = _medium_usable(out)
+    return out
+
+
+def _medium_usable(e: dict[str, Any]) -> bool:
+    return bool((e.get("reduced_chi2") or np.inf) <= MEDIUM_MAX_REDUCED_CHI2
+                and (e.get("sigma_t") or 0.0) > 1e-6)
 
 
 def combine_medium(shot_reports: list[dict[str, Any]]) -> dict[str, Any] | None:
-    """The scan's ``sigma_t`` (and ``g``) from its shots: inverse-variance weighted means.
+    """The scan's ``sigma_t`` (and ``g``) from its shots: inverse-variance weighted means
+    over the shots whose estimate is ``usable``.
 
-    Returns None when no shot has an estimate.
+    Returns None when no shot has an estimate, and ``sigma_t: None`` with a note when
+    none is usable.
     """
-    est = [r["medium_from_scan"] for r in shot_reports
-           if isinstance(r.get("medium_from_scan"), dict) and "sigma_t" in r["medium_from_scan"]
-           and np.isfinite(r["medium_from_scan"].get("sigma_t_std") or np.nan)
-           and r["medium_from_scan"]["sigma_t_std"] > 0]
-    if not est:
+    tried = [r["medium_from_scan"] for r in shot_reports
+             if isinstance(r.get("medium_from_scan"), dict) and "sigma_t" in r["medium_from_scan"]]
+    est = [e for e in tried if _medium_usable(e)
+           and np.isfinite(e.get("sigma_t_std") or np.nan) and e["sigma_t_std"] > 0]
+    if not tried:
         return None
+    if not est:
+        return {"sigma_t": None, "n_shots": 0, "n_rejected": len(tried),
+                "note": "no shot's trail profile fits the model (reduced chi2 > "
+                        f"{MEDIUM_MAX_REDUCED_CHI2:g} or sigma_t at its bound)"}
     w = np.array([1.0 / e["sigma_t_std"] ** 2 for e in est])
     st = np.array([e["sigma_t"] for e in est])
     out: dict[str, Any] = {"sigma_t": float(w @ st / w.sum()),
                            "sigma_t_std": float(1.0 / np.sqrt(w.sum())),
-                           "sigma_t_spread": float(np.std(st)), "n_shots": len(est)}
+                           "sigma_t_spread": float(np.std(st)), "n_shots": len(est),
+                           "n_rejected": len(tried) - len(est)}
     ge = [e for e in est if e.get("g_estimated") and (e.get("g_std") or 0) > 0]
     if ge:
         wg = np.array([1.0 / e["g_std"] ** 2 for e in ge])
