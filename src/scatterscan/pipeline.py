@@ -177,7 +177,10 @@ def _load_images(scan: Scan, shot_id: str, cams: list[Camera],
         name = files[cam.name][0][0].name
         if not np.all(np.isfinite(img)):
             raise ShotError("bad_image", f"{name}: NaN or infinite radiance")
-        hi = float(np.percentile(img, 99.9))
+        # a level for the dark / negative checks: the 99.9th percentile of a regular
+        # subsample (at most ~1e6 pixels; a full sort of a 16 Mpx image takes a second)
+        sub = img.reshape(-1)[:: max(1, img.size // 1_000_000)]
+        hi = float(np.percentile(sub, 99.9))
         if hi <= 0 or float(img.max()) <= 0:
             raise ShotError("dark_image", f"{name}: the image is dark (no light)")
         if float(img.min()) < -0.01 * hi or np.mean(img < 0) > 0.01:

@@ -313,3 +313,34 @@ def test_mitsuba_sample_with_subtraction_mask() -> None:
     trail = detect_trail(tifffile.imread(SAMPLE / "side" / "s03.tif"), mask)
     truth = _truth()["s03"]
     assert abs(trail.distance([truth["u_side"], truth["v_side"]])) <= 1.0
+
+
+# ------------------------------------------------------------- pyramid
+
+
+@pytest.mark.parametrize("angle", [20.0, 137.0, 250.0])
+def test_pyramid_gives_the_full_resolution_line(angle: float) -> None:
+    """A large image is searched at 1/f resolution and refined at full resolution: the
+    same line as the search at full resolution (hundredths of a pixel), the same width
+    and visible extent, and the trail mask at full resolution."""
+    img, mask, p_end, d = synthetic_shot(angle, offset=0.2, fwhm=2.0 * FWHM,
+                                         shape=(2 * SHAPE[0], 2 * SHAPE[1]), seed=3)
+    direct = detect_trail(img, mask, max_side_px=None)
+    pyr = detect_trail(img, mask, max_side_px=max(SHAPE) + 10)  # f = 2
+    check_line(pyr, p_end, d, tol_deg=0.2, tol_px=0.3)
+    assert angle_error_deg(pyr, direct.direction) < 0.02
+    assert abs(pyr.distance(direct.point)) < 0.02
+    assert pyr.width_px == pytest.approx(direct.width_px, rel=0.05)
+    assert np.linalg.norm(pyr.end - direct.end) < 3.0
+    assert pyr.trail_mask.shape == img.shape
+    assert (pyr.trail_mask & direct.trail_mask).sum() > 0.9 * direct.trail_mask.sum()
+
+
+def test_pyramid_without_a_trail_is_no_trail() -> None:
+    rng = np.random.default_rng(1)
+    img = rng.poisson(100.0, size=(2 * SHAPE[0], 2 * SHAPE[1])).astype(np.float32)
+    mask = np.zeros(img.shape, bool)
+    mask[:40, :40] = True
+    with pytest.raises(TrailError) as e:
+        detect_trail(img, mask, max_side_px=max(SHAPE))
+    assert e.value.reason == "no_trail"

@@ -202,6 +202,7 @@ def detect_trail(
     max_candidates: int = 4,
     trail_mask_width: float = 3.0,
     presmooth_px: float = 1.0,
+    max_side_px: int | None = 1600,
 ) -> Trail2D:
     """Find the laser trail in a radiance image (paper Sec. V.A; method in the module doc).
 
@@ -231,6 +232,13 @@ def detect_trail(
         Gaussian sigma (px) of a smoothing over the valid pixels used for region A
         only (it raises a dim trail's per-pixel significance; the sub-pixel fit uses
         the image as given). 0 disables it.
+    max_side_px : int, optional
+        Images larger than this (either side) are searched on a pyramid level: the
+        image is reduced by the smallest integer factor ``f`` that brings it under
+        this size (``f x f`` block means; a block is masked when any of its pixels
+        is), steps 1-9 run there, and the line found is refined at full resolution
+        (step 7 on the full image, in a band around it, with the coarse visible
+        extent as region A's support). None: always at full resolution.
 
     Returns
     -------
@@ -245,6 +253,12 @@ def detect_trail(
         trail's extension never reaches the mask.
     """
     img, mask = _validate(image, object_mask)
+    if max_side_px is not None and max(img.shape) > max_side_px:
+        f = int(np.ceil(max(img.shape) / max_side_px))
+        return _detect_on_pyramid(img, mask, f, margin_px=margin_px, k_sigma=k_sigma,
+                                  background_sigma_px=background_sigma_px,
+                                  min_length_px=min_length_px, max_candidates=max_candidates,
+                                  trail_mask_width=trail_mask_width, presmooth_px=presmooth_px)
     valid = ~_dilate(mask, margin_px)
     n_valid = int(valid.sum())
     if n_valid < 100:
@@ -270,6 +284,41 @@ def detect_trail(
     if found is None:
         raise error
     return _orient(found[0], mask, k, found[1], trail_mask_width)
+
+
+def _detect_on_pyramid(img: FloatArray, mask: BoolArray, f: int, *, margin_px: int,
+                       k_sigma: float | None, background_sigma_px: float | None,
+                       min_length_px: float | None, max_candidates: int,
+                       trail_mask_width: float, presmooth_px: float) -> Trail2D:
+    """Detect on the image reduced ``f`` times, refine at full resolution (see ``max_side_px``)."""
+    h, w = img.shape
+    h2, w2 = h // f, w // f
+    small = img[: h2 * f, : w2 * f].reshape(h2, f, w2, f).mean(axis=(1, 3))
+    small_mask = mask[: h2 * f, : w2 * f].reshape(h2, f, w2, f).any(axis=(1, 3))
+    coarse = detect_trail(
+        small, small_mask, margin_px=max(1, int(np.ceil(margin_px / f))), k_sigma=k_sigma,
+        background_sigma_px=None if background_sigma_px is None else background_sigma_px / f,
+        min_length_px=None if min_length_px is None else min_length_px / f,
+        max_candidates=max_candidates, trail_mask_width=trail_mask_width,
+        presmooth_px=presmooth_px, max_side_px=None)
+
+    def full(p: FloatArray) -> FloatArray:  # centre of coarse pixel (c, r) -> full-res coords
+        return (np.asarray(p, float) + 0.5) * f - 0.5
+
+    line = _Line(full(coarse.point), coarse.direction.copy())
+    valid = ~_dilate(mask, margin_px)
+    open_d = max(3, int(np.ceil(coarse.width_px * f)))
+    band = _band_pixels(img, valid, np.zeros(img.shape, bool), line, 2.0 * open_d + 8.0)
+    # region A's support: the coarse visible extent (one coarse pixel of slack each end)
+    t_band = (band.coords - line.p0) @ line.d
+    ta, tb = sorted(((full(coarse.start) - line.p0) @ line.d, (full(coarse.end) - line.p0) @ line.d))
+    band = replace(band, in_a=band.ok & (t_band >= ta - f) & (t_band <= tb + f))
+    fit = _refine_band(band, line, coarse.hough_votes, open_d)
+    min_len = 10.0 if min_length_px is None else float(min_length_px)
+    if fit.n_used < max(min_len, 4.0 * fit.width):
+        raise TrailError("no_trail", f"the trail found at 1/{f} resolution does not refine at "
+                         f"full resolution ({fit.n_used} significant slices)")
+    return _orient(fit, mask, coarse.threshold, coarse.noise_sigma, trail_mask_width)
 
 
 def _find_line(
@@ -587,7 +636,12 @@ def _refine(
     settled (0.01 px), the FWHM is measured and the windows resized from it (twice),
     then the iteration runs until the line moves less than 1e-3 px.
     """
-    band = _band_pixels(img, valid, region_a, line, 2.0 * open_d + 8.0)
+    return _refine_band(_band_pixels(img, valid, region_a, line, 2.0 * open_d + 8.0), line, votes,
+                        open_d)
+
+
+def _refine_band(band: _Band, line: _Line, votes: int, open_d: int) -> _Fit:
+    """:func:`_refine` on the band's pixels."""
     fit = _Fit(line, (0.0, 0.0), max(1.0, 0.5 * open_d), np.inf, 0, 0, 0, votes)
     for stage, tol in enumerate((1e-2, 1e-2, 1e-3)):
         if stage:
@@ -904,9 +958,19 @@ def _band(
 ) -> BoolArray:
     """Pixels within ``half`` of the segment ``start -> stop`` (with ``half`` overhang)."""
     h, w = shape
-    vv, uu = np.mgrid[0:h, 0:w]
+    out = np.zeros((h, w), dtype=bool)
+    # only the bounding box of the segment's neighbourhood (full-size images)
+    ends = np.array([start - half * d, stop + half * d])
+    r = half * 1.5 + 1.0
+    u0, v0 = np.floor(ends.min(axis=0) - r).astype(int)
+    u1, v1 = np.ceil(ends.max(axis=0) + r).astype(int)
+    u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, w - 1), min(v1, h - 1)
+    if u1 < u0 or v1 < v0:
+        return out
+    vv, uu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1]
     rel_u, rel_v = uu - start[0], vv - start[1]
     t = rel_u * d[0] + rel_v * d[1]
     s = rel_u * n[0] + rel_v * n[1]
     length = float((stop - start) @ d)
-    return (np.abs(s) <= half) & (t >= -half) & (t <= length + half)
+    out[v0 : v1 + 1, u0 : u1 + 1] = (np.abs(s) <= half) & (t >= -half) & (t <= length + half)
+    return out

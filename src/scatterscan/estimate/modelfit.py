@@ -169,17 +169,25 @@ def _select_pixels(view: FitView, seg: NDArray, radius_mm: float, n: int,
     r_px = float(cam.image_length(seg.mean(axis=0), radius_mm))
     H, W = view.image.shape
     a, b = uv
-    vv, uu = np.mgrid[0:H, 0:W]
-    p = np.stack([uu.ravel(), vv.ravel()], -1).astype(np.float64)
+    # only the bounding box of the segment's r_px neighbourhood (full-size images); the
+    # indices are those of the whole image, so the draw is the same as over all pixels
+    u0, v0 = np.maximum(np.floor(np.minimum(a, b) - r_px - 1), 0).astype(int)
+    u1 = int(min(np.ceil(max(a[0], b[0]) + r_px + 1), W - 1))
+    v1 = int(min(np.ceil(max(a[1], b[1]) + r_px + 1), H - 1))
+    if u1 < u0 or v1 < v0:
+        return np.zeros((0, 2))
+    vv, uu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1]
+    pu, pv = uu.ravel().astype(np.float64), vv.ravel().astype(np.float64)
     ab = b - a
     L2 = max(float(ab @ ab), 1e-12)
-    tt = np.clip(((p - a) @ ab) / L2, 0, 1)
-    dist = np.linalg.norm(p - (a + tt[:, None] * ab), axis=1)
-    ok = (dist <= r_px) & ~view.excluded.ravel() & np.isfinite(view.image.ravel())
-    idx = np.flatnonzero(ok)
-    if idx.size > n:
-        idx = np.sort(rng.choice(idx, size=n, replace=False))
-    return p[idx]
+    tt = np.clip(((pu - a[0]) * ab[0] + (pv - a[1]) * ab[1]) / L2, 0, 1)
+    dist = np.hypot(pu - (a[0] + tt * ab[0]), pv - (a[1] + tt * ab[1]))
+    sub = (slice(v0, v1 + 1), slice(u0, u1 + 1))
+    ok = (dist <= r_px) & ~view.excluded[sub].ravel() & np.isfinite(view.image[sub]).ravel()
+    full = (vv.ravel() * W + uu.ravel())[ok]  # row-major indices, ascending
+    if full.size > n:
+        full = np.sort(rng.choice(full, size=n, replace=False))
+    return np.stack([full % W, full // W], -1).astype(np.float64)
 
 
 class _Problem:
