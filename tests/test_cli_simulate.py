@@ -90,7 +90,7 @@ def test_truth_csv_beside_the_folder(white_plate):
             u, v = round(float(row[f"u_{name}"])), round(float(row[f"v_{name}"]))
             assert mask[v, u] > 0
     # nothing else was left beside the scan (no partial folders)
-    assert sorted(p.name for p in white_plate.parent.iterdir()) == ["scan", "scan.truth.csv"]
+    assert sorted(p.name for p in white_plate.parent.iterdir()) == ["scan", "scan.surface.ply", "scan.truth.csv"]
 
 
 def test_scan_folder_gets_ordinary_permissions(white_plate):
@@ -267,7 +267,7 @@ def test_existing_output_needs_force(tmp_path):
     assert r.exit_code == 0, r.output
     assert not (out / "keep.txt").exists()
     assert load_scan(out).shot_ids == ["p01"]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["scan", "scan.truth.csv"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scan", "scan.surface.ply", "scan.truth.csv"]
 
 
 def test_output_path_that_is_a_file(tmp_path):

@@ -211,21 +211,21 @@ def test_two_cameras_seeing_different_beams_never_give_a_point(tmp_path):
 
 
 def test_combine_medium_weights_and_gates():
-    from scatterscan.pipeline import MEDIUM_MAX_REDUCED_CHI2, combine_medium
+    from scatterscan.pipeline import MEDIUM_MIN_SIGNIFICANCE, combine_medium
 
-    def shot(st, sd, chi2):
+    def shot(st, sd, chi2=1.0):
         return {"medium_from_scan": {"sigma_t": st, "sigma_t_std": sd, "reduced_chi2": chi2,
                                      "g": 0.714, "g_estimated": False}}
 
-    reps = [shot(1.0e-4, 1e-6, 1.0), shot(1.3e-4, 2e-6, 2.0),
-            shot(1e-7, 1e-6, 1.0),                               # at the lower bound
-            shot(5e-4, 1e-6, MEDIUM_MAX_REDUCED_CHI2 * 2),       # the model misses the profile
+    reps = [shot(1.0e-4, 1e-6), shot(1.3e-4, 2e-6, 50.0),
+            shot(1e-7, 1e-6),                                          # at the lower bound
+            shot(5e-4, 5e-4 / (0.9 * MEDIUM_MIN_SIGNIFICANCE)),        # not measured
             {"medium_from_scan": {"error": "no usable trail"}}, {"status": "no_trail"}]
     c = combine_medium(reps)
     w1, w2 = 1 / 1e-6**2, 1 / 2e-6**2
     assert c["sigma_t"] == pytest.approx((w1 * 1.0e-4 + w2 * 1.3e-4) / (w1 + w2), rel=1e-12)
     assert c["sigma_t_std"] == pytest.approx((w1 + w2) ** -0.5, rel=1e-12)
     assert (c["n_shots"], c["n_rejected"]) == (2, 2)
-    none = combine_medium([shot(1e-7, 1e-6, 1.0)])
+    none = combine_medium([shot(1e-7, 1e-6)])
     assert none["sigma_t"] is None and none["n_rejected"] == 1 and "no shot" in none["note"]
     assert combine_medium([{"status": "no_trail"}]) is None

@@ -32,8 +32,11 @@ from .scan import Scan, ScanError
 __all__ = ["ShotError", "ReconstructSettings", "ScanResult", "reconstruct_scan", "combine_medium",
            "reconstruct_shot", "camera_masks", "camera_radiance", "DEFAULT_TANK"]
 
-#: A shot's trail profile fit worse than this is not used for the scan's medium.
-MEDIUM_MAX_REDUCED_CHI2 = 10.0
+#: A shot's sigma_t from its trail is used for the scan's medium when it is at least this
+#: many standard errors from zero (a trail whose decay the data do not measure, or a
+#: profile the model does not explain, e.g. the halo of a glossy spot along the trail,
+#: gives a wide or a vanishing estimate).
+MEDIUM_MIN_SIGNIFICANCE = 4.0
 
 #: Medium box assumed when the manifest has no ``[tank]``: the paper's 60 cm tank.
 DEFAULT_TANK = (np.full(3, -300.0), np.full(3, 300.0))
@@ -366,9 +369,6 @@ def _medium_from_trail(images, cams, beam, trails, masks, box, medium) -> dict[s
                               sigma_t0=medium.sigma_t)
     except (CalibrationError, ValueError, np.linalg.LinAlgError) as e:
         return {"error": str(e)}
-    # usable: the trail model explains the profile (the same gate as the point's fit) and
-    # the estimate is not at its lower bound (a profile rising towards the object: the
-    # halo of a glossy spot or a mirror's reflected beam along the trail)
     out = {"sigma_t": est.sigma_t, "sigma_t_std": est.sigma_t_std, "g": est.g,
            "g_std": est.g_std, "g_estimated": est.g_estimated,
            "reduced_chi2": est.reduced_chi2, "n_slices": est.n_slices}
@@ -377,8 +377,9 @@ def _medium_from_trail(images, cams, beam, trails, masks, box, medium) -> dict[s
 
 
 def _medium_usable(e: dict[str, Any]) -> bool:
-    return bool((e.get("reduced_chi2") or np.inf) <= MEDIUM_MAX_REDUCED_CHI2
-                and (e.get("sigma_t") or 0.0) > 1e-6)
+    st, sd = e.get("sigma_t") or 0.0, e.get("sigma_t_std")
+    return bool(sd is not None and np.isfinite(sd) and sd > 0
+                and st >= MEDIUM_MIN_SIGNIFICANCE * sd)
 
 
 def combine_medium(shot_reports: list[dict[str, Any]]) -> dict[str, Any] | None:
@@ -396,8 +397,8 @@ def combine_medium(shot_reports: list[dict[str, Any]]) -> dict[str, Any] | None:
         return None
     if not est:
         return {"sigma_t": None, "n_shots": 0, "n_rejected": len(tried),
-                "note": "no shot's trail profile fits the model (reduced chi2 > "
-                        f"{MEDIUM_MAX_REDUCED_CHI2:g} or sigma_t at its bound)"}
+                "note": "no shot's trail measures sigma_t (none is "
+                        f"{MEDIUM_MIN_SIGNIFICANCE:g} standard errors from zero)"}
     w = np.array([1.0 / e["sigma_t_std"] ** 2 for e in est])
     st = np.array([e["sigma_t"] for e in est])
     out: dict[str, Any] = {"sigma_t": float(w @ st / w.sum()),

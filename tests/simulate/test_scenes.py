@@ -13,13 +13,13 @@ NAMES = ["white-plate", "occluded-plate", "spoon", "cd-r"]
 RESOLUTIONS = [(1024, 768), (160, 120), (4948, 3280)]
 
 
-def test_the_four_scenes_are_built_in():
-    assert sorted(BUILTIN_SCENES) == sorted(NAMES)
+def test_the_built_in_scenes():
+    assert sorted(BUILTIN_SCENES) == sorted([*NAMES, "sweep"])  # sweep: tests/simulate/test_surface.py
     with pytest.raises(KeyError):
         builtin_scene("teapot")
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", [*NAMES, "sweep"])
 def test_builtin_scene_validates_and_round_trips(name):
     sc = builtin_scene(name)
     assert isinstance(sc, Scene) and sc.name == name
