@@ -27,7 +27,6 @@ that span the angle range in both mirrors (a 3 x 3 grid or more).
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -41,6 +40,7 @@ from scipy.optimize import least_squares
 
 from ..geometry.lines import Line3D, closest_points
 from ..geometry.primitives import box_intervals
+from .csvfile import number, read_csv
 from .errors import CalibrationError
 
 __all__ = ["GalvoModel", "GalvoFit", "fit_galvo", "sweep_lasers", "read_galvo_shots", "read_angles", "beam_angle_deg",
@@ -360,42 +360,13 @@ def line_gap_mm(a: Line3D, b: Line3D) -> float:
 
 
 # ------------------------------------------------------------------ CSV input
-def _read_csv(path: str | Path, need: Sequence[str]) -> tuple[Path, list[dict[str, str]]]:
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as e:
-        raise CalibrationError(f"{p}: cannot read: {e.strerror or e}") from None
-    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-    reader = csv.DictReader(lines)
-    cols = [c.strip() for c in (reader.fieldnames or [])]
-    for c in need:
-        if c not in cols:
-            raise CalibrationError(f"{p}: missing column {c!r} (header {','.join(need)})")
-    rows = [{(k or "").strip(): (v or "").strip() for k, v in r.items()} for r in reader]
-    if not rows:
-        raise CalibrationError(f"{p}: no rows")
-    return p, rows
-
-
-def _num(p: Path, i: int, row: Mapping[str, str], key: str) -> float:
-    raw = row.get(key, "")
-    try:
-        v = float(raw)
-    except ValueError:
-        raise CalibrationError(f"{p}: row {i}: {key}: not a number: {raw!r}") from None
-    if not math.isfinite(v):
-        raise CalibrationError(f"{p}: row {i}: {key}: must be finite, got {raw!r}")
-    return v
-
-
 def read_angles(path: str | Path) -> tuple[list[str], NDArray[np.float64]]:
     """Read a sweep CSV ``shot,theta1,theta2``: shot ids and commanded angles."""
-    p, rows = _read_csv(path, ("shot", "theta1", "theta2"))
+    p, rows = read_csv(path, ("shot", "theta1", "theta2"))
     ids, th = [], []
     for i, row in enumerate(rows, start=2):
         ids.append(row["shot"])
-        th.append([_num(p, i, row, "theta1"), _num(p, i, row, "theta2")])
+        th.append([number(p, i, row, "theta1"), number(p, i, row, "theta2")])
     return ids, np.asarray(th, dtype=np.float64)
 
 
@@ -405,10 +376,10 @@ def read_galvo_shots(path: str | Path) -> tuple[list[str], NDArray[np.float64], 
     ``calibrate beam --csv`` writes ``shot,px,py,pz,dx,dy,dz,...``; add the two angle columns.
     """
     cols = ("shot", "theta1", "theta2", "px", "py", "pz", "dx", "dy", "dz")
-    p, rows = _read_csv(path, cols)
+    p, rows = read_csv(path, cols)
     ids, th, lines = [], [], []
     for i, row in enumerate(rows, start=2):
-        v = [_num(p, i, row, c) for c in cols[1:]]
+        v = [number(p, i, row, c) for c in cols[1:]]
         d = np.asarray(v[5:8])
         if not np.linalg.norm(d) > 0:
             raise CalibrationError(f"{p}: row {i}: dx,dy,dz: must be a non-zero vector")

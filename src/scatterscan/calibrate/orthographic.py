@@ -29,7 +29,6 @@ mm; ``rx, ry, rz`` (optional, default 0): the board's rotation as a rotation vec
 
 from __future__ import annotations
 
-import csv
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -40,6 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..geometry.camera import Camera
 from .board import BoardSpec
 from .cameras import CameraCalibration, Pose, _check_found, _check_name, detect_boards
+from .csvfile import number, read_csv
 from .errors import CalibrationError
 
 __all__ = ["AffineFit", "fit_affine", "affine_to_camera", "calibrate_orthographic", "read_board_positions"]
@@ -149,35 +149,11 @@ def read_board_positions(path: str | Path) -> dict[str, Pose]:
     CalibrationError
         Missing file or column, a bad number (naming the row and column), repeated images.
     """
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as e:
-        raise CalibrationError(f"{p}: cannot read: {e.strerror or e}") from None
-    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-    rows = list(csv.DictReader(lines))
-    if not lines or not rows:
-        raise CalibrationError(f"{p}: no rows (header image,x,y,z[,rx,ry,rz])")
-    cols = [c.strip() for c in (csv.DictReader(lines).fieldnames or [])]
-    for need in ("image", "x", "y", "z"):
-        if need not in cols:
-            raise CalibrationError(f"{p}: missing column {need!r} (header image,x,y,z[,rx,ry,rz])")
+    p, rows = read_csv(path, ("image", "x", "y", "z"), header="image,x,y,z[,rx,ry,rz]")
     out: dict[str, Pose] = {}
     for i, row in enumerate(rows, start=2):
-        row = {k.strip(): (v or "").strip() for k, v in row.items() if k is not None}
-        vals = []
-        for key in ("x", "y", "z", "rx", "ry", "rz"):
-            raw = row.get(key, "")
-            if raw == "" and key.startswith("r"):
-                vals.append(0.0)
-                continue
-            try:
-                v = float(raw)
-            except ValueError:
-                raise CalibrationError(f"{p}: row {i}: {key}: not a number: {raw!r}") from None
-            if not np.isfinite(v):
-                raise CalibrationError(f"{p}: row {i}: {key}: must be finite, got {raw!r}")
-            vals.append(v)
+        vals = [0.0 if row.get(key, "") == "" and key.startswith("r") else number(p, i, row, key)
+                for key in ("x", "y", "z", "rx", "ry", "rz")]
         name = row["image"]
         if name in out:
             raise CalibrationError(f"{p}: row {i}: image {name!r} appears twice")
