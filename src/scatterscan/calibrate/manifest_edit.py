@@ -236,6 +236,19 @@ def _table_body_end(t: _Table) -> int:
     return t.items[-1].line_end if t.items else t.header_end
 
 
+def _parse_editable(text: str, where: str, key: str, inline_problem: str):
+    """The parsed manifest, and its root keys and tables as the lexer sees them; ``key``
+    must not be written inline at the root (it could not be edited in place)."""
+    try:
+        before = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise CalibrationError(" ".join(f"{where}: invalid TOML: {e}".split())) from None
+    root, tables = _Lexer(text, where).parse()
+    if any(kv.key[0] == key for kv in root):
+        raise CalibrationError(f"{where}: {key}: {inline_problem}")
+    return before, root, tables
+
+
 def update_cameras_text(text: str, cameras: Sequence[Camera], where: str = MANIFEST_NAME) -> str:
     """The manifest text with ``cameras`` written in (see the module doc); the input is not validated.
 
@@ -245,14 +258,8 @@ def update_cameras_text(text: str, cameras: Sequence[Camera], where: str = MANIF
         Text that is not TOML, ``cameras`` given as an inline array (not editable in
         place), or a camera table without a ``name``.
     """
-    try:
-        before = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise CalibrationError(" ".join(f"{where}: invalid TOML: {e}".split())) from None
-    root, tables = _Lexer(text, where).parse()
-    if any(kv.key[0] == "cameras" for kv in root):
-        raise CalibrationError(f"{where}: cameras: written as an inline array; use [[cameras]] tables to edit "
-                               "it in place")
+    before, root, tables = _parse_editable(
+        text, where, "cameras", "written as an inline array; use [[cameras]] tables to edit it in place")
     cam_tables = [t for t in tables if t.array and t.name == ("cameras",)]
     by_name: dict[str, _Table] = {}
     for i, t in enumerate(cam_tables):
@@ -393,13 +400,8 @@ def _write(p: Path, raw: str, out: str, validate: bool) -> Path:
 
 def set_medium_text(text: str, medium: Mapping[str, float], where: str = MANIFEST_NAME) -> str:
     """The manifest text with ``[medium]`` values set (``sigma_t``, ``albedo``, ``g``), other bytes kept."""
-    try:
-        before = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise CalibrationError(" ".join(f"{where}: invalid TOML: {e}".split())) from None
-    root, tables = _Lexer(text, where).parse()
-    if any(kv.key[0] == "medium" for kv in root):
-        raise CalibrationError(f"{where}: medium: written inline; use a [medium] table to edit it in place")
+    before, root, tables = _parse_editable(
+        text, where, "medium", "written inline; use a [medium] table to edit it in place")
     nl = _newline(text)
     vals = {k: float(v) for k, v in medium.items()}
     t = next((t for t in tables if not t.array and t.name == ("medium",)), None)
