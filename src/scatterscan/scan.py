@@ -59,6 +59,7 @@ from pydantic import (
 
 from scatterscan.fileutil import atomic_write_text
 from scatterscan.geometry.camera import Camera
+from scatterscan.geometry.refraction import attach_wall
 
 __all__ = [
     "FORMAT",
@@ -369,9 +370,22 @@ class Scan:
         """Shot ids in manifest order."""
         return [s.id for s in self.manifest.shots]
 
-    def cameras(self) -> list[Camera]:
-        """The cameras as :class:`~scatterscan.geometry.camera.Camera`, in manifest order."""
-        return [c.to_camera() for c in self.manifest.cameras]
+    def cameras(self, refraction: bool = True) -> list[Camera]:
+        """The cameras as :class:`~scatterscan.geometry.camera.Camera`, in manifest order.
+
+        Parameters
+        ----------
+        refraction : bool
+            With a ``[tank]``, each camera looks through the wall its central ray enters
+            (:func:`~scatterscan.geometry.refraction.attach_wall`): its rays are refracted
+            by Snell's law. False gives straight rays (to measure what refraction costs).
+        """
+        cams = [c.to_camera() for c in self.manifest.cameras]
+        tank = self.manifest.tank
+        if not refraction or tank is None:
+            return cams
+        return [attach_wall(c, tank.min, tank.max, tank.wall_thickness, tank.n_wall,
+                            tank.n_medium) for c in cams]
 
     def camera_spec(self, name: str) -> CameraSpec:
         """The manifest entry of camera ``name`` (KeyError if unknown)."""

@@ -8,15 +8,24 @@ centre of the pixel in row r, column c is ``(u, v) = (c, r)``.
   ``k1 k2 p1 p2 [k3]`` model.
 * ``orthographic``: ``u = K00*Xc.x + K01*Xc.y + K02``, ``v = K11*Xc.y + K12``
   (K's focal entries in pixels per millimetre); every pixel looks along +z.
+
+A camera may look into the medium through a flat tank wall (``wall``, a
+:class:`~scatterscan.geometry.refraction.FlatWall`, set from the manifest's ``[tank]``):
+then :meth:`Camera.rays` returns the rays *in the medium* (refracted twice, starting on
+the wall's inner face) and :meth:`Camera.project` takes medium points to the pixel that
+sees them along the refracted path. Everything downstream (simulator and reconstruction)
+uses only these two, so refraction is handled in this one place.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from .refraction import FlatWall, refract_rays, unrefract_points
 
 CameraModel = Literal["orthographic", "pinhole"]
 
@@ -50,6 +59,8 @@ class Camera:
         World-to-camera translation, mm.
     dist : (5,) array_like, optional
         OpenCV distortion ``k1 k2 p1 p2 k3`` (pinhole only).
+    wall : FlatWall, optional
+        The tank wall the camera looks through (refraction); None: straight rays.
     """
 
     name: str
@@ -60,6 +71,7 @@ class Camera:
     R: NDArray[np.float64]
     t: NDArray[np.float64]
     dist: NDArray[np.float64] = field(default_factory=lambda: np.zeros(5))
+    wall: FlatWall | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "K", _as3x3(self.K, "K"))
@@ -83,6 +95,17 @@ class Camera:
             raise ValueError("dist is only allowed for pinhole cameras")
         if int(self.width) <= 0 or int(self.height) <= 0:
             raise ValueError(f"resolution must be positive, got {self.width}x{self.height}")
+        if self.wall is not None:
+            if not isinstance(self.wall, FlatWall):
+                raise ValueError("wall must be a FlatWall or None")
+            if self.model == "pinhole" and not self.wall.outer - self.center @ self.wall.normal > 0:
+                raise ValueError("the camera centre must be outside the tank wall it looks through")
+            if self.model == "orthographic" and not self.axis @ self.wall.normal > 0:
+                raise ValueError("the camera must look into the tank wall it looks through")
+
+    def with_wall(self, wall: FlatWall | None) -> Camera:
+        """This camera looking through ``wall`` (None: without refraction)."""
+        return replace(self, wall=wall)
 
     # ------------------------------------------------------------------ frames
     @property
@@ -121,7 +144,10 @@ class Camera:
         -------
         (..., 2) ndarray
             Pixel coordinates ``(u, v)``; NaN for points behind a pinhole camera.
+            With a ``wall``, points in the medium are seen along their refracted path.
         """
+        if self.wall is not None:
+            Xw = self._exit_points(Xw)
         Xc = self.to_camera(Xw)
         K = self.K
         if self.model == "orthographic":
@@ -135,6 +161,13 @@ class Camera:
         u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
         v = K[1, 1] * y + K[1, 2]
         return np.stack([u, v], axis=-1)
+
+    def _exit_points(self, Xw: ArrayLike) -> NDArray[np.float64]:
+        """Medium points -> where their light to the camera leaves the wall (air side)."""
+        assert self.wall is not None
+        if self.model == "orthographic":
+            return unrefract_points(Xw, self.wall, direction=self.axis)
+        return unrefract_points(Xw, self.wall, center=self.center)
 
     def depth(self, Xw: ArrayLike) -> NDArray[np.float64]:
         """Distance of world points along the viewing axis (camera z), mm."""
@@ -220,9 +253,11 @@ class Camera:
         -------
         origins : (..., 3) ndarray
             A point on each ray (the camera centre for pinhole, the point on the
-            plane ``Xc.z = 0`` for orthographic), mm.
+            plane ``Xc.z = 0`` for orthographic; with a ``wall``, the point where the
+            ray enters the medium), mm.
         directions : (..., 3) ndarray
-            Unit directions, pointing away from the camera.
+            Unit directions, pointing away from the camera (in the medium, with a
+            ``wall``).
         """
         uv = np.asarray(uv, dtype=np.float64)
         xy = self._normalized(uv)
@@ -237,6 +272,8 @@ class Camera:
             directions /= np.linalg.norm(directions, axis=-1, keepdims=True)
             origins = np.empty_like(directions)
             origins[...] = self.center
+        if self.wall is not None:
+            origins, directions = refract_rays(origins, directions, self.wall)
         return origins, directions
 
     def pixel_grid(self, step: float = 1.0) -> NDArray[np.float64]:

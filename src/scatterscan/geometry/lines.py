@@ -10,7 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 from .camera import Camera
 
 __all__ = ["Line3D", "Plane", "backproject_line", "intersect_planes", "closest_points",
-           "closest_point_on_line", "ray_line_closest"]
+           "closest_point_on_line", "ray_line_closest", "ray_line_distance", "fit_line_to_rays"]
 
 
 @dataclass(frozen=True)
@@ -136,3 +136,77 @@ def ray_line_closest(line: Line3D, camera: Camera, uv: ArrayLike):
     """3D point on ``line`` seen at pixel ``uv`` (closest approach) and the gap (mm)."""
     o, d = camera.rays(np.asarray(uv, float))
     return closest_point_on_line(line, o, d)
+
+
+def ray_line_distance(origins: ArrayLike, dirs: ArrayLike, line: Line3D) -> NDArray[np.float64]:
+    """Signed shortest distance between rays (as infinite lines) ``(N, 3)`` and ``line``.
+
+    The sign is that of ``(o - line.point) . (d x line.direction)``; rays parallel to
+    the line give their (unsigned) distance.
+    """
+    o = np.asarray(origins, dtype=np.float64)
+    d = np.asarray(dirs, dtype=np.float64)
+    c = np.cross(d, line.direction)
+    s = np.linalg.norm(c, axis=-1)
+    r = o - line.point
+    par = s < 1e-12
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dist = np.where(par, 0.0, np.sum(r * c, axis=-1) / np.where(par, 1.0, s))
+    if np.any(par):
+        perp = r - (r @ line.direction)[..., None] * line.direction
+        dist = np.where(par, np.linalg.norm(perp, axis=-1), dist)
+    return dist
+
+
+def fit_line_to_rays(origins: ArrayLike, dirs: ArrayLike, weights: ArrayLike,
+                     init: Line3D) -> tuple[Line3D, float]:
+    """The 3D line closest to a bundle of rays (weighted least squares).
+
+    Used for the beam when view rays through an image line do not form a plane
+    (a pinhole camera behind a refracting wall, lens distortion): each camera's rays
+    through its trail must meet the beam.
+
+    Parameters
+    ----------
+    origins, dirs : (N, 3) array_like
+        The rays (unit directions).
+    weights : (N,) array_like
+        Multipliers of each ray's distance (e.g. px per mm, for residuals in pixels).
+    init : Line3D
+        Starting line (e.g. from intersected planes); the result keeps its
+        orientation and its ``point`` is the foot of ``init.point``.
+
+    Returns
+    -------
+    line : Line3D
+    rms : float
+        RMS of the weighted residuals at the solution.
+    """
+    from scipy.optimize import least_squares
+
+    o = np.asarray(origins, dtype=np.float64)
+    d = np.asarray(dirs, dtype=np.float64)
+    w = np.asarray(weights, dtype=np.float64)
+    u0 = init.direction / np.linalg.norm(init.direction)
+    a = np.cross(u0, [1.0, 0.0, 0.0])
+    if np.linalg.norm(a) < 0.5:
+        a = np.cross(u0, [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(u0, a)
+    p0 = init.point
+
+    def line_of(x):
+        u = u0 + x[2] * a + x[3] * b
+        u = u / np.linalg.norm(u)
+        return Line3D(p0 + x[0] * a + x[1] * b, u)
+
+    def resid(x):
+        return w * ray_line_distance(o, d, line_of(x))
+
+    sol = least_squares(resid, np.zeros(4), x_scale=[1.0, 1.0, 1e-3, 1e-3], xtol=1e-14,
+                        ftol=1e-14, gtol=1e-14, max_nfev=200)
+    line = line_of(sol.x)
+    # keep the point nearest the initial one
+    foot = line.at(line.param(p0))
+    rms = float(np.sqrt(np.mean(sol.fun**2))) if sol.fun.size else 0.0
+    return Line3D(foot, line.direction), rms

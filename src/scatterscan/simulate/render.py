@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from ..geometry.camera import Camera
+from ..geometry.refraction import attach_wall
 from ..geometry.primitives import Surfaces, box_intervals, first_hit, first_hits
 from ..physics.halo import Lobe, halo_radiance
 from ..physics.medium import Medium
@@ -387,6 +388,9 @@ def check_scene(scene: Scene) -> tuple[Surfaces, list[int], Medium, list[Camera]
     for i, cs in enumerate(scene.cameras):
         try:
             cam = cs.camera()
+            if scene.refraction:
+                t = scene.tank
+                cam = attach_wall(cam, t.min, t.max, t.wall_thickness, t.n_wall, t.n_medium)
         except ValueError as e:
             raise SceneError(f"cameras[{i}] ({cs.name}): {e}") from None
         vv, uu = np.mgrid[0 : cam.height : complex(0, 17), 0 : cam.width : complex(0, 17)]

@@ -250,6 +250,7 @@ class Scene(_Model):
     power: float = Field(1.0, gt=0)
     beam_radius: float = Field(0.5, gt=0)
     occlusion: Literal["mask", "subtraction"] = "mask"
+    refraction: bool = True
     mask_dilate_px: int = Field(4, ge=0)
     room_light: float = Field(1.0, gt=0)
     bodies: list[Body]

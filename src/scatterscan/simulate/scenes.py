@@ -9,6 +9,10 @@ keep the same horizontal field (``4948x3280`` is the paper's DSLR size).
 
 * ``white-plate``: 170 x 210 mm white Lambertian plate, 12 laser points on a
   3 x 4 grid (Fig. 8); occlusion simulated by a mask file, as the paper did.
+* ``white-plate-perspective``: the same, seen by pinhole cameras 1 m away (lens
+  distortion, refraction at the walls), with the same field at the plate.
+* ``white-plate-oblique``: the same, seen by the orthographic cameras turned 20 deg off
+  their walls' normals, so view rays bend at the walls (Snell's law).
 * ``occluded-plate``: the same plate hidden from both cameras by black matte
   sheets covering the tank below y = -10 mm (like Fig. 9b), just above the plate;
   6 points 30-70 mm below the sheets' top edge; no mask file, only bright
@@ -34,16 +38,50 @@ R_FRONT = [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]
 R_SIDE = [[0.0, 0.0, -1.0], [0.0, -1.0, 0.0], [-1.0, 0.0, 0.0]]
 
 
-def rig_cameras(width: int = 1024, height: int = 768, center=(0.0, -60.0, 0.0)) -> list[dict]:
-    """The paper's two orthographic cameras, centred on ``center``."""
-    f = width / FIELD_MM
-    K = [[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]]
+#: pinhole rig: distance from ``center`` and lens distortion (a DSLR with a ~100 mm lens)
+PINHOLE_DISTANCE = 1000.0
+PINHOLE_DIST = [-0.08, 0.02, 0.0, 0.0, 0.0]
+#: apparent distance of the field centre through 9 mm of acrylic and 300 mm of water,
+#: which sets the pinhole's focal length for the same field as the orthographic rig
+PINHOLE_APPARENT = PINHOLE_DISTANCE - 309.0 + 9.0 / 1.49 + 300.0 / 1.333
+
+
+def _yaw(R, deg: float) -> list[list[float]]:
+    """``R`` turned by ``deg`` about world +y (the camera swings around the vertical)."""
+    a = np.radians(deg)
+    Ry = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+    return (np.asarray(R) @ Ry.T).tolist()
+
+
+def rig_cameras(width: int = 1024, height: int = 768, center=(0.0, -60.0, 0.0),
+                model: str = "orthographic", yaw_deg: float = 0.0) -> list[dict]:
+    """The paper's two cameras (``front`` along -z, ``side`` along -x), aimed at ``center``.
+
+    Parameters
+    ----------
+    model : {"orthographic", "pinhole"}
+        Orthographic 4 m away (the paper's rig), or pinhole 1 m away with lens
+        distortion (``PINHOLE_DIST``) and the same field at ``center``.
+    yaw_deg : float
+        Both cameras turned by this angle about the vertical: their view is that many
+        degrees off the normal of the wall they look through (refraction).
+    """
     cams = []
     for name, R in (("front", R_FRONT), ("side", R_SIDE)):
-        Rm = np.asarray(R)
-        t = (-Rm @ np.asarray(center) + np.array([0, 0, CAMERA_DISTANCE])).tolist()
-        cams.append(dict(name=name, model="orthographic", width=width, height=height,
-                         K=K, R=R, t=t))
+        Rm = np.asarray(_yaw(R, yaw_deg))
+        axis = Rm[2]
+        if model == "orthographic":
+            f = width / FIELD_MM
+            C = np.asarray(center) - CAMERA_DISTANCE * axis
+            extra = {}
+        else:
+            f = width * PINHOLE_APPARENT / FIELD_MM
+            C = np.asarray(center) - PINHOLE_DISTANCE * axis
+            extra = {"dist": list(PINHOLE_DIST)}
+        K = [[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]]
+        t = (-Rm @ C).tolist()
+        cams.append(dict(name=name, model=model, width=width, height=height,
+                         K=K, R=Rm.tolist(), t=t, **extra))
     return cams
 
 
@@ -78,17 +116,34 @@ def _shots(points, origin=LASER_ORIGIN, prefix="p"):
             for i, p in enumerate(points)]
 
 
-def _base(name, bodies, shots, occlusion="mask", width=1024, height=768, center=(0, -60, 0)):
+def _base(name, bodies, shots, occlusion="mask", width=1024, height=768, center=(0, -60, 0),
+          **rig):
     return dict(name=name, medium=dict(sigma_t=1.23e-4, albedo=1.0, g=0.714),
                 tank=dict(min=[-300.0] * 3, max=[300.0] * 3, wall_thickness=9.0, n_wall=1.49,
                           n_medium=1.333),
                 power=1.0, beam_radius=0.5, occlusion=occlusion, bodies=bodies,
-                cameras=rig_cameras(width, height, center), shots=shots)
+                cameras=rig_cameras(width, height, center, **rig), shots=shots)
 
 
 def white_plate(width=1024, height=768, shots=None):
     pts = _plate_points()
     return _base("white-plate", [_plate()], _shots(pts[: shots or len(pts)]), "mask", width, height)
+
+
+def white_plate_perspective(width=1024, height=768, shots=None):
+    pts = _plate_points()
+    return _base("white-plate-perspective", [_plate()], _shots(pts[: shots or len(pts)]), "mask",
+                 width, height, model="pinhole")
+
+
+#: how far the ``white-plate-oblique`` cameras look off their walls' normals
+OBLIQUE_DEG = 20.0
+
+
+def white_plate_oblique(width=1024, height=768, shots=None):
+    pts = _plate_points()
+    return _base("white-plate-oblique", [_plate()], _shots(pts[: shots or len(pts)]), "mask",
+                 width, height, yaw_deg=OBLIQUE_DEG)
 
 
 def occluded_plate(width=1024, height=768, shots=None):
@@ -178,6 +233,8 @@ def sweep(width=1024, height=768, shots=None, n=16, half_angle=5.0):
 
 BUILTIN_SCENES = {
     "white-plate": white_plate,
+    "white-plate-perspective": white_plate_perspective,
+    "white-plate-oblique": white_plate_oblique,
     "occluded-plate": occluded_plate,
     "spoon": spoon,
     "cd-r": cd_r,

@@ -1,0 +1,86 @@
+"""End to end: pinhole cameras 1 m away (distortion, refraction) and cameras 20 deg off the
+walls' normals (refraction), simulated and reconstructed (issue 5, items 1 and 2)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import scatterscan.pipeline as pipeline
+from scatterscan.evaluate import evaluate
+from scatterscan.pipeline import ReconstructSettings, camera_masks, reconstruct_scan
+from scatterscan.scan import load_scan
+from scatterscan.simulate.scenes import builtin_scene
+from scatterscan.simulate.writer import simulate_scan
+
+pytestmark = pytest.mark.slow
+
+SIZE = (384, 288)
+SHOTS = 2
+
+
+def _scene(name):
+    return builtin_scene(name, *SIZE, shots=SHOTS)
+
+
+@pytest.fixture(scope="module")
+def oblique(tmp_path_factory):
+    d = tmp_path_factory.mktemp("oblique")
+    sim = simulate_scan(_scene("white-plate-oblique"), d / "scan", seed=0)
+    return d, sim
+
+
+@pytest.fixture(scope="module")
+def perspective(tmp_path_factory):
+    d = tmp_path_factory.mktemp("perspective")
+    sim = simulate_scan(_scene("white-plate-perspective"), d / "scan", seed=0)
+    return d, sim
+
+
+def test_oblique_cameras_need_refraction(oblique):
+    d, sim = oblique
+    reconstruct_scan(d / "scan", d / "out")
+    reconstruct_scan(d / "scan", d / "out-straight",
+                     settings=ReconstructSettings(refraction=False))
+    s = evaluate(d / "out" / "points.csv", sim.truth_csv)["summary"]
+    s0 = evaluate(d / "out-straight" / "points.csv", sim.truth_csv)["summary"]
+    assert s["n_ok"] == s["n"] == SHOTS
+    assert s["max_3d_mm"] < 0.5
+    # straight rays through walls met at 20 deg miss by centimetres
+    assert s0["median_3d_mm"] > 10.0
+
+
+def test_perspective_cameras(perspective):
+    d, sim = perspective
+    reconstruct_scan(d / "scan", d / "out")
+    s = evaluate(d / "out" / "points.csv", sim.truth_csv)["summary"]
+    assert s["n_ok"] == s["n"] == SHOTS
+    assert s["max_3d_mm"] < 0.5
+
+
+def test_perspective_beam_meets_the_view_rays(perspective, monkeypatch):
+    """Behind a flat wall a pinhole's rays through the trail are no plane: the beam is
+    fitted to the rays; the plane intersection alone misses the true beam by more."""
+    d, sim = perspective
+    scan = load_scan(d / "scan")
+    scene = _scene("white-plate-perspective")
+    masks, info = camera_masks(scan)
+    cams = {c.name: c for c in scan.cameras()}
+
+    def beam_error(sid):
+        images = pipeline._load_images(scan, sid, list(cams.values()), {})
+        trails = {n: pipeline._detect_trails(img, masks[n], 2)[0] for n, img in images.items()}
+        beam, rep = pipeline._beam(scan, sid, cams, trails, 0.5)
+        shot = next(s for s in scene.shots if s.id == sid)
+        o, u = np.asarray(shot.origin), shot.unit_direction()
+        ts = np.linspace(150.0, 400.0, 6)  # the beam from the trail to the plate
+        return float(np.max(beam.distance(o + ts[:, None] * u))), rep
+
+    fitted = [beam_error(s.id) for s in scene.shots]
+    assert all("ray_fit_rms_px" in rep for _, rep in fitted)
+    monkeypatch.setattr(pipeline, "_planar_rays", lambda cam: True)
+    planes = [beam_error(s.id) for s in scene.shots]
+    e_fit = max(e for e, _ in fitted)
+    e_planes = max(e for e, _ in planes)
+    assert e_fit < 0.1
+    assert e_planes > 2 * e_fit
