@@ -58,9 +58,34 @@ CONNECT_TIMEOUT_S = 20.0
 
 
 # --------------------------------------------------------------- the journal
+#: a shot's result: one row, or one row per beam for a multi-beam shot
+ShotRows = PointRow | list[PointRow]
+
+
 def _row_to_dict(row: PointRow) -> dict[str, Any]:
     return {"shot": row.shot, "status": row.status, "xyz": row.xyz, "score": row.score,
             "uv": {k: list(v) for k, v in row.uv.items()}, "extra": row.extra}
+
+
+def _record(rows: ShotRows, rep: dict[str, Any]) -> dict[str, Any]:
+    if isinstance(rows, list):
+        return {"rows": [_row_to_dict(r) for r in rows], "report": rep}
+    return {"row": _row_to_dict(rows), "report": rep}
+
+
+def flat_rows(rows: list[ShotRows]) -> list[PointRow]:
+    """Shots' rows as ``points.csv`` rows: a multi-beam shot's rows in beam order; when the
+    scan has multi-beam shots, every single-beam row gets ``beam = 1``."""
+    multi = any(isinstance(r, list) for r in rows)
+    out: list[PointRow] = []
+    for r in rows:
+        if isinstance(r, list):
+            out.extend(r)
+        elif multi and "beam" not in r.extra:
+            out.append(PointRow(r.shot, r.status, r.xyz, r.score, r.uv, {**r.extra, "beam": 1}))
+        else:
+            out.append(r)
+    return out
 
 
 def _row_from_dict(d: dict[str, Any]) -> PointRow:
@@ -118,6 +143,10 @@ def read_journal(path: str | os.PathLike[str]) -> tuple[dict[str, Any] | None,
                 raise ScanError(f"{p}:1: not a scatterscan journal (format {rec.get('format')!r})")
             header = rec
             continue
+        if "rows" in rec:
+            rows = [_row_from_dict(r) for r in rec["rows"]]
+            shots[str(rec["report"].get("shot", rows[0].shot))] = (rows, rec["report"])
+            continue
         row = _row_from_dict(rec["row"])
         shots[row.shot] = (row, rec["report"])
     return header, shots
@@ -137,11 +166,11 @@ class _Journal:
 
         path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(path, _line(header) + "".join(
-            _line({"row": _row_to_dict(r), "report": rep}) for r, rep in kept.values()))
+            _line(_record(r, rep)) for r, rep in kept.values()))
         self._fh = open(path, "a", encoding="utf-8")  # noqa: SIM115
 
-    def add(self, row: PointRow, rep: dict[str, Any]) -> None:
-        self._fh.write(_line({"row": _row_to_dict(row), "report": rep}))
+    def add(self, row: ShotRows, rep: dict[str, Any]) -> None:
+        self._fh.write(_line(_record(row, rep)))
         self._fh.flush()
         os.fsync(self._fh.fileno())
 
@@ -356,8 +385,9 @@ def run_scan(scan_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str], 
         med = combine_medium(report["shots"])
         if med is not None:
             report["medium_from_scan"] = med
-        write_results(out, [done[s][0] for s in sids], scan.camera_names, report,
-                      extra_columns=_EXTRA_COLUMNS)
+        rows = flat_rows([done[s][0] for s in sids])
+        extra = _EXTRA_COLUMNS + (["beam"] if any("beam" in r.extra for r in rows) else [])
+        write_results(out, rows, scan.camera_names, report, extra_columns=extra)
 
     if resume and done:
         log.info("resuming: %d of %d shots already done", len(done), len(ids))
@@ -384,4 +414,4 @@ def run_scan(scan_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str], 
         if hasattr(it, "close"):
             it.close()
     sids = ordered()
-    return ScanResult([done[s][0] for s in sids], report, out)
+    return ScanResult(flat_rows([done[s][0] for s in sids]), report, out)

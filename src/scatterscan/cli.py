@@ -148,6 +148,9 @@ def reconstruct(
     scan: Annotated[Path, typer.Argument(help="Scan folder (with scan.toml).")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Results folder.")],
     model: Annotated[str, typer.Option(help="Estimator: 'fit' (default) or 'paper'.")] = "fit",
+    falloff: Annotated[str, typer.Option(help="Fall-off law of --model paper: '1/k' (the paper's, "
+                                         "default) or 'exact' (the single-scattering halo of each "
+                                         "view ray between the tank walls).")] = "1/k",
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
     html_report: Annotated[bool, typer.Option("--report", help="Also write OUTPUT/report.html "
@@ -160,18 +163,27 @@ def reconstruct(
                                            "workers that cannot see the scan folder).")] = False,
     resume: Annotated[bool, typer.Option(help="Keep the shots already finished in "
                                          "OUTPUT/journal.jsonl; compute the rest.")] = False,
+    refraction: Annotated[bool, typer.Option(help="Refract view rays through the tank walls "
+                                             "(Snell's law, the manifest's [tank]); "
+                                             "--no-refraction assumes straight rays.")] = True,
 ) -> None:
     """Find the occluded reflecting point of every shot: OUTPUT/points.csv, .ply, report.json."""
-    from .pipeline import reconstruct_scan
+    from .pipeline import ReconstructSettings, reconstruct_scan
     from .scan import ScanError
 
     if model not in ("fit", "paper"):
         _fail(f"--model: must be 'fit' or 'paper', got {model!r}")
+    from .estimate.ratio import FALLOFFS, RatioSettings
+
+    if falloff not in FALLOFFS:
+        _fail(f"--falloff: must be one of {', '.join(FALLOFFS)}, got {falloff!r}")
     try:
         with _progress(quiet) as prog:
             task = prog.add_task("reconstruct", total=None)
             res = reconstruct_scan(
                 scan, output, model=model, workers=workers, scheduler=scheduler,
+                settings=ReconstructSettings(model=model, refraction=refraction,
+                                             ratio=RatioSettings(falloff=falloff)),
                 transfer=transfer, resume=resume,
                 progress=lambda d, t: prog.update(task, completed=d, total=t))
     except ScanError as e:
@@ -180,7 +192,7 @@ def reconstruct(
     report_path = _write_report(output, None, None, quiet or json_out).html if html_report else None
     if json_out:
         summary = {"shots": len(res.rows), "ok": n_ok,
-                   "failed": {r.shot: r.status for r in res.rows if r.status != "ok"}}
+                   "failed": {r.key: r.status for r in res.rows if r.status != "ok"}}
         if report_path is not None:
             summary["report"] = str(report_path)
         out.print_json(json.dumps(summary))
@@ -189,7 +201,7 @@ def reconstruct(
                   + (f" (report: {report_path})" if report_path is not None else ""))
         for r in res.rows:
             if r.status != "ok":
-                err.print(f"  {r.shot}: {r.status}", highlight=False, markup=False)
+                err.print(f"  {r.key}: {r.status}", highlight=False, markup=False)
     raise typer.Exit(0 if n_ok == len(res.rows) else 1)
 
 

@@ -124,19 +124,19 @@ def evaluate(
     pts = read_points_csv(points_csv)
     truth = read_truth_csv(truth_csv)
     cams = [c for c in pts.cameras if c in truth.cameras]
-    pmap = {r.shot: r for r in pts.rows}
-    tmap = {r.shot: r for r in truth.rows}
-    shots = [_shot_entry(t.shot, pmap.get(t.shot), t, cams) for t in truth.rows]
-    shots += [_shot_entry(p.shot, p, None, cams) for p in pts.rows if p.shot not in tmap]
+    pmap = {r.key: r for r in pts.rows}
+    tmap = {r.key: r for r in truth.rows}
+    shots = [_shot_entry(t.key, pmap.get(t.key), t, cams) for t in truth.rows]
+    shots += [_shot_entry(p.key, p, None, cams) for p in pts.rows if p.key not in tmap]
     evaluated = [s for s in shots if s["error_3d_mm"] is not None]
     s3 = _stats([s["error_3d_mm"] for s in evaluated])
     s2 = {
         c: _stats([s["error_2d_px"][c] for s in evaluated if s["error_2d_px"][c] is not None])
         for c in cams
     }
-    missing_in_points = [t.shot for t in truth.rows if t.shot not in pmap]
-    missing_in_truth = [p.shot for p in pts.rows if p.shot not in tmap]
-    n_ok = sum(1 for t in truth.rows if t.shot in pmap and pmap[t.shot].ok)
+    missing_in_points = [t.key for t in truth.rows if t.key not in pmap]
+    missing_in_truth = [p.key for p in pts.rows if p.key not in tmap]
+    n_ok = sum(1 for t in truth.rows if t.key in pmap and pmap[t.key].ok)
     summary = {
         "n": len(truth.rows),
         "n_ok": n_ok,
@@ -165,7 +165,7 @@ def evaluate(
             raise ResultsError(str(e)) from None
         ok_rows = [p for p in pts.rows if p.ok and p.xyz is not None]
         dist = point_mesh_distance([p.xyz for p in ok_rows], tris) if ok_rows else np.zeros(0)
-        dmap = {p.shot: float(d) for p, d in zip(ok_rows, dist, strict=True)}
+        dmap = {p.key: float(d) for p, d in zip(ok_rows, dist, strict=True)}
         for sh in shots:
             if sh["shot"] in dmap:
                 sh["surface_mm"] = dmap[sh["shot"]]

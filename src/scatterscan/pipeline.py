@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -18,12 +18,20 @@ import cv2
 import numpy as np
 
 from .detect.mask import object_mask_from_file, object_mask_from_subtraction
-from .detect.trail import Trail2D, TrailError, detect_trail
+from .detect.trail import Trail2D, TrailError, _float32_values, detect_trail
 from .estimate.modelfit import FitSettings, FitView, fit_point
+from .estimate.ratio import RatioSettings
 from .geometry.camera import Camera
-from .geometry.lines import Line3D, backproject_line, intersect_planes, ray_line_closest
+from .geometry.lines import (
+    Line3D,
+    backproject_line,
+    closest_point_on_line,
+    fit_line_to_rays,
+    intersect_planes,
+    ray_line_closest,
+)
 from .geometry.primitives import box_intervals
-from .hdr import HDRError, merge_files
+from .hdr import HDRError, _clip_radiance, merge_files
 from .imageio import ImageError
 from .physics.medium import Medium
 from .results import PointRow
@@ -75,8 +83,18 @@ class ReconstructSettings:
         Also estimate ``sigma_t`` (and ``g`` where measurable) from the trail's decay
         along the beam (``medium_from_scan`` per shot and for the scan in
         ``report.json``); the estimators keep using the manifest's medium.
+    refraction : bool
+        With a ``[tank]``, view rays are refracted through the walls (Snell's law);
+        False assumes straight rays (``--no-refraction``, to measure what it costs).
+    joint_rounds : int
+        Shots with several beams: most rounds of the joint fit of their halos after
+        each beam's independent fit (0: independent fits only, each beam's model
+        lacking the others' halos).
     fit : FitSettings
         Settings of the model fit.
+    ratio : RatioSettings
+        Settings of the paper's score (``model="paper"``), e.g. its fall-off law
+        (``falloff``: ``"1/k"`` or ``"exact"``, ``reconstruct --falloff``).
     """
 
     model: str = "fit"
@@ -86,7 +104,10 @@ class ReconstructSettings:
     max_trails: int = 2
     max_reduced_chi2: float = 3.0
     estimate_medium: bool = True
+    refraction: bool = True
+    joint_rounds: int = 8
     fit: FitSettings = field(default_factory=FitSettings)
+    ratio: RatioSettings = field(default_factory=RatioSettings)
 
 
 @dataclass
@@ -176,32 +197,39 @@ def _load_images(scan: Scan, shot_id: str, cams: list[Camera],
             hdr = camera_radiance(scan, files[cam.name], cam)
         except (ImageError, HDRError) as e:
             raise ShotError("bad_image", str(e)) from None
-        img = np.asarray(hdr.radiance, dtype=np.float64)
+        rad = np.ascontiguousarray(hdr.radiance)
         name = files[cam.name][0][0].name
-        if not np.all(np.isfinite(img)):
+        # one pass: the checks' numbers and the radiance clipped at 0 as float64
+        img, n_bad, lo, top, n_neg = _clip_radiance(rad)
+        if n_bad:
             raise ShotError("bad_image", f"{name}: NaN or infinite radiance")
         # a level for the dark / negative checks: the 99.9th percentile of a regular
         # subsample (at most ~1e6 pixels; a full sort of a 16 Mpx image takes a second)
-        sub = img.reshape(-1)[:: max(1, img.size // 1_000_000)]
+        sub = rad.reshape(-1)[:: max(1, rad.size // 1_000_000)].astype(np.float64)
         hi = float(np.percentile(sub, 99.9))
-        if hi <= 0 or float(img.max()) <= 0:
+        if hi <= 0 or top <= 0:
             raise ShotError("dark_image", f"{name}: the image is dark (no light)")
-        if float(img.min()) < -0.01 * hi or np.mean(img < 0) > 0.01:
+        if lo < -0.01 * hi or n_neg / rad.size > 0.01:
             raise ShotError("bad_image", f"{name}: negative radiance")
-        out[cam.name] = np.maximum(img, 0.0)
+        out[cam.name] = img
         saturated[cam.name] = np.asarray(hdr.saturated, bool)
     if not out:
         raise ShotError("bad_image", f"shot {shot_id}: no image for any camera")
     return out
 
 
+_SHOT_LASER: Any = object()
+
+
 def _beam(scan: Scan, shot_id: str, cams: dict[str, Camera], trails: dict[str, Trail2D],
-          tol: float) -> tuple[Line3D, dict]:
-    shot = scan.shot(shot_id)
+          tol: float, laser: Any = _SHOT_LASER) -> tuple[Line3D, dict]:
+    """The 3D beam: ``laser`` (default: the shot's ``laser``) or from two views' trails."""
+    if laser is _SHOT_LASER:
+        laser = scan.shot(shot_id).laser
     info: dict[str, Any] = {}
-    if shot.laser is not None:
-        d = np.asarray(shot.laser.direction, float)
-        beam = Line3D(np.asarray(shot.laser.origin, float), d / np.linalg.norm(d))
+    if laser is not None:
+        d = np.asarray(laser.direction, float)
+        beam = Line3D(np.asarray(laser.origin, float), d / np.linalg.norm(d))
         info["source"] = "manifest"
     else:
         names = [n for n in trails]
@@ -217,6 +245,9 @@ def _beam(scan: Scan, shot_id: str, cams: dict[str, Camera], trails: dict[str, T
             raise ShotError("beam_mismatch", f"shot {shot_id}: {e}") from None
         info["source"] = "two-view"
         info["cameras"] = names[:2]
+        if any(not _planar_rays(cams[n]) for n in names[:2]):
+            beam, info["ray_fit_rms_px"] = _refine_beam(beam, [cams[n] for n in names[:2]],
+                                                        [trails[n] for n in names[:2]])
     # orient along the beam's travel, as seen by the first camera with a trail
     n0 = next(iter(trails))
     cam = cams[n0]
@@ -251,7 +282,33 @@ def _beam(scan: Scan, shot_id: str, cams: dict[str, Camera], trails: dict[str, T
 
 def _end_point(cam: Camera, tr: Trail2D) -> np.ndarray:
     o, d = cam.rays(np.asarray(tr.end, float))
+    if cam.wall is not None:  # the ray starts on the tank wall: take a point inside
+        return o + 300.0 * d
     return o + 4000.0 * d if cam.model == "orthographic" else o + 1000.0 * d
+
+
+def _planar_rays(cam: Camera) -> bool:
+    """Whether the view rays through an image line form a plane (else: fit the beam)."""
+    if cam.model == "orthographic":
+        return True  # parallel rays stay parallel through flat walls
+    return cam.wall is None and not np.any(cam.dist != 0)
+
+
+def _refine_beam(beam: Line3D, cams: list[Camera], trails: list[Trail2D],
+                 n: int = 32) -> tuple[Line3D, float]:
+    """The beam meeting every view ray through the visible trails (residuals in px)."""
+    os_, ds, ws = [], [], []
+    for cam, tr in zip(cams, trails, strict=True):
+        f = np.linspace(0.0, 1.0, n)[:, None]
+        uv = tr.start + f * (tr.end - tr.start)
+        o, d = cam.rays(uv)
+        X, _ = closest_point_on_line(beam, o, d)
+        os_.append(o)
+        ds.append(d)
+        ws.append(cam.image_length(X, 1.0))
+    line, rms = fit_line_to_rays(np.concatenate(os_), np.concatenate(ds), np.concatenate(ws),
+                                 beam)
+    return line, rms
 
 
 
@@ -281,20 +338,43 @@ def _t_range(beam: Line3D, spans: dict, cams: dict[str, Camera], masks: dict[str
     return float(ts[idx[0]]), float(ts[last])
 
 
+def _shot_images(scan: Scan, shot_id: str, settings: ReconstructSettings, tm: dict[str, float]
+                 ) -> tuple[dict[str, Camera], dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """A shot's cameras, radiance images and saturated pixels (timed into ``tm``)."""
+    t = time.perf_counter()
+    cams = {c.name: c for c in scan.cameras(settings.refraction)}
+    saturated: dict[str, np.ndarray] = {}
+    images = _load_images(scan, shot_id, list(cams.values()), saturated)
+    tm["images"] = time.perf_counter() - t
+    return cams, images, saturated
+
+
+def scan_medium(scan: Scan) -> tuple[Medium, dict[str, Any]]:
+    """The scan's medium (the paper's when the manifest has none) and its report entry."""
+    medium = (Medium() if scan.medium is None else
+              Medium(scan.medium.sigma_t, scan.medium.albedo, scan.medium.g))
+    return medium, {"sigma_t": medium.sigma_t, "albedo": medium.albedo, "g": medium.g,
+                    "source": "manifest" if scan.medium is not None else "paper default"}
+
+
 def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
                      settings: ReconstructSettings = ReconstructSettings(),
                      mask_info: dict[str, dict] | None = None
                      ) -> tuple[PointRow, dict[str, Any]]:
-    """Reconstruct one shot; a failure becomes the row's ``status`` (never raises ShotError)."""
+    """Reconstruct one shot; a failure becomes the row's ``status`` (never raises ShotError).
+
+    A shot with several beams (``beams = N``) gives a list of rows, one per beam
+    (:func:`scatterscan.multibeam.reconstruct_multibeam`).
+    """
+    if scan.shot(shot_id).n_beams > 1:
+        from .multibeam import reconstruct_multibeam
+
+        return reconstruct_multibeam(scan, shot_id, masks, settings, mask_info)  # type: ignore[return-value]
     rep: dict[str, Any] = {"shot": shot_id, "timings_s": {}}
     mask_info = mask_info or {}
     tm = rep["timings_s"]
     try:
-        t = time.perf_counter()
-        cams = {c.name: c for c in scan.cameras()}
-        saturated: dict[str, np.ndarray] = {}
-        images = _load_images(scan, shot_id, list(cams.values()), saturated)
-        tm["images"] = time.perf_counter() - t
+        cams, images, saturated = _shot_images(scan, shot_id, settings, tm)
         t = time.perf_counter()
         found: dict[str, list[Trail2D]] = {}
         fails = {}
@@ -320,10 +400,7 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
                               masks, box, settings.candidate_margin_mm)
         rep["candidates_t_mm"] = [t_lo, t_hi]
         tm["beam"] = time.perf_counter() - t
-        medium = (Medium() if scan.medium is None else
-                  Medium(scan.medium.sigma_t, scan.medium.albedo, scan.medium.g))
-        rep["medium"] = {"sigma_t": medium.sigma_t, "albedo": medium.albedo, "g": medium.g,
-                         "source": "manifest" if scan.medium is not None else "paper default"}
+        medium, rep["medium"] = scan_medium(scan)
         rep["tank"] = {"min": box[0].tolist(), "max": box[1].tolist(),
                        "source": "manifest" if scan.tank is not None else "paper default"}
         if settings.estimate_medium:
@@ -333,7 +410,7 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
             tm["medium"] = time.perf_counter() - t
         t = time.perf_counter()
         if settings.model == "paper":
-            point, score, est = _estimate_paper(images, masks, trails, cams, beam, settings)
+            point, score, est = _estimate_paper(images, masks, trails, cams, beam, settings, medium, box)
         else:
             point, score, est = _estimate_fit(images, masks, trails, others, cams, beam,
                                               (t_lo, t_hi), medium, box, settings, mask_info,
@@ -423,6 +500,33 @@ def _trail_level(img: np.ndarray, tr: Trail2D) -> float:
     return float(np.percentile(img[tr.trail_mask], 90)) if tr.trail_mask.any() else 0.0
 
 
+def _inpaint_bands(work: np.ndarray, trails: list[Trail2D]) -> np.ndarray:
+    """``work`` with the trails' bands (dilated 2 px) inpainted in place (OpenCV Telea, radius 5).
+
+    Only the bands' bounding box, with a margin far beyond the inpainting's reach, is
+    passed to OpenCV: the result is that of the whole image (pixels outside the bands
+    are not changed), at a fraction of the cost on a full-size image.
+    """
+    rows = np.zeros(work.shape[0], bool)
+    cols = np.zeros(work.shape[1], bool)
+    for tr in trails:
+        rows |= tr.trail_mask.any(axis=1)
+        cols |= tr.trail_mask.any(axis=0)
+    if not rows.any():
+        return work
+    m = 32
+    r, c = np.flatnonzero(rows), np.flatnonzero(cols)
+    r0, r1 = max(int(r[0]) - m, 0), min(int(r[-1]) + 1 + m, work.shape[0])
+    c0, c1 = max(int(c[0]) - m, 0), min(int(c[-1]) + 1 + m, work.shape[1])
+    band = np.zeros((r1 - r0, c1 - c0), np.uint8)
+    for tr in trails:
+        band |= tr.trail_mask[r0:r1, c0:c1].astype(np.uint8)
+    band = cv2.dilate(band, np.ones((5, 5), np.uint8))
+    work[r0:r1, c0:c1] = cv2.inpaint(work[r0:r1, c0:c1].astype(np.float32), band, 5,
+                                     cv2.INPAINT_TELEA)
+    return work
+
+
 def _detect_trails(img: np.ndarray, mask: np.ndarray, max_trails: int) -> list[Trail2D]:
     """The brightest trail, then (up to ``max_trails``) others, e.g. a mirror's reflected beam.
 
@@ -432,26 +536,25 @@ def _detect_trails(img: np.ndarray, mask: np.ndarray, max_trails: int) -> list[T
     """
     first = detect_trail(img, mask)
     out = [first]
-    work = img.astype(np.float32)
-    level0 = _trail_level(img, first)
+    levels = {id(first): _trail_level(img, first)}
+    level0 = levels[id(first)]
+    # the image as float32 values (what OpenCV's inpainting works on), held as float64
+    work = _float32_values(np.ascontiguousarray(img)) if max_trails > 1 else None
     for _ in range(max_trails - 1):
-        band = np.zeros(img.shape, np.uint8)
-        for tr in out:
-            band |= tr.trail_mask.astype(np.uint8)
-        band = cv2.dilate(band, np.ones((5, 5), np.uint8))
-        work = cv2.inpaint(work, band, 5, cv2.INPAINT_TELEA)
+        work = _inpaint_bands(work, out)
         try:  # at the first scale only: a further trail is a thin line like the first
             tr = detect_trail(work, mask, background_sigma_px=max(6.0, 0.015 * float(
                 np.hypot(*img.shape))))
         except TrailError:
             break
-        if _trail_level(img, tr) < 0.05 * level0 or any(
+        levels[id(tr)] = _trail_level(img, tr)
+        if levels[id(tr)] < 0.05 * level0 or any(
                 abs(float(np.dot(tr.direction, o.direction))) > 0.999
                 and float(np.max(np.abs(o.distance(np.array([tr.start, tr.end]))))) < 3 * o.width_px
                 for o in out):
             break
         out.append(tr)
-    out.sort(key=lambda tr: -_trail_level(img, tr))
+    out.sort(key=lambda tr: -levels[id(tr)])
     return out
 
 
@@ -502,17 +605,11 @@ def _excluded(masks, trails, n, margin):
     return ex
 
 
-def _estimate_fit(images, masks, trails, others, cams, beam, t_range, medium, box, settings,
-                  mask_info, saturated=None):
+def _screens(images, masks, trails, cams, box, mask_info, saturated=None):
+    """Whether each camera's spot is hidden, and the screens that hide it (from the masks)."""
     from .estimate.screens import screens_from_masks, spot_hidden
 
     names = list(images)
-    views = []
-    for n in names:
-        ex = _excluded(masks, trails, n, settings.mask_margin_px)
-        for tr in others.get(n, []):
-            ex |= tr.trail_mask
-        views.append(FitView(cams[n], images[n], ex))
     saturated = saturated or {}
     # the spot is seen where the mask holds pixels saturated in every exposure, or far
     # brighter than the trail
@@ -524,6 +621,20 @@ def _estimate_fit(images, masks, trails, others, cams, beam, t_range, medium, bo
         screens, screen_info = screens_from_masks(
             [cams[n] for n in names], [masks[n] for n in names], hidden, box,
             margins_px=[int(mask_info.get(n, {}).get("margin_px", 0)) for n in names])
+    return hidden, screens, screen_info
+
+
+def _estimate_fit(images, masks, trails, others, cams, beam, t_range, medium, box, settings,
+                  mask_info, saturated=None):
+    names = list(images)
+    views = []
+    for n in names:
+        ex = _excluded(masks, trails, n, settings.mask_margin_px)
+        for tr in others.get(n, []):
+            ex |= tr.trail_mask
+        views.append(FitView(cams[n], images[n], ex))
+    hidden, screens, screen_info = _screens(images, masks, trails, cams, box, mask_info,
+                                            saturated)
     try:
         res = fit_point(views, beam, t_range, medium, box, surfaces=screens, settings=settings.fit)
     except ValueError as e:
@@ -542,9 +653,10 @@ def _estimate_fit(images, masks, trails, others, cams, beam, t_range, medium, bo
     return res.point, res.reduced_chi2, est
 
 
-def _estimate_paper(images, masks, trails, cams, beam, settings):
+def _estimate_paper(images, masks, trails, cams, beam, settings, medium=None, box=None):
     from .estimate.candidates import candidate_pixels
-    from .estimate.ratio import RatioSettings, paper_scores
+    from .estimate.falloff import FalloffGeometry
+    from .estimate.ratio import paper_scores
 
     points, per = [], {}
     for n, img in images.items():
@@ -555,14 +667,18 @@ def _estimate_paper(images, masks, trails, cams, beam, settings):
         if len(cand) == 0:
             continue
         excl = masks[n] | tr.trail_mask
-        res = paper_scores(img, cand, excl, RatioSettings())
+        # each candidate's hypothesised 3D point: its view ray's closest point on the beam
+        hyp, _ = ray_line_closest(beam, cams[n], cand)
+        geom = FalloffGeometry(cams[n], hyp, medium, box)
+        res = paper_scores(img, cand, excl, settings.ratio, geom)
         if res.best < 0:
             continue
         uv = cand[res.best]
         X, gap = ray_line_closest(beam, cams[n], uv)
         points.append(X)
         per[n] = {"uv": [float(uv[0]), float(uv[1])], "score": float(res.scores[res.best]),
-                  "ray_gap_mm": float(gap), "n_candidates": int(len(cand))}
+                  "ray_gap_mm": float(gap), "n_candidates": int(len(cand)),
+                  "falloff": settings.ratio.falloff}
     if not points:
         raise ShotError("no_candidate", "no candidate pixel on the beam's extension in any mask")
     P = np.mean(points, axis=0)
@@ -608,7 +724,7 @@ def reconstruct_scan(scan_dir: str | Path, out_dir: str | Path, *, model: str = 
 
     settings = settings or ReconstructSettings(model=model)
     if settings.model != model and model != "fit":
-        settings = ReconstructSettings(model=model, fit=settings.fit)
+        settings = replace(settings, model=model)
     return run_scan(scan_dir, out_dir, settings, workers=workers, scheduler=scheduler,
                     transfer=transfer, resume=resume, progress=progress)
 

@@ -99,6 +99,16 @@ class PointRow:
         """Whether the shot gave a point."""
         return self.status == "ok"
 
+    @property
+    def beam(self) -> int | None:
+        """The beam's number (1-based) in a multi-beam scan (the ``beam`` column), else None."""
+        return _beam_number(self.extra.get("beam"))
+
+    @property
+    def key(self) -> str:
+        """``shot``, or ``shot:beam`` for a row of a multi-beam scan (unique per file)."""
+        return row_key(self.shot, self.beam)
+
 
 @dataclass
 class PointsTable:
@@ -109,13 +119,38 @@ class PointsTable:
     extra_columns: list[str] = field(default_factory=list)
 
 
+def _beam_number(v: Any) -> int | None:
+    if v is None or (isinstance(v, str) and not v.strip()):
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return int(f) if math.isfinite(f) and f == int(f) and f >= 1 else None
+
+
+def row_key(shot: str, beam: int | None) -> str:
+    """The key of a result or truth row: ``shot``, or ``shot:beam`` for a multi-beam scan."""
+    return shot if beam is None else f"{shot}:{beam}"
+
+
 @dataclass
 class TruthRow:
-    """One row of ``NAME.truth.csv``: the true point (mm) and its projections (px)."""
+    """One row of ``NAME.truth.csv``: the true point (mm) and its projections (px).
+
+    ``beam`` (1-based) is the beam of a multi-beam shot (the file's optional last
+    column ``beam``), None otherwise.
+    """
 
     shot: str
     xyz: tuple[float, float, float]
     uv: dict[str, tuple[float, float]] = field(default_factory=dict)
+    beam: int | None = None
+
+    @property
+    def key(self) -> str:
+        """``shot``, or ``shot:beam`` (see :func:`row_key`)."""
+        return row_key(self.shot, self.beam)
 
 
 @dataclass
@@ -185,9 +220,9 @@ def points_csv_text(
     for r in rows:
         if not _TOKEN.fullmatch(r.shot) or not _TOKEN.fullmatch(r.status):
             raise ValueError(f"shot {r.shot!r} / status {r.status!r} must match [A-Za-z0-9_-]+")
-        if r.shot in seen:
-            raise ValueError(f"duplicate shot {r.shot!r}")
-        seen.add(r.shot)
+        if r.key in seen:
+            raise ValueError(f"duplicate shot {r.key!r}")
+        seen.add(r.key)
         unknown = set(r.uv) - set(cameras)
         if unknown:
             raise ValueError(f"shot {r.shot}: uv for unknown cameras {sorted(unknown)}")
@@ -318,13 +353,17 @@ def write_truth_csv(
     """Write a ``NAME.truth.csv`` atomically (``u,v`` pairs for ``cameras``)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow([*TRUTH_COLUMNS, *(f"{p}_{c}" for c in cameras for p in "uv")])
+    beams = any(r.beam is not None for r in rows)
+    w.writerow([*TRUTH_COLUMNS, *(f"{p}_{c}" for c in cameras for p in "uv"),
+                *(["beam"] if beams else [])])
     for r in rows:
         x, y, z = _finite3(r.xyz, f"shot {r.shot}")
         cells = [_num(x), _num(y), _num(z)]
         for c in cameras:
             u, v = r.uv.get(c, (None, None))
             cells += [_num(u), _num(v)] if u is not None and v is not None else ["", ""]
+        if beams:
+            cells.append("" if r.beam is None else str(r.beam))
         w.writerow([r.shot, *cells])
     return atomic_write_text(path, buf.getvalue())
 
@@ -394,12 +433,17 @@ def _uv(
     return uv
 
 
-def _check_shot(path: Path, line: int, shot: str, seen: set[str]) -> None:
+def _check_shot(path: Path, line: int, shot: str, seen: set[str], beam: str | None = None
+                ) -> None:
     if not _TOKEN.fullmatch(shot):
         raise ResultsError(f"{path}:{line}: shot: must match [A-Za-z0-9_-]+, got {shot!r}")
-    if shot in seen:
-        raise ResultsError(f"{path}:{line}: shot: duplicate shot {shot!r}")
-    seen.add(shot)
+    if beam is not None and _beam_number(beam) is None:
+        raise ResultsError(f"{path}:{line}: beam: must be a whole number >= 1, got {beam!r}")
+    key = row_key(shot, _beam_number(beam))
+    if key in seen:
+        what = f"shot {shot!r}" if beam is None else f"shot {shot!r} beam {beam.strip()}"
+        raise ResultsError(f"{path}:{line}: shot: duplicate {what}")
+    seen.add(key)
 
 
 def read_points_csv(path: str | os.PathLike[str]) -> PointsTable:
@@ -426,7 +470,7 @@ def read_points_csv(path: str | os.PathLike[str]) -> PointsTable:
             raise ResultsError(f"{p}:{line}: expected {len(header)} fields, got {len(row)}")
         cells = dict(zip(header, row, strict=True))
         shot, status = cells["shot"].strip(), cells["status"].strip()
-        _check_shot(p, line, shot, seen)
+        _check_shot(p, line, shot, seen, cells.get("beam"))
         if not _TOKEN.fullmatch(status):
             raise ResultsError(f"{p}:{line}: status: must match [A-Za-z0-9_-]+, got {status!r}")
         geo_cols = ["x", "y", "z", "score", *(f"{q}_{c}" for c in cams for q in "uv")]
@@ -474,10 +518,11 @@ def read_truth_csv(path: str | os.PathLike[str]) -> TruthTable:
             f"{p}:1: header must start with {','.join(TRUTH_COLUMNS)}, got {','.join(header[:4])}"
         )
     cams, end = _uv_pairs(p, header, 4)
-    if end != len(header):
+    has_beam = header[end:] == ["beam"]
+    if end != len(header) and not has_beam:
         raise ResultsError(
             f"{p}:1: unexpected column {header[end]!r} "
-            "(truth columns are shot,x,y,z then u_<cam>,v_<cam> pairs)"
+            "(truth columns are shot,x,y,z then u_<cam>,v_<cam> pairs, then optionally beam)"
         )
     out: list[TruthRow] = []
     seen: set[str] = set()
@@ -486,7 +531,9 @@ def read_truth_csv(path: str | os.PathLike[str]) -> TruthTable:
             raise ResultsError(f"{p}:{line}: expected {len(header)} fields, got {len(row)}")
         cells = dict(zip(header, row, strict=True))
         shot = cells["shot"].strip()
-        _check_shot(p, line, shot, seen)
+        beam = cells.get("beam")
+        _check_shot(p, line, shot, seen, beam)
         fx, fy, fz = (_float(p, line, c, cells[c].strip()) for c in "xyz")
-        out.append(TruthRow(shot=shot, xyz=(fx, fy, fz), uv=_uv(p, line, cams, cells)))
+        out.append(TruthRow(shot=shot, xyz=(fx, fy, fz), uv=_uv(p, line, cams, cells),
+                            beam=_beam_number(beam)))
     return TruthTable(cameras=cams, rows=out)

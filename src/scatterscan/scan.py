@@ -26,6 +26,11 @@ Interpretation of points the spec leaves open
 
 Compatible extensions (optional keys, not in the spec)
 ------------------------------------------------------
+* ``[[shots]] beams = N`` (default 1): the shot holds N laser beams at once (a
+  multi-beam projector); the reconstruction finds N trails per image and one point
+  per beam. ``[[shots]] lasers = [{origin, direction}, ...]``: the shot's N known
+  beams (instead of ``laser``; ``beams`` may then be left out). See
+  ``docs/scan-format-extensions.md``.
 * ``[[cameras]] response = "auto" | "linear" | "nonlinear"`` (default
   ``"auto"``): how 8/16-bit files of that camera map to radiance. ``auto``:
   float and RAW files are linear, 16-bit files are linear, 8-bit files are
@@ -257,12 +262,36 @@ class Shot(_Model):
     images: Annotated[dict[Name, RelPath], Field(min_length=1)] | None = None
     exposures: Annotated[list[Exposure], Field(min_length=1)] | None = None
     laser: Laser | None = None
+    beams: Annotated[int, Field(strict=True, ge=1, le=16)] | None = None
+    lasers: Annotated[list[Laser], Field(min_length=1)] | None = None
 
     @model_validator(mode="after")
     def _one_kind(self) -> Shot:
         if (self.images is None) == (self.exposures is None):
             raise ValueError("needs exactly one of 'images' or 'exposures'")
+        if self.lasers is not None:
+            if self.laser is not None:
+                raise _KeyProblem(("lasers",), "give either 'laser' or 'lasers', not both")
+            if self.beams is not None and self.beams != len(self.lasers):
+                raise _KeyProblem(("beams",), f"is {self.beams} but 'lasers' lists "
+                                  f"{len(self.lasers)} beams")
+        elif self.laser is not None and self.beams not in (None, 1):
+            raise _KeyProblem(("laser",), f"gives one beam but 'beams' is {self.beams}: "
+                              "use 'lasers' (a list) for known beams of a multi-beam shot")
         return self
+
+    @property
+    def n_beams(self) -> int:
+        """Number of beams in the shot (``beams``, or the length of ``lasers``; default 1)."""
+        if self.lasers is not None:
+            return len(self.lasers)
+        return 1 if self.beams is None else self.beams
+
+    def known_beams(self) -> list[Laser] | None:
+        """The shot's known beams (``laser`` or ``lasers``), or None when they are unknown."""
+        if self.lasers is not None:
+            return list(self.lasers)
+        return None if self.laser is None else [self.laser]
 
     def camera_names(self) -> list[str]:
         """Cameras this shot has files for (first appearance order)."""

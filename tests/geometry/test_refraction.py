@@ -9,8 +9,7 @@ from hypothesis import strategies as st
 
 from scatterscan.geometry.camera import Camera
 from scatterscan.geometry.lines import Line3D, fit_line_to_rays, ray_line_distance
-from scatterscan.geometry.refraction import (FlatWall, attach_wall, refract, refract_rays,
-                                             unrefract_points, wall_facing)
+from scatterscan.geometry.refraction import FlatWall, attach_wall, refract, refract_rays, unrefract_points, wall_facing
 
 LO, HI = np.full(3, -300.0), np.full(3, 300.0)
 WALL = FlatWall(np.array([0.0, 0.0, -1.0]), -300.0, 9.0, 1.49, 1.333)

@@ -9,17 +9,19 @@ from scatterscan.simulate.render import check_scene, trace_shot, view_rays
 from scatterscan.simulate.scene import Scene, scene_from_dict
 from scatterscan.simulate.scenes import BUILTIN_SCENES, builtin_scene
 
-NAMES = ["white-plate", "occluded-plate", "spoon", "cd-r"]
+NAMES = ["white-plate", "occluded-plate", "spoon", "cd-r", "white-plate-perspective",
+         "white-plate-oblique"]
+MULTI = ["white-plate-2beams", "white-plate-4beams"]
 RESOLUTIONS = [(1024, 768), (160, 120), (4948, 3280)]
 
 
 def test_the_built_in_scenes():
-    assert sorted(BUILTIN_SCENES) == sorted([*NAMES, "sweep"])  # sweep: tests/simulate/test_surface.py
+    assert sorted(BUILTIN_SCENES) == sorted([*NAMES, *MULTI, "sweep"])  # sweep: test_surface.py
     with pytest.raises(KeyError):
         builtin_scene("teapot")
 
 
-@pytest.mark.parametrize("name", [*NAMES, "sweep"])
+@pytest.mark.parametrize("name", [*NAMES, *MULTI, "sweep"])
 def test_builtin_scene_validates_and_round_trips(name):
     sc = builtin_scene(name)
     assert isinstance(sc, Scene) and sc.name == name
@@ -47,6 +49,27 @@ def test_every_shot_hits_its_target_and_projects_into_the_images(name, res):
         for cam in cams:
             u, v = cam.project(geo.spot)
             assert 0 <= u <= cam.width - 1 and 0 <= v <= cam.height - 1, (shot.id, cam.name)
+
+
+@pytest.mark.parametrize("name", MULTI)
+def test_every_beam_of_a_multibeam_shot_lands_in_view(name):
+    sc = builtin_scene(name, 512, 384)
+    k = int(name.split("-")[-1][0])
+    surfaces, prim_body, medium, cams = check_scene(sc)
+    assert len(sc.shots) == 12 // k
+    aims = []
+    for shot in sc.shots:
+        assert len(shot.beam_list()) == k
+        for b, spec in enumerate(shot.beam_list()):
+            geo = trace_shot(sc, shot, surfaces, prim_body, medium, b)
+            np.testing.assert_allclose(geo.spot, spec.aim, rtol=0, atol=2e-4)
+            aims.append(tuple(spec.aim))
+            for cam in cams:
+                u, v = cam.project(geo.spot)
+                assert 0 <= u <= cam.width - 1 and 0 <= v <= cam.height - 1
+    # the 12 plate points, each once
+    assert len(set(aims)) == 12
+    assert sorted(aims) == sorted(tuple(s.aim) for s in builtin_scene("white-plate").shots)
 
 
 def test_white_plate_has_twelve_shots_on_a_grid():

@@ -9,6 +9,13 @@ It shares nothing with the kernel but the settings, the validation and the resul
 and uses the same formulas (``top = f00 + fx (f01 - f00)`` ...), so the per-ray errors
 agree bit for bit. It is slow (~0.1-0.3 ms per ray); tests and ``benchmarks/bench_score.py``
 use it.
+
+With a fall-off other than the pixel ``1/k`` (:mod:`scatterscan.estimate.falloff`) the
+per-sample denominators ``q`` come from the same functions as the kernel's
+(:func:`~scatterscan.estimate.falloff.exact_denominators`,
+:func:`~scatterscan.estimate.falloff.ray_distances`), one ray at a time; everything after
+them (dropping the samples with a non-finite ``q``, eq. 11's matrix, the medians) is this
+module's own.
 """
 
 from __future__ import annotations
@@ -18,9 +25,10 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .ratio import RatioResult, RatioSettings, RayDetail, _validate
+from .falloff import FALLOFF_NODES, FalloffGeometry, exact_denominators, ray_distances
+from .ratio import RatioResult, RatioSettings, RayDetail, _check_geometry, _uses_denominators, _validate
 
-__all__ = ["reference_best_pivot", "reference_ray", "reference_scores"]
+__all__ = ["reference_best_pivot", "reference_denominators", "reference_ray", "reference_scores"]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -67,8 +75,26 @@ def reference_ray(
     return k, vals
 
 
+def reference_denominators(
+    k: FloatArray, pc: FloatArray, direction: FloatArray, point: FloatArray, geometry: FalloffGeometry,
+    cfg: RatioSettings,
+) -> FloatArray:
+    """The ``q`` of eq. (10) for one ray's samples at distances ``k`` (px) from ``pc``.
+
+    ``falloff="exact"``: ``1 / L`` of the halo of an isotropic source at ``point``;
+    ``"1/k"``: the distance (mm) from ``point`` to each sample's view ray.
+    """
+    uv = pc + k[:, None] * direction
+    if cfg.falloff == "exact":
+        return exact_denominators(geometry.camera, point, uv, geometry.medium, geometry.box, FALLOFF_NODES)
+    return ray_distances(geometry.camera, point, uv)
+
+
 def reference_best_pivot(k: FloatArray, vals: FloatArray) -> tuple[float, int]:
-    """Eq. (11) minimised over the pivots: ``min_i median_{j != i} |I_j - I_i k_i / k_j|`` and ``i``."""
+    """Eq. (11) minimised over the pivots: ``min_i median_{j != i} |I_j - I_i k_i / k_j|`` and ``i``.
+
+    ``k`` may be any prediction denominators ``q`` (eq. 10: ``I'(p_j) = I(p_i) q_i / q_j``).
+    """
     n = k.size
     predicted = (vals * k)[:, None] / k[None, :]  # row i: pivot i predicts every j (eq. 10)
     err = np.abs(vals[None, :] - predicted)
@@ -83,6 +109,7 @@ def reference_scores(
     candidates: ArrayLike,
     excluded: ArrayLike,
     settings: RatioSettings | None = None,
+    geometry: FalloffGeometry | None = None,
 ) -> RatioResult:
     """Eqs. (10)-(12) with loops over candidates and directions; same contract as ``paper_scores``.
 
@@ -96,6 +123,8 @@ def reference_scores(
         Pixels no sample may use.
     settings : RatioSettings, optional
         Default ``RatioSettings()``.
+    geometry : FalloffGeometry, optional
+        As for ``paper_scores``.
 
     Returns
     -------
@@ -104,16 +133,28 @@ def reference_scores(
     """
     cfg = RatioSettings() if settings is None else settings
     img, excl, cand = _validate(image, excluded, candidates)
+    _check_geometry(cfg, geometry, cand.shape[0])
+    use_q = _uses_denominators(cfg, geometry)
+
+    def ray(c: int, d: int) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+        k, vals = reference_ray(img, excl, cand[c], dirs[d], cfg)
+        if not use_q:
+            return k, vals, None
+        assert geometry is not None
+        q = reference_denominators(k, cand[c], dirs[d], geometry.points[c], geometry, cfg)
+        keep = (q > 0.0) & (q < np.inf)
+        return k[keep], vals[keep], q[keep]
+
     n_dir = cfg.n_directions
     angles = cfg.angles_rad
     dirs = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
     errors = np.full((cand.shape[0], n_dir), np.nan)
     pivots = np.full((cand.shape[0], n_dir), -1, np.int64)
-    for c, pc in enumerate(cand):
+    for c in range(cand.shape[0]):
         for d in range(n_dir):
-            k, vals = reference_ray(img, excl, pc, dirs[d], cfg)
+            k, vals, q = ray(c, d)
             if k.size >= cfg.min_samples:
-                errors[c, d], pivots[c, d] = reference_best_pivot(k, vals)
+                errors[c, d], pivots[c, d] = reference_best_pivot(k if q is None else q, vals)
     used = np.isfinite(errors)
     n_used = used.sum(axis=1).astype(np.int64)
     scores = np.array([errors[c, used[c]].sum() if n_used[c] else np.nan for c in range(cand.shape[0])])
@@ -121,7 +162,7 @@ def reference_scores(
     details: list[RayDetail] = []
     if best >= 0:
         for d in range(n_dir):
-            k, vals = reference_ray(img, excl, cand[best], dirs[d], cfg)
+            k, vals, q = ray(best, d)
             ok = bool(used[best, d])
             details.append(
                 RayDetail(
@@ -132,6 +173,7 @@ def reference_scores(
                     pivot=int(pivots[best, d]) if ok else -1,
                     error=float(errors[best, d]),
                     used=ok,
+                    q=q,
                 )
             )
     return RatioResult(scores.reshape(-1), n_used, errors, best, tuple(details), cfg)

@@ -18,6 +18,19 @@ ratio of distances, here ``k`` is the distance from ``pc`` and that ratio is ``k
 Rays with fewer than ``min_samples`` valid samples are left out of the sum; a candidate
 with no ray left scores NaN. The candidate with the lowest score wins.
 
+Fall-off
+--------
+Eq. (10) is computed as ``I'(p_j) = I(p_i) q_i / q_j`` with per-sample *denominators* ``q``
+(``RatioSettings.falloff``, :mod:`scatterscan.estimate.falloff`): ``q = k``, the pixel
+distance (the paper's 1/k, the default, and whenever no :class:`FalloffGeometry` is given or
+the camera is orthographic); for a pinhole camera with ``falloff="1/k"``, ``q`` is the
+distance (mm) from the candidate's hypothesised 3D point to the sample's view ray; with
+``falloff="exact"``, ``1 / q`` is the single-scattered halo of the sample's view ray between
+the tank walls for an isotropic source at that point. ``q`` is computed for the samples the
+kernel uses (after thinning) before the kernel runs; samples with ``q = inf`` (view ray
+outside the medium) are then dropped. With ``q = k`` the arithmetic is exactly the former
+1/k code's.
+
 Cost and subsampling
 --------------------
 Eq. (11) is ``O(n^2)`` per ray (every pivot against every sample). With rays to the
@@ -51,12 +64,20 @@ See ``docs/estimator-paper.md`` for the derivation and the estimator's known fai
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["RatioResult", "RatioSettings", "RayDetail", "paper_scores", "sample_bilinear"]
+from .falloff import FALLOFF_NODES, FalloffGeometry, exact_denominators, ray_distances
+
+__all__ = ["FALLOFFS", "FalloffGeometry", "RatioResult", "RatioSettings", "RayDetail", "paper_scores",
+           "sample_bilinear"]
+
+Falloff = Literal["1/k", "exact"]
+#: The fall-off laws of :attr:`RatioSettings.falloff`.
+FALLOFFS: tuple[str, ...] = ("1/k", "exact")
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -90,6 +111,14 @@ class RatioSettings:
         ``O(max_samples^2)`` per ray, and 128 samples bound the cost to ~0.25 s per 100
         candidates x 16 rays while the median over an evenly thinned set stays close to the
         full one. None: all samples (the literal reference). At least 3.
+    falloff : {"1/k", "exact"}
+        The law of eq. (10)'s prediction ``I'(p_j) = I(p_i) q_i / q_j``. ``"1/k"`` (default,
+        the paper's eq. 9): ``q = k``, the distance from the candidate in pixels, or with a
+        pinhole camera (a :class:`FalloffGeometry` given) the distance in mm from the
+        hypothesised 3D point to the sample's view ray. ``"exact"``: ``1 / q`` is the halo
+        of eqs. (3)-(4) for the sample's view ray cut at the tank walls, with the
+        hypothesised point as an isotropic source (needs a geometry with the medium and
+        the tank); see :mod:`scatterscan.estimate.falloff`.
     """
 
     n_directions: int = 16
@@ -97,6 +126,7 @@ class RatioSettings:
     spacing_px: float = 1.0
     min_samples: int = 8
     max_samples: int | None = 128
+    falloff: Falloff = "1/k"
 
     def __post_init__(self) -> None:
         if int(self.n_directions) != self.n_directions or self.n_directions < 1:
@@ -115,6 +145,8 @@ class RatioSettings:
             int(self.max_samples) != self.max_samples or self.max_samples < 3
         ):
             raise ValueError(f"max_samples must be an integer >= 3 or None, got {self.max_samples}")
+        if self.falloff not in FALLOFFS:
+            raise ValueError(f"falloff must be one of {', '.join(FALLOFFS)}, got {self.falloff!r}")
 
     @property
     def angles_rad(self) -> FloatArray:
@@ -142,6 +174,10 @@ class RayDetail:
         ``min_i Err_psi,i`` (eq. 11), NaN when the ray was skipped.
     used : bool
         Whether the ray entered the sum of eq. (12) (``n >= min_samples``).
+    q : ndarray, shape (n,), or None
+        The prediction denominators of the samples (``I'(p_j) = I(p_i) q_i / q_j``); None
+        when they are the pixel distances ``k`` (``falloff="1/k"``, orthographic or no
+        geometry).
     """
 
     angle_rad: float
@@ -151,20 +187,35 @@ class RayDetail:
     pivot: int
     error: float
     used: bool
+    q: FloatArray | None = None
+
+    @property
+    def denominators(self) -> FloatArray:
+        """``q`` of the samples: :attr:`q`, or ``k`` when that is None."""
+        return self.k if self.q is None else self.q
 
     @property
     def constant(self) -> float:
-        """``I(p_i) k_i`` of the best pivot: the fit is ``constant / k`` (NaN if skipped)."""
+        """``I(p_i) q_i`` of the best pivot: the fit is ``constant / q`` (NaN if skipped)."""
         if self.pivot < 0:
             return float("nan")
-        return float(self.intensity[self.pivot] * self.k[self.pivot])
+        return float(self.intensity[self.pivot] * self.denominators[self.pivot])
 
     def fitted(self, k: ArrayLike | None = None) -> FloatArray:
-        """The fitted 1/k curve ``I(p_i) / (k / k_i)`` at ``k`` (default: the samples' ``k``)."""
-        kk = self.k if k is None else np.asarray(k, dtype=np.float64)
+        """The fitted curve ``I(p_i) / (q / q_i)`` (the 1/k curve when ``q = k``).
+
+        Parameters
+        ----------
+        k : array_like, optional
+            Distances (px) to evaluate the 1/k curve at; default: the samples. Only for
+            ``q = k`` (the exact fall-off is known at the samples only).
+        """
+        if k is not None and self.q is not None:
+            raise ValueError("the fitted curve of a fall-off other than pixel 1/k is known at the samples only")
+        kk = self.denominators if k is None else np.asarray(k, dtype=np.float64)
         if self.pivot < 0:
             return np.full(np.shape(kk), np.nan)
-        return self.intensity[self.pivot] / (kk / self.k[self.pivot])
+        return self.intensity[self.pivot] / (kk / self.denominators[self.pivot])
 
 
 @dataclass(frozen=True, eq=False)
@@ -229,6 +280,7 @@ def paper_scores(
     candidates: ArrayLike,
     excluded: ArrayLike,
     settings: RatioSettings | None = None,
+    geometry: FalloffGeometry | None = None,
 ) -> RatioResult:
     """Score reflecting-point candidates with the paper's eqs. (10)-(12).
 
@@ -242,8 +294,13 @@ def paper_scores(
     excluded : array_like of bool, shape (H, W)
         Pixels no sample may use: the object mask OR the trail mask.
     settings : RatioSettings, optional
-        Number of rays, their length, sample spacing, ``min_samples``, ``max_samples``.
-        Default ``RatioSettings()``.
+        Number of rays, their length, sample spacing, ``min_samples``, ``max_samples``,
+        the fall-off law. Default ``RatioSettings()``.
+    geometry : FalloffGeometry, optional
+        The camera and every candidate's hypothesised 3D point (and for
+        ``falloff="exact"`` the medium and the tank). With ``falloff="1/k"`` it matters
+        only for a pinhole camera (``k`` in mm from the point to the sample's view ray);
+        None: pixel distances.
 
     Returns
     -------
@@ -254,11 +311,12 @@ def paper_scores(
     Raises
     ------
     ValueError
-        If the image is not 2D or not finite, the shapes disagree, or a candidate is not
-        finite.
+        If the image is not 2D or not finite, the shapes disagree, a candidate is not
+        finite, or ``falloff="exact"`` without a geometry holding the medium and the box.
     """
     cfg = RatioSettings() if settings is None else settings
     img, excl, cand = _validate(image, excluded, candidates)
+    _check_geometry(cfg, geometry, cand.shape[0])
     n_dir = cfg.n_directions
     k_cand = cand.shape[0]
     if k_cand == 0:
@@ -271,8 +329,9 @@ def paper_scores(
     errors = np.empty((k_cand, n_dir))
     pivots = np.empty((k_cand, n_dir), np.int64)
     max_samples = 0 if cfg.max_samples is None else int(cfg.max_samples)
+    qs = _denominators(codes, cand, dirs, steps, cfg, geometry)
     _score_kernel(img, codes, cand, dirs, steps, float(cfg.spacing_px), int(cfg.min_samples), max_samples,
-                  4 * nb.get_num_threads(), errors, pivots)
+                  4 * nb.get_num_threads(), qs, errors, pivots)
     used = np.isfinite(errors)
     n_used = used.sum(axis=1).astype(np.int64)
     total = np.where(used, errors, 0.0).sum(axis=1)
@@ -280,11 +339,63 @@ def paper_scores(
     best = int(np.nanargmin(scores)) if np.isfinite(scores).any() else -1
     details: tuple[RayDetail, ...] = ()
     if best >= 0:
-        details = _details(img, codes, cand[best], dirs, angles, steps[best], errors[best], pivots[best], cfg)
+        q_best = qs[best] if qs.shape[0] else None
+        details = _details(img, codes, cand[best], dirs, angles, steps[best], errors[best], pivots[best], cfg,
+                           q_best)
     return RatioResult(scores, n_used, errors, best, details, cfg)
 
 
 # --------------------------------------------------------------------------- internals
+
+
+def _check_geometry(cfg: RatioSettings, geometry: FalloffGeometry | None, k_cand: int) -> None:
+    if geometry is not None and geometry.points.shape[0] != k_cand:
+        raise ValueError(f"geometry has {geometry.points.shape[0]} points for {k_cand} candidates")
+    if cfg.falloff == "exact" and (geometry is None or geometry.medium is None or geometry.box is None):
+        raise ValueError('falloff="exact" needs a FalloffGeometry with the medium and the box')
+
+
+def _uses_denominators(cfg: RatioSettings, geometry: FalloffGeometry | None) -> bool:
+    """Whether eq. (10) needs per-sample ``q`` other than the pixel distance ``k``."""
+    if cfg.falloff == "exact":
+        return True
+    return geometry is not None and not geometry.parallel_rays
+
+
+def _denominators(
+    codes: NDArray[np.uint8],
+    cand: FloatArray,
+    dirs: FloatArray,
+    steps: IntArray,
+    cfg: RatioSettings,
+    geometry: FalloffGeometry | None,
+) -> FloatArray:
+    """Per (candidate, direction, used sample) the ``q`` of eq. (10), shape (K, N, W).
+
+    Shape ``(0, 0, 0)`` when ``q = k`` (the paper's pixel 1/k). Otherwise ``q[c, d, t]``
+    belongs to the ``t``-th used sample of the row (:func:`_ray_valid`, the samples the
+    kernel will take, in order; NaN past them).
+    """
+    if not _uses_denominators(cfg, geometry):
+        return np.zeros((0, 0, 0))
+    assert geometry is not None
+    max_samples = 0 if cfg.max_samples is None else int(cfg.max_samples)
+    k, n = _used_distances(codes, cand, dirs, steps, float(cfg.spacing_px), max_samples)
+    q = np.full(k.shape, np.nan)
+    width = k.shape[2]
+    live = np.arange(width)[None, None, :] < n[:, :, None]  # skipped rows too: their RayDetail shows q
+    c_idx, d_idx, t_idx = np.nonzero(live)
+    if c_idx.size == 0:
+        return q
+    kk = k[c_idx, d_idx, t_idx]
+    uv = cand[c_idx] + kk[:, None] * dirs[d_idx]  # the kernel's positions: o + k d
+    pts = geometry.points[c_idx]
+    if cfg.falloff == "exact":
+        q[c_idx, d_idx, t_idx] = exact_denominators(geometry.camera, pts, uv, geometry.medium, geometry.box,
+                                                    FALLOFF_NODES)
+    else:
+        q[c_idx, d_idx, t_idx] = ray_distances(geometry.camera, pts, uv)
+    return q
 
 
 def _validate(
@@ -423,8 +534,39 @@ def _ray_samples(
     those are interpolated. ``k`` must hold ``steps`` elements, ``vals`` ``min(steps, M)``.
     """
     h, w = img.shape
+    n = _ray_valid(codes, h, w, ou, ov, du, dv, steps, spacing, max_samples, k)
+    for q in range(n):  # pass 2: the intensities of the samples kept (same k, same u, v)
+        u = ou + k[q] * du
+        v = ov + k[q] * dv
+        x0 = min(int(u), w - 2)
+        y0 = min(int(v), h - 2)
+        fx = u - x0
+        fy = v - y0
+        top = img[y0, x0]
+        top += fx * (img[y0, x0 + 1] - top)
+        bot = img[y0 + 1, x0]
+        bot += fx * (img[y0 + 1, x0 + 1] - bot)
+        vals[q] = top + fy * (bot - top)
+    return n
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _ray_valid(
+    codes: NDArray[np.uint8],
+    h: int,
+    w: int,
+    ou: float,
+    ov: float,
+    du: float,
+    dv: float,
+    steps: int,
+    spacing: float,
+    max_samples: int,
+    k: FloatArray,
+) -> int:
+    """Pass 1 of :func:`_ray_samples`: the distances ``k[:n]`` of the used samples, and ``n``."""
     n = 0
-    for s in range(1, steps + 1):  # pass 1: which samples are valid
+    for s in range(1, steps + 1):  # which samples are valid
         r = float(s) * spacing
         u = ou + r * du
         v = ov + r * dv
@@ -451,19 +593,49 @@ def _ray_samples(
         for q in range(max_samples):
             k[q] = k[int(np.floor(q * step + 0.5))]
         n = max_samples
-    for q in range(n):  # pass 2: the intensities of the samples kept (same k, same u, v)
-        u = ou + k[q] * du
-        v = ov + k[q] * dv
-        x0 = min(int(u), w - 2)
-        y0 = min(int(v), h - 2)
-        fx = u - x0
-        fy = v - y0
-        top = img[y0, x0]
-        top += fx * (img[y0, x0 + 1] - top)
-        bot = img[y0 + 1, x0]
-        bot += fx * (img[y0 + 1, x0 + 1] - bot)
-        vals[q] = top + fy * (bot - top)
     return n
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _used_distances(
+    codes: NDArray[np.uint8], cand: FloatArray, dirs: FloatArray, steps: IntArray, spacing: float, max_samples: int
+) -> tuple[FloatArray, IntArray]:
+    """The distances ``k`` (K, N, W) of every row's used samples (:func:`_ray_valid`) and their number (K, N)."""
+    h, w = codes.shape
+    k_cand = cand.shape[0]
+    n_dir = dirs.shape[0]
+    width = 1
+    for c in range(k_cand):
+        for d in range(n_dir):
+            width = max(width, steps[c, d])
+    kk = np.zeros((k_cand, n_dir, width))
+    n = np.zeros((k_cand, n_dir), np.int64)
+    for c in range(k_cand):
+        for d in range(n_dir):
+            n[c, d] = _ray_valid(codes, h, w, cand[c, 0], cand[c, 1], dirs[d, 0], dirs[d, 1], steps[c, d], spacing,
+                                 max_samples, kk[c, d])
+    keep = 1
+    for c in range(k_cand):
+        for d in range(n_dir):
+            keep = max(keep, n[c, d])
+    return kk[:, :, :keep].copy(), n
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _compact(q: FloatArray, k: FloatArray, vals: FloatArray, n: int) -> int:
+    """Replace ``k[:n]`` by the denominators ``q[:n]``, dropping samples whose ``q`` is not finite and > 0.
+
+    Keeps the order; returns the new ``n``. (A sample whose view ray misses the medium has
+    a predicted intensity 0, ``q = inf``: it predicts nothing and cannot be a pivot.)
+    """
+    m = 0
+    for t in range(n):
+        qt = q[t]
+        if qt > 0.0 and qt < np.inf:
+            k[m] = qt
+            vals[m] = vals[t]
+            m += 1
+    return m
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -663,6 +835,7 @@ def _score_kernel(
     min_samples: int,
     max_samples: int,
     n_blocks: int,
+    qs: FloatArray,
     errors: FloatArray,
     pivots: IntArray,
 ) -> None:
@@ -671,7 +844,11 @@ def _score_kernel(
     Writes ``errors[c, d] = min_i Err_psi,i`` (NaN when the ray has fewer than
     ``min_samples`` used samples) and ``pivots[c, d]`` (``-1`` then). The rows are dealt
     round-robin to ``n_blocks`` blocks (a few per thread), each with its own buffers.
+    ``qs`` (K, N, W) holds the prediction denominators of the used samples
+    (:func:`_denominators`; samples with a non-finite one are dropped, :func:`_compact`),
+    or has size 0: ``q = k``, the paper's pixel 1/k.
     """
+    use_q = qs.shape[0] > 0
     k_cand = cand.shape[0]
     n_dir = dirs.shape[0]
     n_rows = k_cand * n_dir
@@ -691,6 +868,8 @@ def _score_kernel(
             d = row - c * n_dir
             n = _ray_samples(img, codes, cand[c, 0], cand[c, 1], dirs[d, 0], dirs[d, 1], steps[c, d], spacing,
                              max_samples, k, vals)
+            if use_q and n >= min_samples:
+                n = _compact(qs[c, d], k, vals, n)
             if n >= min_samples:
                 err, piv = _best_pivot(k, vals, n, buf, low, inv_k)
                 errors[c, d] = err
@@ -734,13 +913,23 @@ def _details(
     errors: FloatArray,
     pivots: IntArray,
     cfg: RatioSettings,
+    qs: FloatArray | None = None,
 ) -> tuple[RayDetail, ...]:
-    """The rays of one candidate as used by the score (its ``errors`` and ``pivots`` rows)."""
+    """The rays of one candidate as used by the score (its ``errors`` and ``pivots`` rows).
+
+    ``qs`` (N, W): the candidate's prediction denominators (None: ``q = k``); a ray's
+    samples with a non-finite ``q`` are left out, as in the score.
+    """
     max_samples = 0 if cfg.max_samples is None else int(cfg.max_samples)
     k, vals, n = _candidate_samples(img, codes, pc, dirs, steps, float(cfg.spacing_px), max_samples)
     out = []
     for d in range(dirs.shape[0]):
         kd, vd = k[d, : n[d]].copy(), vals[d, : n[d]].copy()
+        qd = None
+        if qs is not None:
+            qd = qs[d, : n[d]].copy()
+            keep = (qd > 0.0) & (qd < np.inf)  # NaN (a row the score skipped) is dropped too
+            kd, vd, qd = kd[keep], vd[keep], qd[keep]
         used = bool(np.isfinite(errors[d]))
         out.append(
             RayDetail(
@@ -751,6 +940,7 @@ def _details(
                 pivot=int(pivots[d]) if used else -1,
                 error=float(errors[d]),
                 used=used,
+                q=qd,
             )
         )
     return tuple(out)

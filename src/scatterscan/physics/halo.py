@@ -36,7 +36,7 @@ import numpy as np
 
 from ..geometry.primitives import poly_shadow_interval, segment_blocked_curved
 
-__all__ = ["gauss_legendre_table", "halo_radiance", "halo_basis", "Lobe"]
+__all__ = ["gauss_legendre_table", "halo_radiance", "halo_basis", "halo_point_source", "Lobe"]
 
 NMAX = 512
 
@@ -243,7 +243,8 @@ def _halo_ray(o, d, sn, sf, p0, n, wi, E, lobe, mode, mclamp, sigma_t, sigma_s, 
               polys, poly_nv, cones, disks, spheres, n_nodes, glx, glw, out, lo, hi, pieces, w, x):
     """Integrate one ray. ``mode 0``: BRDF radiance into ``out[0]``;
     ``mode 1``: Lambertian basis ``int w omega`` into ``out[0:3]`` (clamped to
-    ``mclamp . omega > 0`` unless ``mclamp`` is zero)."""
+    ``mclamp . omega > 0`` unless ``mclamp`` is zero); ``mode 2``: a unit isotropic
+    point source (``I(omega) = 1``, pass ``mclamp`` zero) into ``out[0]``."""
     for k in range(out.shape[0]):
         out[k] = 0.0
     if sf <= sn:
@@ -333,10 +334,12 @@ def _halo_ray(o, d, sn, sf, p0, n, wi, E, lobe, mode, mclamp, sigma_t, sigma_s, 
             wt = glw[nn, j] * half * sigma_s * ph * math.exp(-sigma_t * (ds + s - sn)) / D
             if mode == 0:
                 out[0] += wt * E * _brdf(lobe, n, wi, w) * cosn
-            else:
+            elif mode == 1:
                 out[0] += wt * w[0]
                 out[1] += wt * w[1]
                 out[2] += wt * w[2]
+            else:  # mode 2: a unit isotropic point source
+                out[0] += wt
 
 
 @nb.njit(cache=True, parallel=True)
@@ -429,3 +432,79 @@ def halo_basis(origins, dirs, s_near, s_far, spot, medium, surfaces, clamp=None,
                       _f64(spot), np.zeros(3), np.zeros(3), 0.0, np.zeros(3), 1, mc,
                       medium.sigma_t, medium.sigma_s, medium.g, surfaces.polys, surfaces.poly_nv,
                       surfaces.disks, surfaces.spheres, n_nodes, glx, glw, 3)
+
+
+@nb.njit(cache=True, parallel=True)
+def _point_many(origins, dirs, s_near, s_far, spots, sigma_t, sigma_s, g, n_nodes, glx, glw):
+    """:func:`_halo_ray` in mode 2 (unit isotropic source at ``spots[i]``, no blockers) per ray."""
+    N = origins.shape[0]
+    res = np.zeros(N)
+    chunk = 256
+    nchunks = (N + chunk - 1) // chunk
+    polys = np.zeros((0, 4, 3))
+    poly_nv = np.zeros(0, np.int64)
+    cones = np.zeros((0, 4))
+    disks = np.zeros((0, 7))
+    spheres = np.zeros((0, 8))
+    zero3 = np.zeros(3)
+    lobe = np.zeros(3)
+    for c in nb.prange(nchunks):
+        lo = np.empty(1)
+        hi = np.empty(1)
+        pieces = np.empty((1, 2))
+        w = np.empty(3)
+        x = np.empty(3)
+        out = np.empty(1)
+        for i in range(c * chunk, min(N, (c + 1) * chunk)):
+            _halo_ray(origins[i], dirs[i], s_near[i], s_far[i], spots[i], zero3, zero3, 0.0, lobe, 2,
+                      zero3, sigma_t, sigma_s, g, polys, poly_nv, cones, disks, spheres, n_nodes, glx,
+                      glw, out, lo, hi, pieces, w, x)
+            res[i] = out[0]
+    return res
+
+
+def halo_point_source(origins, dirs, s_near, s_far, spots, medium, n_nodes: int = 64) -> np.ndarray:
+    """Single-scattered radiance of view rays lit by a unit isotropic point source (eqs. 3-4).
+
+    The integrand of :func:`halo_radiance` with the spot's radiant intensity
+    ``I(omega) = 1`` in every direction (no BRDF, no cosine, no blockers): per ray
+
+    .. math::
+
+        L = \\int_{s_n}^{s_f} \\sigma_s\\, p(\\cos\\theta_s)\\, \\frac{1}{d_s^2}\\,
+            e^{-\\sigma_t (d_s + s - s_n)}\\, ds,
+
+    by the same phi-substituted Gauss-Legendre quadrature. This is the paper's eq. (8)
+    setup (the BRDF factor common to all view rays) for a source at a different point
+    per ray, e.g. the hypothesised spot of each candidate of the paper's score.
+
+    Parameters
+    ----------
+    origins, dirs : (N, 3) array_like
+        View rays (unit ``dirs``), mm.
+    s_near, s_far : (N,) array_like
+        Ray parameters where the ray enters and leaves the medium, mm (``s_far <= s_near``:
+        radiance 0).
+    spots : (3,) or (N, 3) array_like
+        The point source, one for all rays or one per ray, mm.
+    medium : Medium
+        The medium (``sigma_t``, ``sigma_s``, ``g``).
+    n_nodes : int
+        Gauss-Legendre nodes over the full angular extent of a ray (at most 512).
+
+    Returns
+    -------
+    (N,) ndarray
+        Radiance per unit source intensity, 1/mm^2 (per W/sr).
+    """
+    o = _f64(origins, (-1, 3))
+    sp = _f64(spots)
+    if sp.shape == (3,):
+        sp = np.ascontiguousarray(np.broadcast_to(sp, o.shape))
+    sp = sp.reshape(-1, 3)
+    if sp.shape != o.shape:
+        raise ValueError(f"spots must have shape (3,) or {o.shape}, got {np.shape(spots)}")
+    n_nodes = int(min(n_nodes, NMAX))
+    glx, glw = _gl_tables(n_nodes)
+    return _point_many(o, _f64(dirs, (-1, 3)), _f64(s_near, (-1,)), _f64(s_far, (-1,)), sp,
+                       float(medium.sigma_t), float(medium.sigma_s), float(medium.g), n_nodes, glx, glw)

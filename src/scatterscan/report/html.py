@@ -388,26 +388,75 @@ def _fit_camera(img: np.ndarray, cam, excluded: np.ndarray, point: np.ndarray, m
 # --------------------------------------------------------------------------- shot section
 
 
+def _shot_heading(s: dict[str, Any], note: str = "") -> list[str]:
+    """A shot's heading (with its status) and the reason it failed, if it did."""
+    sid, status = str(s.get("shot")), str(s.get("status"))
+    h = [f"<h2 id='shot-{escape(sid)}'>Shot {escape(sid)}{escape(note)}: "
+         f"<span class='{'ok' if status == 'ok' else 'fail'}'>{escape(status)}</span></h2>"]
+    if s.get("reason"):
+        h.append(f"<p class='fail'>{escape(str(s['reason']))}</p>")
+    return h
+
+
+def _multibeam_section(s: dict[str, Any], scan, masks, point_rows, truth_rows,
+                       figs: _Figures) -> str:
+    """A shot with several beams: a table of its beams and its images."""
+    sid = str(s.get("shot"))
+    h = _shot_heading(s, f" ({int(s.get('n_beams', 0))} beams)")
+    how = s.get("matching")
+    if how is not None:
+        text = how if isinstance(how, str) else (f"{how.get('by')} (best of "
+                                                 f"{how.get('assignments')} pairings)")
+        h.append(f"<p>trails matched by: {escape(str(text))}</p>")
+    h.append("<table><thead><tr><th>beam</th><th class='l'>status</th><th>x</th><th>y</th>"
+             "<th>z</th><th>3D error (mm)</th><th>reduced χ²</th><th>σ (mm)</th></tr></thead><tbody>")
+    for b in s.get("beams") or []:
+        k = int(b.get("beam", 0))
+        row = point_rows.get(f"{sid}:{k}")
+        tr = truth_rows.get(f"{sid}:{k}")
+        xyz = row.xyz if row is not None and row.xyz is not None else None
+        err = (float(np.linalg.norm(np.subtract(xyz, tr.xyz)))
+               if xyz is not None and tr is not None else None)
+        cells = [_f(v, 2) for v in (xyz or (None, None, None))]
+        h.append(f"<tr><td>{k}</td><td class='l'>{escape(str(b.get('status')))}</td>"
+                 + "".join(f"<td>{c}</td>" for c in cells)
+                 + f"<td>{_f(err)}</td><td>{_f(b.get('reduced_chi2'))}</td>"
+                 f"<td>{_f(b.get('sigma_mm'))}</td></tr>")
+    h.append("</tbody></table>")
+    images, notes = _shot_images(scan, sid)
+    for n in notes:
+        h.append(f"<p class='note'>image not shown: {escape(n)}</p>")
+    trails = s.get("trails") or {}
+    figs_html = []
+    for cam in scan.cameras():
+        if cam.name not in images:
+            continue
+        first = (trails.get(cam.name) or [None])[0]
+        figs_html.append(figs.img(figures.image_figure(
+            images[cam.name], title=f"{sid} / {cam.name}", mask=masks.get(cam.name),
+            trail=first), f"{sid}_{cam.name}_image", f"shot {sid} camera {cam.name}"))
+    h.append("<div class='figs'>" + "\n".join(x for x in figs_html if x) + "</div>")
+    return "\n".join(h)
+
+
 def _shot_section(s: dict[str, Any], scan, masks, point_rows, truth_rows, figs: _Figures,
                   mask_info: dict[str, Any], settings: dict[str, Any]) -> str:
     from ..geometry.lines import ray_line_closest
 
+    if int(s.get("n_beams", 1)) > 1:
+        return _multibeam_section(s, scan, masks, point_rows, truth_rows, figs)
     sid = str(s.get("shot"))
-    status = str(s.get("status"))
-    h = [f"<h2 id='shot-{escape(sid)}'>Shot {escape(sid)}: "
-         f"<span class='{'ok' if status == 'ok' else 'fail'}'>{escape(status)}</span></h2>"]
-    if s.get("reason"):
-        h.append(f"<p class='fail'>{escape(str(s['reason']))}</p>")
+    h = _shot_heading(s)
     est = s.get("estimate") or {}
     model = est.get("model")
-    row = point_rows.get(sid)
+    row = point_rows.get(sid) or point_rows.get(f"{sid}:1")
     xyz = None
     rejected = False
     if row is not None and row.xyz is not None:
         xyz = np.asarray(row.xyz, float)
     elif s.get("point_rejected") is not None:
         xyz, rejected = np.asarray(s["point_rejected"], float), True
-    tr = truth_rows.get(sid)
+    tr = truth_rows.get(sid) or truth_rows.get(f"{sid}:1")
     info = []
     if xyz is not None:
         info.append(f"{'rejected point' if rejected else 'point'} (mm): "
@@ -568,7 +617,7 @@ def _points_section(scan, rep: dict[str, Any], pts, truth_rows, ev, figs: _Figur
     errs = {e["shot"]: e.get("error_3d_mm") for e in (ev or {}).get("shots", [])}
     ok_rows = [r for r in pts.rows if r.ok and r.xyz is not None]
     ok_pts = np.array([r.xyz for r in ok_rows], float).reshape(-1, 3)
-    labels = [f"shot {r.shot}" + (f", error {_f(errs.get(r.shot))} mm" if r.shot in errs else "")
+    labels = [f"shot {r.key}" + (f", error {_f(errs.get(r.key))} mm" if r.key in errs else "")
               for r in ok_rows]
     rej = [(str(s.get("shot")), s["point_rejected"]) for s in rep["shots"]
            if s.get("point_rejected") is not None]
@@ -622,9 +671,9 @@ def _build(results: str | os.PathLike[str], truth: str | os.PathLike[str] | None
     ev, truth_rows = None, {}
     if truth is not None:
         tt = read_truth_csv(truth)
-        truth_rows = {r.shot: r for r in tt.rows}
+        truth_rows = {r.key: r for r in tt.rows}
         ev = evaluate(res / "points.csv", truth)
-    point_rows = {r.shot: r for r in pts.rows}
+    point_rows = {r.key: r for r in pts.rows}
     figs = _Figures()
 
     parts = [_summary(rep, scan, res)]

@@ -75,8 +75,8 @@ class ShotGeometry:
 
 
 def trace_shot(scene: Scene, shot: LaserShot, surfaces: Surfaces, prim_body: list[int],
-               medium: Medium) -> ShotGeometry:
-    """Follow the beam of ``shot`` to the first surface (and its mirror reflection)."""
+               medium: Medium, beam: int = 0) -> ShotGeometry:
+    """Follow beam ``beam`` of ``shot`` to the first surface (and its mirror reflection)."""
     lo, hi = scene.box
     # "shots[0] ('p01')": the index locates the entry in the scene file; the id is quoted
     # (a bare "[p01]" would also be swallowed as a style tag by rich's console markup)
@@ -84,11 +84,14 @@ def trace_shot(scene: Scene, shot: LaserShot, surfaces: Surfaces, prim_body: lis
     if idx is None:
         idx = next((i for i, s in enumerate(scene.shots) if s.id == shot.id), "?")
     where = f"shots[{idx}] ({shot.id!r})"
-    o = np.asarray(shot.origin, float)
+    spec = shot.beam_list()[beam]
+    if shot.beams is not None:
+        where += f".beams[{beam}]"
+    o = np.asarray(spec.origin, float)
     if np.any(o < lo) or np.any(o > hi):
         raise SceneError(f"{where}: origin {o.tolist()}: laser outside the tank "
                          f"{lo.tolist()}..{hi.tolist()}")
-    d = shot.unit_direction()
+    d = spec.unit_direction()
     _, t_exit = box_intervals(o[None], d[None], lo, hi)
     t, pid = first_hit(o, d, *surfaces.astuple(), 1e-9, float(t_exit[0]))
     if pid < 0:
@@ -408,5 +411,6 @@ def check_scene(scene: Scene) -> tuple[Surfaces, list[int], Medium, list[Camera]
     if not any(b.role == "target" for b in scene.bodies):
         raise SceneError("bodies: no target")
     for shot in scene.shots:
-        trace_shot(scene, shot, surfaces, prim_body, medium)
+        for b in range(len(shot.beam_list())):
+            trace_shot(scene, shot, surfaces, prim_body, medium, b)
     return surfaces, prim_body, medium, cams

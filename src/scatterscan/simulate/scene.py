@@ -169,10 +169,9 @@ class CameraSpec(_Model):
                       np.zeros(5) if self.dist is None else np.array(self.dist))
 
 
-class LaserShot(_Model):
-    """One shot: the beam starts at ``origin`` (inside the tank) towards ``aim`` or ``direction``."""
+class BeamSpec(_Model):
+    """One beam of a multi-beam shot: from ``origin`` towards ``aim`` or ``direction``."""
 
-    id: str = Field(pattern=r"^[A-Za-z0-9_-]+$")
     origin: Vec3
     aim: Vec3 | None = None
     direction: Vec3 | None = None
@@ -187,6 +186,39 @@ class LaserShot(_Model):
         if self.direction is not None:
             return _unit(self.direction, "direction")
         return _unit(np.subtract(self.aim, self.origin), "aim - origin")
+
+
+class LaserShot(_Model):
+    """One shot: the beam starts at ``origin`` (inside the tank) towards ``aim`` or
+    ``direction``; or several beams at once (``beams``, a list of such beams)."""
+
+    id: str = Field(pattern=r"^[A-Za-z0-9_-]+$")
+    origin: Vec3 | None = None
+    aim: Vec3 | None = None
+    direction: Vec3 | None = None
+    beams: list[BeamSpec] | None = Field(None, min_length=1, max_length=16)
+
+    @model_validator(mode="after")
+    def _one(self):
+        if self.beams is not None:
+            if self.origin is not None or self.aim is not None or self.direction is not None:
+                raise ValueError("give either beams or origin with aim/direction, not both")
+            return self
+        if self.origin is None:
+            raise ValueError("give origin (with aim or direction) or beams")
+        if (self.aim is None) == (self.direction is None):
+            raise ValueError("give exactly one of aim or direction")
+        return self
+
+    def beam_list(self) -> list[BeamSpec]:
+        """The shot's beams (one for a single-beam shot)."""
+        if self.beams is not None:
+            return list(self.beams)
+        return [BeamSpec(origin=self.origin, aim=self.aim, direction=self.direction)]
+
+    def unit_direction(self) -> np.ndarray:
+        """Direction of the (first) beam."""
+        return self.beam_list()[0].unit_direction()
 
 
 class SensorSpec(_Model):

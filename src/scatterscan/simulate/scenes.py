@@ -13,6 +13,8 @@ keep the same horizontal field (``4948x3280`` is the paper's DSLR size).
   distortion, refraction at the walls), with the same field at the plate.
 * ``white-plate-oblique``: the same, seen by the orthographic cameras turned 20 deg off
   their walls' normals, so view rays bend at the walls (Snell's law).
+* ``white-plate-2beams``, ``white-plate-4beams``: the same 12 points lit 2 (or 4)
+  at a time by beams from one laser unit (6 or 3 shots with ``beams = 2`` or 4).
 * ``occluded-plate``: the same plate hidden from both cameras by black matte
   sheets covering the tank below y = -10 mm (like Fig. 9b), just above the plate;
   6 points 30-70 mm below the sheets' top edge; no mask file, only bright
@@ -146,6 +148,32 @@ def white_plate_oblique(width=1024, height=768, shots=None):
                  width, height, yaw_deg=OBLIQUE_DEG)
 
 
+#: the multi-beam projector above the plate, and which of the 12 plate points share a
+#: shot: groups chosen (random search) so that every two beams of a shot are at least
+#: 29 px (2 beams) or 19 px (4 beams) apart in both views at 512 x 384, where they
+#: cross y = 60 .. -20 mm (the trails' visible part)
+MULTI_ORIGIN = [0.0, 290.0, 150.0]
+MULTI_GROUPS = {2: [[8, 6], [5, 7], [11, 1], [9, 10], [4, 2], [3, 0]],
+                4: [[1, 2, 9, 7], [6, 8, 11, 0], [10, 3, 4, 5]]}
+
+
+def _multi_shots(points, groups, origin=MULTI_ORIGIN, prefix="m"):
+    """One shot per group of point indices, with one beam per point."""
+    return [dict(id=f"{prefix}{i + 1:02d}",
+                 beams=[dict(origin=list(origin), aim=np.round(points[j], 4).tolist())
+                        for j in g]) for i, g in enumerate(groups)]
+
+
+def white_plate_beams(k: int):
+    """The white plate's 12 points lit ``k`` at a time (``12 / k`` shots of ``k`` beams)."""
+    def scene(width=1024, height=768, shots=None):
+        sh = _multi_shots(_plate_points(), MULTI_GROUPS[k])
+        return _base(f"white-plate-{k}beams", [_plate()], sh[: shots or len(sh)], "mask",
+                     width, height)
+    scene.__doc__ = f"white-plate, {k} beams per shot"
+    return scene
+
+
 def occluded_plate(width=1024, height=768, shots=None):
     # black sheets up to y = -10 mm: just above the plate's top edge, so they hide the
     # plate from both cameras; the halo is seen above them, 30-70 mm from the spots
@@ -235,6 +263,8 @@ BUILTIN_SCENES = {
     "white-plate": white_plate,
     "white-plate-perspective": white_plate_perspective,
     "white-plate-oblique": white_plate_oblique,
+    "white-plate-2beams": white_plate_beams(2),
+    "white-plate-4beams": white_plate_beams(4),
     "occluded-plate": occluded_plate,
     "spoon": spoon,
     "cd-r": cd_r,

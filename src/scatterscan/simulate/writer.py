@@ -132,15 +132,26 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
         total = len(scene.shots) * len(cams)
         done = 0
         gain = None
+        multi = any(s.beams is not None for s in scene.shots)
         for shot in scene.shots:
-            geo = trace_shot(scene, shot, surfaces, prim_body, medium)
+            geos = [trace_shot(scene, shot, surfaces, prim_body, medium, b)
+                    for b in range(len(shot.beam_list()))]
             entry: dict = {"id": shot.id}
             images, exposures = {}, []
-            row = {"shot": shot.id, "x": geo.spot[0], "y": geo.spot[1], "z": geo.spot[2]}
+            rows = []
+            for b, geo in enumerate(geos):
+                rows.append({"shot": shot.id, "x": geo.spot[0], "y": geo.spot[1],
+                             "z": geo.spot[2]})
+                if multi:
+                    rows[-1]["beam"] = b + 1
             for cam in cams:
-                rad = render_camera(scene, cam, geo, surfaces, medium, settings)
-                uv = cam.project(geo.spot)
-                row[f"u_{cam.name}"], row[f"v_{cam.name}"] = float(uv[0]), float(uv[1])
+                # the beams' light adds up (single scattering is linear in the sources)
+                rad = render_camera(scene, cam, geos[0], surfaces, medium, settings)
+                for geo in geos[1:]:
+                    rad += render_camera(scene, cam, geo, surfaces, medium, settings)
+                for row, geo in zip(rows, geos, strict=True):
+                    uv = cam.project(geo.spot)
+                    row[f"u_{cam.name}"], row[f"v_{cam.name}"] = float(uv[0]), float(uv[1])
                 if bracket:
                     if gain is None:
                         outside = rad[~masks[cam.name]]
@@ -161,10 +172,16 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
                 entry["exposures"] = exposures
             else:
                 entry["images"] = images
-            if known_beam:
-                entry["laser"] = {"origin": geo.origin.tolist(), "direction": geo.direction.tolist()}
+            if len(geos) > 1:
+                entry["beams"] = len(geos)
+            if known_beam and len(geos) == 1:
+                entry["laser"] = {"origin": geos[0].origin.tolist(),
+                                  "direction": geos[0].direction.tolist()}
+            elif known_beam:
+                entry["lasers"] = [{"origin": g.origin.tolist(), "direction": g.direction.tolist()}
+                                   for g in geos]
             shots_out.append(entry)
-            truth.append(row)
+            truth.extend(rows)
         manifest = {
             "format": "scatterscan-scan/1",
             "name": scene.name,
@@ -177,6 +194,8 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
         write_manifest(tmp / "scan.toml", manifest)
         buf = io.StringIO()
         cols = ["shot", "x", "y", "z"] + [f"{a}_{c.name}" for c in cams for a in ("u", "v")]
+        if multi:
+            cols.append("beam")
         w = csv.DictWriter(buf, cols, lineterminator="\n")
         w.writeheader()
         for r in truth:

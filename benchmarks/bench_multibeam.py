@@ -1,0 +1,73 @@
+"""Several beams per shot (issue 5, item 5): accuracy with 1, 2 and 4 beams per shot.
+
+Usage::
+
+    python benchmarks/bench_multibeam.py [--work DIR] [--resolution 512x384]
+
+Simulates (seed 0, default noise) the white plate's 12 points lit one at a time
+(``white-plate``), two at a time (``white-plate-2beams``, 6 shots) and four at a time
+(``white-plate-4beams``, 3 shots), with the beams unknown to the reconstruction (two
+views: trails matched across the cameras), and reconstructs each with the joint fit of
+the superposed halos and, for comparison, with independent fits (each beam's model
+lacking the other beams' halos, ``joint_rounds=0``). Prints a Markdown table and writes
+``benchmarks/multibeam.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from scatterscan.evaluate import evaluate
+from scatterscan.pipeline import ReconstructSettings, reconstruct_scan
+from scatterscan.simulate.scenes import builtin_scene
+from scatterscan.simulate.writer import simulate_scan
+
+HERE = Path(__file__).resolve().parent
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--work", type=Path, default=Path("bench-multibeam"))
+    ap.add_argument("--resolution", default="512x384")
+    args = ap.parse_args()
+    w, h = (int(x) for x in args.resolution.lower().split("x"))
+    args.work.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for name, beams in (("white-plate", 1), ("white-plate-2beams", 2), ("white-plate-4beams", 4)):
+        scan = args.work / name
+        if not scan.exists():
+            t = time.perf_counter()
+            simulate_scan(builtin_scene(name, w, h), scan, seed=0)
+            print(f"simulated {name} in {time.perf_counter() - t:.0f} s", flush=True)
+        truth = scan.parent / f"{scan.name}.truth.csv"
+        for joint in ((True,) if beams == 1 else (True, False)):
+            out = args.work / f"out-{name}-{'joint' if joint else 'independent'}"
+            t = time.perf_counter()
+            reconstruct_scan(scan, out, settings=ReconstructSettings(joint_rounds=8 if joint else 0))
+            wall = time.perf_counter() - t
+            rep = json.loads((out / "report.json").read_text())
+            s = evaluate(out / "points.csv", truth)["summary"]
+
+            def fmt(v):
+                return "–" if v is None else f"{v:.3f}"
+
+            d2 = " / ".join(fmt(v) for v in s["median_2d_px"].values()) or "–"
+            how = "–" if beams == 1 else ("joint" if joint else "independent")
+            matched = sum(1 for sh in rep["shots"] if isinstance(sh.get("matching"), dict))
+            rows.append(f"| {beams} | {len(rep['shots'])} | {how} | {s['n_ok']}/{s['n']} "
+                        f"| {fmt(s['median_3d_mm'])} | {fmt(s['max_3d_mm'])} | {d2} "
+                        f"| {matched} | {wall / max(len(rep['shots']), 1):.0f} |")
+            print(rows[-1], flush=True)
+    head = ("| beams per shot | shots | fit | ok points | median 3D (mm) | max 3D (mm) "
+            "| median 2D (px, per camera) | shots matched by the model | s/shot |\n"
+            "|---|---|---|---|---|---|---|---|---|")
+    table = f"Resolution {w}x{h}, beams unknown (two views).\n\n" + head + "\n" + "\n".join(rows)
+    (HERE / "multibeam.md").write_text(table + "\n")
+    print(table)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,216 @@
+"""Several beams in one shot: a joint fit of their superposed halos (issue: several beams).
+
+Single scattering is linear in the light sources, so a shot lit by ``B`` beams at once
+shows the sum of ``B`` halos. The model of :mod:`scatterscan.estimate.modelfit` becomes
+
+    y_i ~ sum_b G_i(t_b) . m_b + c_c
+
+with one reflecting point ``P_b = beam_b(t_b)`` and one intensity vector ``m_b`` per
+beam (``3 B + cameras`` linear unknowns for given ``t``'s). The pixels are the union of
+each beam's pixels (within ``radius_mm`` of its hidden part, outside every object mask
+and every trail's band). The ``t``'s are found by coordinate descent:
+
+1. each beam alone (the others' halos left out of the model), over its whole range;
+2. each beam in turn with the others' halos as fixed columns of the linear model (their
+   ``G(t_k)`` at the current ``t_k``, clamped to their current ``m_k``), searched over its
+   whole range again (alone, a beam's minimum can sit tens of mm off, pulled by the
+   halo of its neighbour); once no ``t`` moved more than two coarse steps in a round,
+   only within ``max(4 coarse steps, 3 x the last round's largest move)`` of it;
+3. step 2 repeated until no ``t`` moves more than ``tol_mm`` (at most ``rounds`` times).
+
+Each beam's :class:`~scatterscan.estimate.modelfit.FitResult` comes from its last
+search (its 1-sigma from that search's chi-square curve, the other beams held fixed).
+Glossy lobes are not part of the joint model.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..geometry.lines import Line3D
+from ..geometry.primitives import Surfaces, empty_surfaces
+from ..physics.medium import Medium
+from .modelfit import FitResult, FitSettings, FitView, _Problem, _search
+
+__all__ = ["fit_points", "rank_assignments"]
+
+
+def _merge(probs: list[_Problem]) -> _Problem:
+    """One problem over the union of the pixels of ``probs`` (duplicates dropped)."""
+    base = copy.copy(probs[0])
+    keys = ("o", "d", "sn", "sf", "y", "gain")
+    cat = {k: np.concatenate([getattr(p, k) for p in probs]) for k in keys}
+    # camera index: re-map each problem's local indices to camera names
+    names: list[str] = []
+    for p in probs:
+        for n in p.names:
+            if n not in names:
+                names.append(n)
+    cams_of = []
+    for p in probs:  # p.cam holds view indices, in the order of p.names
+        lut = np.array([names.index(n) for n in p.names], dtype=np.int64)
+        cams_of.append(lut[np.unique(p.cam, return_inverse=True)[1].reshape(-1)])
+    cam = np.concatenate(cams_of)
+    # the same pixel selected for two beams has the same ray: keep it once
+    rows = np.concatenate([cat["o"], cat["d"], cam[:, None].astype(np.float64)], axis=1)
+    _, first = np.unique(rows, axis=0, return_index=True)
+    first = np.sort(first)
+    for k in keys:
+        setattr(base, k, cat[k][first])
+    base.cam = cam[first]
+    base.names = names
+    cams = np.arange(len(names))
+    base.onehot = (base.cam[:, None] == cams[None, :]).astype(np.float64)
+    base.n_pixels = {n: int(np.sum(base.cam == i)) for i, n in enumerate(names)}
+    base.gains = {n: float(np.median(base.gain[base.cam == i])) for i, n in enumerate(names)
+                  if np.any(base.cam == i)}
+    ymax = float(np.max(np.abs(base.y))) if base.y.size else 1.0
+    base.y_floor = 0.1 * float(np.median(np.maximum(base.y, 0.0)))
+    base.v0 = (1e-6 * ymax) ** 2 + 1e-300
+    base.extra = None
+    base.gloss = ()
+    return base
+
+
+def fit_points(views: list[FitView], beams: list[Line3D], t_ranges: list[tuple[float, float]],
+               medium: Medium, box: tuple[NDArray, NDArray], surfaces: Surfaces | None = None,
+               settings: FitSettings | None = None, rounds: int = 8,
+               tol_mm: float = 0.02) -> tuple[list[FitResult], dict]:
+    """Find the reflecting point of every beam of a shot by a joint fit of their halos.
+
+    Parameters
+    ----------
+    views : list of FitView
+        Cameras with images and excluded pixels (every beam's trail band excluded).
+    beams : list of Line3D
+        The shot's 3D beams (directions of travel).
+    t_ranges : list of (float, float)
+        Per beam, the parameters (mm) that can hold its point.
+    medium, box, surfaces, settings
+        As :func:`~scatterscan.estimate.modelfit.fit_point`.
+    rounds : int
+        Most coordinate-descent rounds after the independent start.
+    tol_mm : float
+        Stop when no beam's ``t`` moves more than this in a round.
+
+    Returns
+    -------
+    results : list of FitResult
+        One per beam, in the order of ``beams``.
+    info : dict
+        ``rounds`` run, ``moves_mm`` (largest move per round), ``independent_t_mm``
+        (step 1's ``t`` per beam) and ``n_pixels`` of the union.
+    """
+    settings = FitSettings() if settings is None else settings
+    if len(beams) != len(t_ranges) or not beams:
+        raise ValueError("give one t range per beam (and at least one beam)")
+    surfaces = empty_surfaces() if surfaces is None else surfaces
+    box = (np.asarray(box[0]), np.asarray(box[1]))
+    ranges = []
+    probs = []
+    for beam, (t0, t1) in zip(beams, t_ranges, strict=True):
+        t0, t1 = float(t0), float(t1)
+        if not t1 > t0:
+            t1 = t0 + settings.coarse_step_mm
+        ranges.append((t0, t1))
+        try:
+            probs.append(_Problem(views, beam, beam.at(np.array([t0, t1])), medium, box,
+                                  surfaces, settings))
+        except ValueError:
+            continue  # no pixel near this beam: the union may still have some
+    if not probs:
+        raise ValueError("no pixel to fit: every pixel near the beams is masked")
+    prob = _merge(probs)
+
+    def search(b: int, others: list[FitResult | None], lo: float, hi: float) -> FitResult:
+        cols = [prob.basis(r.point, r.m) for k, r in enumerate(others)
+                if k != b and r is not None and np.linalg.norm(r.m) > 0]
+        prob.extra = np.concatenate(cols, axis=1) if cols else None
+        prob.beam = beams[b]
+        res = _search(prob, beams[b], lo, hi, settings)
+        if prob.extra is not None:
+            res.dof -= prob.extra.shape[1]
+        return res
+
+    results: list[FitResult | None] = [None] * len(beams)
+    for b, (t0, t1) in enumerate(ranges):
+        results[b] = search(b, [None] * len(beams), t0, t1)
+    independent = [float(r.t) for r in results]  # type: ignore[union-attr]
+    moves: list[float] = []
+    for _ in range(rounds if len(beams) > 1 else 0):
+        moved = 0.0
+        last = moves[-1] if moves else np.inf
+        for b, (t0, t1) in enumerate(ranges):
+            t = results[b].t  # type: ignore[union-attr]
+            if last > 2 * settings.coarse_step_mm:
+                lo, hi = t0, t1
+            else:  # converging: search near the current point only
+                reach = max(4 * settings.coarse_step_mm, 3 * last)
+                lo, hi = max(t0, t - reach), min(t1, t + reach)
+            new = search(b, results, lo, hi)
+            moved = max(moved, abs(new.t - t))
+            results[b] = new
+        moves.append(moved)
+        if moved <= tol_mm:
+            break
+    prob.extra = None
+    info = {"rounds": len(moves), "moves_mm": moves, "independent_t_mm": independent,
+            "n_pixels": prob.n_pixels}
+    return [r for r in results if r is not None], info
+
+
+def rank_assignments(views: list[FitView], lines: list[Line3D],
+                     t_ranges: list[tuple[float, float]], assignments: list[list[int]],
+                     medium: Medium, box: tuple[NDArray, NDArray],
+                     surfaces: Surfaces | None = None,
+                     settings: FitSettings | None = None) -> tuple[int, list[float]]:
+    """Which set of candidate beams explains the images best (matching trails by the model).
+
+    Every candidate line (a pair of trails of two cameras) is fitted alone (a coarser
+    search: twice the coarse step, 1 mm fine steps) over the pixels near *all*
+    candidates (``n_pixels / len(lines)`` drawn near each, at least 500); each
+    assignment (a set of lines, one per beam) is then scored by the loss of the joint
+    linear model with its lines' halos at their fitted points, over those same pixels,
+    so the scores compare.
+
+    Returns
+    -------
+    best : int
+        Index of the assignment with the lowest loss.
+    losses : list of float
+        Loss of each assignment.
+    """
+    settings = FitSettings() if settings is None else settings
+    surfaces = empty_surfaces() if surfaces is None else surfaces
+    box = (np.asarray(box[0]), np.asarray(box[1]))
+    probs = []
+    few = replace(settings, n_pixels=max(500, settings.n_pixels // len(lines)))
+    for line, (t0, t1) in zip(lines, t_ranges, strict=True):
+        try:
+            probs.append(_Problem(views, line, line.at(np.array([t0, max(t1, t0 + 1.0)])),
+                                  medium, box, surfaces, few))
+        except ValueError:
+            continue
+    if not probs:
+        raise ValueError("no pixel to fit: every pixel near the beams is masked")
+    prob = _merge(probs)
+    cols = []
+    quick = replace(settings, coarse_step_mm=2 * settings.coarse_step_mm, fine_step_mm=1.0,
+                    fine_halfwidth_mm=settings.coarse_step_mm)
+    for line, (t0, t1) in zip(lines, t_ranges, strict=True):
+        prob.beam = line
+        res = _search(prob, line, float(t0), float(max(t1, t0 + 1.0)), quick)
+        cols.append(prob.basis(res.point, res.m) if np.linalg.norm(res.m) > 0 else None)
+    losses = []
+    for a in assignments:
+        G = [cols[i] for i in a if cols[i] is not None]
+        if not G:
+            losses.append(float("inf"))
+            continue
+        _, r2 = prob.solve(np.concatenate(G, axis=1))
+        losses.append(float(r2.sum()))
+    return int(np.argmin(losses)), losses

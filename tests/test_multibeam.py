@@ -1,0 +1,215 @@
+"""Several beams per shot (issue 5, item 5): format, simulator, results, reconstruction."""
+
+from __future__ import annotations
+
+import copy
+import csv
+import shutil
+import tomllib
+
+import numpy as np
+import pytest
+
+from scatterscan.estimate.modelfit import FitSettings
+from scatterscan.evaluate import evaluate
+from scatterscan.geometry.lines import Line3D
+from scatterscan.pipeline import ReconstructSettings, reconstruct_scan
+from scatterscan.results import (
+    PointRow,
+    ResultsError,
+    TruthRow,
+    read_points_csv,
+    read_truth_csv,
+    write_points_csv,
+    write_truth_csv,
+)
+from scatterscan.scan import ScanError, load_scan, write_manifest
+from scatterscan.simulate.render import RenderSettings
+from scatterscan.simulate.scenes import builtin_scene
+from scatterscan.simulate.writer import simulate_scan
+
+from .test_scan import _load_modified
+
+LASER = {"origin": [0.0, 290.0, 0.0], "direction": [0.0, -1.0, 0.0]}
+
+
+# ------------------------------------------------------------------ the format
+def _set_shot(**kw):
+    def modify(d):
+        d["shots"][0].update(kw)
+    return modify
+
+
+@pytest.mark.parametrize(("kw", "message"), [
+    (dict(beams=0), "shots[0].beams: input should be greater than or equal to 1 (got 0)"),
+    (dict(beams=2.0), "shots[0].beams: input should be a valid integer (got 2.0)"),
+    (dict(lasers=[LASER, LASER], beams=3), "shots[0].beams: is 3 but 'lasers' lists 2 beams"),
+    (dict(lasers=[LASER], laser=LASER), "shots[0].lasers: give either 'laser' or 'lasers', "
+     "not both"),
+    (dict(beams=2, laser=LASER), "shots[0].laser: gives one beam but 'beams' is 2: use "
+     "'lasers' (a list) for known beams of a multi-beam shot"),
+])
+def test_bad_multibeam_keys_name_the_key(tmp_path, kw, message):
+    with pytest.raises(ScanError) as info:
+        _load_modified(tmp_path, _set_shot(**kw))
+    assert str(info.value) == f"{tmp_path / 'scan' / 'scan.toml'}: {message}"
+
+
+def test_beams_and_lasers_load(tmp_path):
+    scan = _load_modified(tmp_path, _set_shot(lasers=[LASER, LASER]))
+    shot = scan.shot("p01")
+    assert shot.n_beams == 2 and len(shot.known_beams()) == 2
+    assert scan.shot("p02").n_beams == 1 and scan.shot("p02").known_beams() is None
+    scan = _load_modified(tmp_path / "b", _set_shot(beams=4))
+    assert scan.shot("p01").n_beams == 4 and scan.shot("p01").known_beams() is None
+
+
+# ------------------------------------------------------------------ results
+def test_points_csv_beam_column_round_trip(tmp_path):
+    rows = [PointRow("m01", "ok", (1.0, 2.0, 3.0), 0.5, {}, {"beam": 1}),
+            PointRow("m01", "poor_fit", extra={"beam": 2}),
+            PointRow("p02", "ok", (4.0, 5.0, 6.0), 0.7, {}, {"beam": 1})]
+    p = write_points_csv(tmp_path / "points.csv", rows, ["front"])
+    assert p.read_text().splitlines()[0] == "shot,status,x,y,z,score,u_front,v_front,beam"
+    back = read_points_csv(p)
+    assert [r.key for r in back.rows] == ["m01:1", "m01:2", "p02:1"]
+    with pytest.raises(ValueError, match="duplicate shot 'm01:1'"):
+        write_points_csv(tmp_path / "x.csv", rows + [rows[0]], ["front"])
+    (tmp_path / "dup.csv").write_text("shot,status,x,y,z,score,beam\nm01,ok,1,2,3,,2\n"
+                                      "m01,no_trail,,,,,2\n")
+    with pytest.raises(ResultsError, match=r"dup.csv:3: shot: duplicate shot 'm01' beam 2"):
+        read_points_csv(tmp_path / "dup.csv")
+    (tmp_path / "bad.csv").write_text("shot,status,x,y,z,score,beam\nm01,ok,1,2,3,,first\n")
+    with pytest.raises(ResultsError, match=r"bad.csv:2: beam: must be a whole number >= 1"):
+        read_points_csv(tmp_path / "bad.csv")
+
+
+def test_truth_beam_column_and_evaluate_by_beam(tmp_path):
+    truth = [TruthRow("m01", (1.0, 2.0, 3.0), beam=1), TruthRow("m01", (10.0, 2.0, 3.0), beam=2)]
+    t = write_truth_csv(tmp_path / "s.truth.csv", truth)
+    assert t.read_text().splitlines()[0] == "shot,x,y,z,beam"
+    assert [r.key for r in read_truth_csv(t).rows] == ["m01:1", "m01:2"]
+    # the two beams' points, listed in the other order: matched by beam, not by position
+    rows = [PointRow("m01", "ok", (10.5, 2.0, 3.0), 1.0, {}, {"beam": 2}),
+            PointRow("m01", "ok", (1.0, 2.0, 3.25), 1.0, {}, {"beam": 1})]
+    p = write_points_csv(tmp_path / "points.csv", rows, [])
+    ev = evaluate(p, t)
+    err = {s["shot"]: s["error_3d_mm"] for s in ev["shots"]}
+    assert err == {"m01:1": pytest.approx(0.25), "m01:2": pytest.approx(0.5)}
+
+
+# ------------------------------------------------------------------ simulator
+def test_simulated_beams_add_up(tmp_path):
+    """A shot of two beams is the sum of the two single-beam shots (linear light)."""
+    fast = RenderSettings(n_nodes=16, ss_halo=1, ss_trail=2)
+    sc2 = builtin_scene("white-plate-2beams", 96, 72, shots=1)
+    spec = sc2.model_dump()
+    single = copy.deepcopy(spec)
+    single["shots"] = [dict(id=f"s{j}", **b) for j, b in enumerate(spec["shots"][0]["beams"])]
+    for b in single["shots"]:
+        b.pop("direction", None)
+    from scatterscan.simulate.scene import scene_from_dict
+
+    sc1 = scene_from_dict(single, "single")
+    r2 = simulate_scan(sc2, tmp_path / "two", noise=False, settings=fast)
+    simulate_scan(sc1, tmp_path / "one", noise=False, settings=fast)
+    import tifffile
+
+    for cam in ("front", "side"):
+        both = tifffile.imread(tmp_path / "two" / cam / "m01.tif").astype(np.float64)
+        parts = sum(tifffile.imread(tmp_path / "one" / cam / f"s{j}.tif").astype(np.float64)
+                    for j in range(2))
+        assert np.allclose(both, parts, rtol=1e-5, atol=1e-6 * parts.max())
+    m = tomllib.loads((tmp_path / "two" / "scan.toml").read_text())
+    assert m["shots"][0]["beams"] == 2
+    rows = list(csv.DictReader(open(r2.truth_csv)))
+    assert [(r["shot"], r["beam"]) for r in rows] == [("m01", "1"), ("m01", "2")]
+
+
+# ------------------------------------------------------------------ end to end
+@pytest.fixture(scope="module")
+def two_beams(tmp_path_factory):
+    d = tmp_path_factory.mktemp("twobeams")
+    sim = simulate_scan(builtin_scene("white-plate-2beams", 384, 288, shots=1), d / "scan",
+                        seed=0, known_beam=True)
+    # the same scan with the beams unknown
+    m = tomllib.loads((d / "scan" / "scan.toml").read_text())
+    for s in m["shots"]:
+        s.pop("lasers")
+        s["beams"] = 2
+    shutil.copytree(d / "scan", d / "unknown")
+    write_manifest(d / "unknown" / "scan.toml", m)
+    return d, sim
+
+
+@pytest.mark.slow
+def test_two_unknown_beams_joint_fit(two_beams):
+    d, sim = two_beams
+    settings = ReconstructSettings(fit=FitSettings(n_pixels=1500))
+    res = reconstruct_scan(d / "unknown", d / "out", settings=settings)
+    assert [r.key for r in res.rows] == ["m01:1", "m01:2"]
+    ev = evaluate(d / "out" / "points.csv", sim.truth_csv)["summary"]
+    assert ev["n_ok"] == ev["n"] == 2
+    assert ev["max_3d_mm"] < 1.0
+    rep = res.report["shots"][0]
+    assert rep["matching"]["by"] == "model fit" and rep["matching"]["assignments"] == 2
+    # without the other beam's halo in the model, each beam's point is pulled far off
+    # (the joint fit starts from these independent fits)
+    truth = {r.key: np.array(r.xyz) for r in read_truth_csv(sim.truth_csv).rows}
+    line = [rep["beams"][k]["line"] for k in range(2)]
+    indep = [np.array(line[k]["point"]) + t * np.array(line[k]["direction"])
+             for k, t in enumerate(rep["joint_fit"]["independent_t_mm"])]
+    err_indep = max(np.linalg.norm(indep[k] - truth[f"m01:{k + 1}"]) for k in range(2))
+    assert err_indep > 5 * ev["max_3d_mm"]
+
+
+def test_known_beams_pick_their_trails(two_beams):
+    """With ``lasers``, each camera's trail of a beam is the one the beam projects onto."""
+    from scatterscan import pipeline
+    from scatterscan.multibeam import MATCH_PX, _known_match
+
+    d, _ = two_beams
+    scan = load_scan(d / "scan")
+    masks, _ = pipeline.camera_masks(scan)
+    cams = {c.name: c for c in scan.cameras()}
+    images = pipeline._load_images(scan, "m01", list(cams.values()))
+    lasers = scan.shot("m01").known_beams()
+    assert len(lasers) == 2
+    for n, img in images.items():
+        trails = pipeline._detect_trails(img, masks[n], 3)
+        picks = []
+        for las in lasers:
+            line = Line3D(np.asarray(las.origin), np.asarray(las.direction))
+            i, dist = _known_match(line, cams[n], trails)
+            assert dist < MATCH_PX
+            picks.append(i)
+        assert sorted(picks) == [0, 1], n  # one trail each, both found
+    assert scan.shot("m01").n_beams == 2
+
+
+def test_paper_model_refuses_several_beams(two_beams, tmp_path):
+    d, _ = two_beams
+    res = reconstruct_scan(d / "unknown", tmp_path / "out", model="paper")
+    assert [r.status for r in res.rows] == ["unsupported", "unsupported"]
+    assert "model fit" in res.report["shots"][0]["reason"]
+
+
+def test_journal_keeps_every_beam_of_a_shot(tmp_path):
+    """A multi-beam shot's rows go into one journal line and come back as a list."""
+    from scatterscan.batch import _JOURNAL_FORMAT, _Journal, flat_rows, read_journal
+
+    header = {"format": _JOURNAL_FORMAT, "manifest_sha256": "x", "settings": {}}
+    rows = [PointRow("m01", "ok", (1.0, 2.0, 3.0), 0.5, {"front": (1.0, 2.0)},
+                     {"beam": 1, "sigma_mm": 0.1}),
+            PointRow("m01", "poor_fit", extra={"beam": 2})]
+    j = _Journal(tmp_path / "journal.jsonl", header, {})
+    j.add(rows, {"shot": "m01", "status": "partial"})
+    j.add(PointRow("p02", "ok", (4.0, 5.0, 6.0), 1.0), {"shot": "p02", "status": "ok"})
+    j.close()
+    head, shots = read_journal(tmp_path / "journal.jsonl")
+    assert head["manifest_sha256"] == "x" and list(shots) == ["m01", "p02"]
+    back = shots["m01"][0]
+    assert isinstance(back, list) and [r.key for r in back] == ["m01:1", "m01:2"]
+    assert back[0].xyz == (1.0, 2.0, 3.0) and back[1].status == "poor_fit"
+    flat = flat_rows([shots["m01"][0], shots["p02"][0]])
+    assert [r.key for r in flat] == ["m01:1", "m01:2", "p02:1"]  # the single-beam shot: beam 1
