@@ -2,14 +2,18 @@
 
 Usage::
 
-    python benchmarks/bench_reconstruct.py [--full] [--work DIR] [--profile]
+    python benchmarks/bench_reconstruct.py [--full] [--work DIR] [--profile] [--repeat N]
 
 Simulates one `white-plate` shot at the default 1024 x 768 (and with ``--full`` at
-the paper's 4948 x 3280), reconstructs it with both estimators and prints the time
-of every stage (from ``report.json``) and the time to merely read the images, as a
-Markdown table (also written to ``benchmarks/reconstruct.md``, quoted in
-``docs/performance.md``). ``--profile`` runs the fit of the largest size under
-pyinstrument and appends its call tree (functions over 2 % of the time).
+the paper's 4948 x 3280; the scans are kept in ``--work`` and reused), reconstructs it
+with both estimators and prints the time of every stage (from ``report.json``) and the
+time to merely read the images, as a Markdown table (also written to
+``benchmarks/reconstruct.md``, quoted in ``docs/performance.md``). The small shot is
+reconstructed once first, untimed, so that compiling (or loading) the Numba kernels is
+not in the times; the read and each reconstruction are timed ``--repeat`` times
+(default 2) and the fastest run counts (on a shared machine one time varies by 2x).
+``--profile`` runs the fit of the largest size under pyinstrument and appends its call
+tree (functions over 2 % of the time).
 """
 
 from __future__ import annotations
@@ -31,28 +35,42 @@ def main() -> None:
     ap.add_argument("--full", action="store_true", help="also the 4948 x 3280 shot")
     ap.add_argument("--work", type=Path, default=Path("bench-reconstruct"))
     ap.add_argument("--profile", action="store_true", help="pyinstrument call tree of the fit")
+    ap.add_argument("--repeat", type=int, default=2,
+                    help="times each is run; the fastest counts (the machine is shared)")
     args = ap.parse_args()
     sizes = [(1024, 768)] + ([(4948, 3280)] if args.full else [])
     lines = ["| size | estimator | read images | images → radiance | trail | beam | medium | estimate "
              "| total | total / read |", "|---|---|---|---|---|---|---|---|---|---|"]
-    print("\n".join(lines))
     for w, h in sizes:
         scan = args.work / f"wp-{w}x{h}"
         if not scan.exists():
             simulate_scan(builtin_scene("white-plate", w, h, shots=1), scan, seed=0)
+    for model in ("fit", "paper"):  # JIT warm-up (Numba compiles, or loads its cache)
+        w, h = sizes[0]
+        reconstruct_scan(args.work / f"wp-{w}x{h}", args.work / f"out-warmup-{model}", model=model)
+    print("\n".join(lines))
+    for w, h in sizes:
+        scan = args.work / f"wp-{w}x{h}"
         s = load_scan(scan)
-        t = time.perf_counter()
-        for files in s.shot_files(s.shot_ids[0]).values():
-            for p, _ in files:
-                read_image(p)
-        t_read = time.perf_counter() - t
+        reads = []
+        for _ in range(args.repeat):
+            t = time.perf_counter()
+            for files in s.shot_files(s.shot_ids[0]).values():
+                for p, _ in files:
+                    read_image(p)
+            reads.append(time.perf_counter() - t)
+        t_read = min(reads)
         for model in ("fit", "paper"):
             out = args.work / f"out-{w}x{h}-{model}"
-            t = time.perf_counter()
-            reconstruct_scan(scan, out, model=model)
-            total = time.perf_counter() - t
-            rep = json.loads((out / "report.json").read_text())["shots"][0]
-            tm = rep["timings_s"]
+            best = None
+            for _ in range(args.repeat):  # the fastest run (the stages are its own)
+                t = time.perf_counter()
+                reconstruct_scan(scan, out, model=model)
+                total = time.perf_counter() - t
+                if best is None or total < best[0]:
+                    rep = json.loads((out / "report.json").read_text())["shots"][0]
+                    best = (total, rep["timings_s"])
+            total, tm = best
             lines.append(f"| {w}x{h} | {model} | {t_read:.2f} s | {tm.get('images', 0):.2f} s | "
                          f"{tm.get('trail', 0):.2f} s | {tm.get('beam', 0):.3f} s | "
                          f"{tm.get('medium', 0):.2f} s | {tm.get('estimate', 0):.2f} s | "

@@ -191,3 +191,33 @@ def test_merge_files_errors(tmp_path: Path) -> None:
         merge_files([])
     with pytest.raises(ImageError, match="file not found"):
         merge_files([(tmp_path / "missing.tif", None)])
+
+
+def test_single_float_image_shortcut_equals_the_general_sum() -> None:
+    z = np.random.default_rng(0).gamma(1.0, 3.0, (40, 30)).astype(np.float32)
+    for t in (1.0, 0.37):
+        hdr = merge_bracket([z], [t], linear=True, max_value=None)
+        want = ((np.zeros(z.shape) + z) / t).astype(np.float32)  # the general float path
+        np.testing.assert_array_equal(hdr.radiance, want)
+        assert hdr.radiance.dtype == np.float32 and hdr.valid.all() and not hdr.saturated.any()
+    hdr = merge_bracket([z], [1.0], linear=True, max_value=None)
+    hdr.radiance[0, 0] = -1.0  # a copy, not the input
+    assert z[0, 0] != -1.0
+
+
+@pytest.mark.parametrize("bad", [None, np.nan, np.inf])
+def test_clip_radiance_equals_numpy(bad) -> None:
+    from scatterscan.hdr import _clip_radiance
+
+    rad = np.random.default_rng(1).normal(1.0, 2.0, (23, 31)).astype(np.float32)
+    rad[3, 4] = -0.0
+    if bad is not None:
+        rad[5, 6] = bad
+    out, n_bad, lo, hi, n_neg = _clip_radiance(rad)
+    img = rad.astype(np.float64)
+    assert n_bad == int((~np.isfinite(img)).sum())
+    if bad is None:
+        np.testing.assert_array_equal(out, np.maximum(img, 0.0))
+        assert np.signbit(out[3, 4]) == np.signbit(np.maximum(img, 0.0)[3, 4])
+        assert (lo, hi) == (float(img.min()), float(img.max()))
+        assert n_neg / img.size == np.mean(img < 0)

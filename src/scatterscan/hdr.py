@@ -31,6 +31,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
+import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -136,11 +137,14 @@ def merge_bracket(
         return _merge_debevec(arrays, t, float(max_value), low, high)
     shape = arrays[0].shape
     if max_value is None:
-        total = np.zeros(shape)
-        for z in arrays:
-            total += z
-        none = np.zeros(shape, dtype=bool)
-        return HDR((total / t.sum()).astype(np.float32), ~none, none)
+        if len(arrays) == 1 and t[0] == 1.0 and arrays[0].dtype == np.float32:
+            rad = arrays[0].copy()  # z / 1 in float64, rounded to float32: z itself
+        else:
+            total = np.zeros(shape)
+            for z in arrays:
+                total += z
+            rad = (total / t.sum()).astype(np.float32)
+        return HDR(rad, np.ones(shape, dtype=bool), np.zeros(shape, dtype=bool))
     lo = default_low(max_value) if low is None else float(low)
     hi = high * float(max_value)
     if not hi > lo:
@@ -240,3 +244,30 @@ def merge_files(
     return merge_bracket(
         [im.data for im in imgs], [float(x) for x in times], first.linear, first.max_value
     )
+
+
+@nb.njit(cache=True)
+def _clip_radiance(rad: np.ndarray) -> tuple[np.ndarray, int, float, float, int]:  # pragma: no cover
+    """``max(rad, 0)`` as float64, and of ``rad``: the count of non-finite values, the
+    minimum, the maximum and the count of negative values (the last three meaningful
+    only when all are finite)."""
+    h, w = rad.shape
+    out = np.empty((h, w))
+    bad = np.zeros(h, np.int64)
+    neg = np.zeros(h, np.int64)
+    lo = np.full(h, np.inf)
+    hi = np.full(h, -np.inf)
+    for r in range(h):
+        nb_, nn = 0, 0
+        mn, mx = np.inf, -np.inf
+        for c in range(w):
+            x = np.float64(rad[r, c])
+            if not np.isfinite(x):
+                nb_ += 1
+            if x < 0.0:
+                nn += 1
+            mn = min(mn, x)
+            mx = max(mx, x)
+            out[r, c] = x if x > 0.0 else 0.0  # as np.maximum(x, 0.0): +0 for -0
+        bad[r], neg[r], lo[r], hi[r] = nb_, nn, mn, mx
+    return out, int(bad.sum()), float(lo.min()), float(hi.max()), int(neg.sum())

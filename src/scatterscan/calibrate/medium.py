@@ -181,46 +181,80 @@ def trail_profile(image: ArrayLike, camera: Camera, beam: Line3D, trail: Trail2D
     c_hi = min(W - 1, int(np.ceil(corners[:, 0].max())))
     r_lo = max(0, int(np.floor(corners[:, 1].min())))
     r_hi = min(H - 1, int(np.ceil(corners[:, 1].max())))
-    vv, uu = np.mgrid[r_lo : r_hi + 1, c_lo : c_hi + 1]
-    uv = np.stack([uu.ravel(), vv.ravel()], axis=-1).astype(np.float64)
+    uv = _band_candidates(trail, r_lo, r_hi, c_lo, c_hi, w_out, a0, a1)
     delta = trail.distance(uv)
     along = trail.along(uv)
     keep = (np.abs(delta) <= w_out) & (along >= a0) & (along <= a1)
     if mask is not None:
-        m = np.asarray(mask, dtype=np.uint8)
+        # the dilation (7 x 7) only on the box, with a margin beyond its reach
+        R0, C0 = max(r_lo - 4, 0), max(c_lo - 4, 0)
+        m = np.asarray(mask)[R0 : r_hi + 5, C0 : c_hi + 5].astype(np.uint8)
         m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))).astype(bool)
-        keep &= ~m[uv[:, 1].astype(np.int64), uv[:, 0].astype(np.int64)]
+        keep &= ~m[uv[:, 1].astype(np.int64) - R0, uv[:, 0].astype(np.int64) - C0]
     uv, delta, along = uv[keep], delta[keep], along[keep]
     vals = img[uv[:, 1].astype(np.int64), uv[:, 0].astype(np.int64)]
     X, _ = ray_line_closest(beam, camera, uv)
     t_pix = beam.param(X)
     edges = np.arange(a0, a1 + 1e-9, slice_px)
     bins = np.digitize(along, edges) - 1
+    # each slice's pixels, in their (row-major) order
+    order = np.argsort(bins, kind="stable")
+    starts = np.searchsorted(bins[order], np.arange(len(edges)), side="left")
     ts, vs, ss, pix, cs = [], [], [], [], []
     for k in range(len(edges) - 1):
-        sel = bins == k
-        inner = sel & (np.abs(delta) <= w_in)
-        outer = sel & (np.abs(delta) > w_in)
+        idx = order[starts[k] : starts[k + 1]]
+        d_k, v_k = delta[idx], vals[idx]
+        inner = np.abs(d_k) <= w_in
+        outer = ~inner
         n_in = int(inner.sum())
-        if n_in < 2 or int((outer & (delta > 0)).sum()) < 3 or int((outer & (delta < 0)).sum()) < 3:
+        if n_in < 2 or int((outer & (d_k > 0)).sum()) < 3 or int((outer & (d_k < 0)).sum()) < 3:
             continue
-        A = np.stack([np.ones(int(outer.sum())), delta[outer]], axis=-1)
-        coef, *_ = np.linalg.lstsq(A, vals[outer], rcond=None)
-        res = vals[outer] - A @ coef
+        A = np.stack([np.ones(int(outer.sum())), d_k[outer]], axis=-1)
+        coef, *_ = np.linalg.lstsq(A, v_k[outer], rcond=None)
+        res = v_k[outer] - A @ coef
         n_out = int(outer.sum())
         noise = float(np.sqrt(np.sum(res**2) / max(n_out - 2, 1)))
-        excess = float(np.sum(vals[inner] - (coef[0] + coef[1] * delta[inner])))
-        ts.append(float(np.mean(t_pix[inner])))
+        excess = float(np.sum(v_k[inner] - (coef[0] + coef[1] * d_k[inner])))
+        ts.append(float(np.mean(t_pix[idx][inner])))
         vs.append(excess)
         ss.append(noise * np.sqrt(n_in + n_in**2 / n_out))
-        pix.append(uv[inner])
-        _, d = camera.rays(np.mean(uv[inner], axis=0))
-        cs.append(float(beam.direction @ (-d)))
+        uv_in = uv[idx][inner]
+        pix.append(uv_in)
+        cs.append(np.mean(uv_in, axis=0))
     if len(ts) < 5:
         raise CalibrationError(f"{camera.name}: fewer than 5 usable slices along the trail")
+    _, d = camera.rays(np.array(cs))  # the view ray through each slice's centre
+    cs = list(-d @ beam.direction)
     sig = np.asarray(ss)
     floor = 1e-3 * float(np.median(np.abs(vs))) + 1e-300
     return TrailProfile(camera.name, np.asarray(ts), np.asarray(vs), np.maximum(sig, floor), pix, np.asarray(cs))
+
+
+def _band_candidates(trail: Trail2D, r_lo: int, r_hi: int, c_lo: int, c_hi: int, w_out: float,
+                     a0: float, a1: float) -> NDArray[np.float64]:
+    """Pixel centres ``(u, v)``, row-major, of the box ``[r_lo, r_hi] x [c_lo, c_hi]`` that
+    may lie within ``w_out`` of the trail's line between ``a0`` and ``a1`` along it: per
+    row the span of that rectangle, 2 px wider (the exact test is the caller's)."""
+    rows = np.arange(r_lo, r_hi + 1, dtype=np.float64)
+    lo = np.full(rows.size, float(c_lo))
+    hi = np.full(rows.size, float(c_hi))
+    p, d, n = trail.point, trail.direction, trail.normal
+    # |(u - p) . e| <= half for (e, centre, half) = (n, 0, w_out) and (d, (a0+a1)/2, (a1-a0)/2)
+    for e, centre, half in ((n, 0.0, w_out), (d, 0.5 * (a0 + a1), 0.5 * (a1 - a0))):
+        if abs(e[0]) < 1e-6:
+            continue  # the constraint does not depend on u (the exact test decides)
+        c = centre - (rows - p[1]) * e[1]
+        x1, x2 = (c - half) / e[0] + p[0], (c + half) / e[0] + p[0]
+        lo = np.maximum(lo, np.minimum(x1, x2) - 2.0)
+        hi = np.minimum(hi, np.maximum(x1, x2) + 2.0)
+    lo = np.ceil(lo).astype(np.int64)
+    hi = np.floor(hi).astype(np.int64)
+    counts = np.maximum(hi - lo + 1, 0)
+    total = int(counts.sum())
+    r = np.repeat(np.arange(r_lo, r_hi + 1), counts)
+    first = np.repeat(lo - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+    u = first + np.arange(total)
+    return np.stack([u, r], axis=-1).astype(np.float64)
 
 
 def _subpixel_offsets(ss: int) -> NDArray[np.float64]:

@@ -60,6 +60,7 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 import cv2
+import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage, optimize, special
@@ -203,6 +204,7 @@ def detect_trail(
     trail_mask_width: float = 3.0,
     presmooth_px: float = 1.0,
     max_side_px: int | None = 1600,
+    search_side_px: int = 800,
 ) -> Trail2D:
     """Find the laser trail in a radiance image (paper Sec. V.A; method in the module doc).
 
@@ -235,10 +237,12 @@ def detect_trail(
     max_side_px : int, optional
         Images larger than this (either side) are searched on a pyramid level: the
         image is reduced by the smallest integer factor ``f`` that brings it under
-        this size (``f x f`` block means; a block is masked when any of its pixels
-        is), steps 1-9 run there, and the line found is refined at full resolution
-        (step 7 on the full image, in a band around it, with the coarse visible
-        extent as region A's support). None: always at full resolution.
+        ``min(max_side_px, search_side_px)`` (``f x f`` block means; a block is masked
+        when any of its pixels is), steps 1-9 run there, and the line found is refined
+        at full resolution (step 7 on the full image, in a band around it, with the
+        coarse visible extent as region A's support). None: always at full resolution.
+    search_side_px : int, optional
+        Largest side of the pyramid level searched (see ``max_side_px``).
 
     Returns
     -------
@@ -254,7 +258,7 @@ def detect_trail(
     """
     img, mask = _validate(image, object_mask)
     if max_side_px is not None and max(img.shape) > max_side_px:
-        f = int(np.ceil(max(img.shape) / max_side_px))
+        f = int(np.ceil(max(img.shape) / min(max_side_px, search_side_px)))
         return _detect_on_pyramid(img, mask, f, margin_px=margin_px, k_sigma=k_sigma,
                                   background_sigma_px=background_sigma_px,
                                   min_length_px=min_length_px, max_candidates=max_candidates,
@@ -292,9 +296,7 @@ def _detect_on_pyramid(img: FloatArray, mask: BoolArray, f: int, *, margin_px: i
                        trail_mask_width: float, presmooth_px: float) -> Trail2D:
     """Detect on the image reduced ``f`` times, refine at full resolution (see ``max_side_px``)."""
     h, w = img.shape
-    h2, w2 = h // f, w // f
-    small = img[: h2 * f, : w2 * f].reshape(h2, f, w2, f).mean(axis=(1, 3))
-    small_mask = mask[: h2 * f, : w2 * f].reshape(h2, f, w2, f).any(axis=(1, 3))
+    small, small_mask = _reduce(img, mask, f)
     coarse = detect_trail(
         small, small_mask, margin_px=max(1, int(np.ceil(margin_px / f))), k_sigma=k_sigma,
         background_sigma_px=None if background_sigma_px is None else background_sigma_px / f,
@@ -319,6 +321,38 @@ def _detect_on_pyramid(img: FloatArray, mask: BoolArray, f: int, *, margin_px: i
         raise TrailError("no_trail", f"the trail found at 1/{f} resolution does not refine at "
                          f"full resolution ({fit.n_used} significant slices)")
     return _orient(fit, mask, coarse.threshold, coarse.noise_sigma, trail_mask_width)
+
+
+@nb.njit(cache=True)
+def _float32_values(img: NDArray) -> FloatArray:  # pragma: no cover - compiled
+    """``img.astype(float32).astype(float64)`` in one pass."""
+    out = np.empty(img.shape)
+    for r in range(img.shape[0]):
+        for c in range(img.shape[1]):
+            out[r, c] = np.float64(np.float32(img[r, c]))
+    return out
+
+
+@nb.njit(cache=True)
+def _reduce(img: FloatArray, mask: BoolArray, f: int) -> tuple[FloatArray, BoolArray]:
+    """``f x f`` block means of ``img`` and block "any" of ``mask`` (whole blocks only)."""
+    h2, w2 = img.shape[0] // f, img.shape[1] // f
+    small = np.zeros((h2, w2))
+    small_mask = np.zeros((h2, w2), np.bool_)
+    for i in range(h2):
+        for a in range(f):
+            r = i * f + a
+            for j in range(w2):
+                acc = 0.0
+                hit = False
+                for b in range(f):
+                    acc += img[r, j * f + b]
+                    hit |= mask[r, j * f + b]
+                small[i, j] += acc
+                small_mask[i, j] |= hit
+        for j in range(w2):
+            small[i, j] /= f * f
+    return small, small_mask
 
 
 def _find_line(
@@ -479,41 +513,86 @@ def _local_linear(values: FloatArray, weights: FloatArray, sigma: float) -> Floa
     offset = float(np.median(values[sel])) if sel.any() else 0.0
     w32 = weights.astype(np.float32)
     wf = (weights * (values - offset)).astype(np.float32)
+    one = np.ones(1, np.float32)
 
-    def conv(src: NDArray[np.float32], i: int, j: int) -> FloatArray:
-        out = cv2.sepFilter2D(src, cv2.CV_32F, kern[i], kern[j], borderType=cv2.BORDER_CONSTANT)
-        return out.astype(np.float64)
+    # the 2D filters share their row passes (a row pass then a column pass is what
+    # sepFilter2D does: the same float32 result)
+    def rows(src: NDArray[np.float32], i: int) -> NDArray[np.float32]:
+        return cv2.sepFilter2D(src, cv2.CV_32F, kern[i], one, borderType=cv2.BORDER_CONSTANT)
 
-    m00 = conv(w32, 0, 0)
-    m00 += 1e-6 * float(m00.max()) + 1e-30
-    m10, m01, m11 = conv(w32, 1, 0), conv(w32, 0, 1), conv(w32, 1, 1)
-    m20, m02 = conv(w32, 2, 0) + 1e-3 * m00, conv(w32, 0, 2) + 1e-3 * m00
-    b0, b1, b2 = conv(wf, 0, 0), conv(wf, 1, 0), conv(wf, 0, 1)
-    # First row of the inverse of [[m00, m10, m01], [m10, m20, m11], [m01, m11, m02]].
-    c0 = m20 * m02 - m11 * m11
-    c1 = m01 * m11 - m10 * m02
-    c2 = m10 * m11 - m01 * m20
-    return (c0 * b0 + c1 * b1 + c2 * b2) / (m00 * c0 + m10 * c1 + m01 * c2) + offset
+    def cols(src: NDArray[np.float32], j: int) -> NDArray[np.float32]:
+        return cv2.sepFilter2D(src, cv2.CV_32F, one, kern[j], borderType=cv2.BORDER_CONSTANT)
+
+    w0, w1, w2 = rows(w32, 0), rows(w32, 1), rows(w32, 2)
+    m00 = cols(w0, 0)
+    eps = 1e-6 * float(m00.max()) + 1e-30
+    m01, m02, m10, m11, m20 = cols(w0, 1), cols(w0, 2), cols(w1, 0), cols(w1, 1), cols(w2, 0)
+    f0 = rows(wf, 0)
+    b0, b2, b1 = cols(f0, 0), cols(f0, 1), cols(rows(wf, 1), 0)
+    return _plane_value(m00, m10, m01, m11, m20, m02, b0, b1, b2, eps, offset)
+
+
+@nb.njit(cache=True)
+def _plane_value(m00: NDArray[np.float32], m10: NDArray[np.float32], m01: NDArray[np.float32],
+                 m11: NDArray[np.float32], m20: NDArray[np.float32], m02: NDArray[np.float32],
+                 b0: NDArray[np.float32], b1: NDArray[np.float32], b2: NDArray[np.float32],
+                 eps: float, offset: float) -> FloatArray:  # pragma: no cover - compiled
+    """Per pixel, the plane's value from the window moments (float64, see :func:`_local_linear`):
+    the first row of the inverse of ``[[m00, m10, m01], [m10, m20, m11], [m01, m11, m02]]``
+    (``m00 + eps``, a ridge of ``1e-3 m00`` on the slopes) times ``(b0, b1, b2)``."""
+    h, w = m00.shape
+    out = np.empty((h, w))
+    for r in range(h):
+        for c in range(w):
+            a00 = np.float64(m00[r, c]) + eps
+            a10, a01, a11 = np.float64(m10[r, c]), np.float64(m01[r, c]), np.float64(m11[r, c])
+            a20 = np.float64(m20[r, c]) + 1e-3 * a00
+            a02 = np.float64(m02[r, c]) + 1e-3 * a00
+            c0 = a20 * a02 - a11 * a11
+            c1 = a01 * a11 - a10 * a02
+            c2 = a10 * a11 - a01 * a20
+            num = c0 * np.float64(b0[r, c]) + c1 * np.float64(b1[r, c]) + c2 * np.float64(b2[r, c])
+            out[r, c] = num / (a00 * c0 + a10 * c1 + a01 * c2) + offset
+    return out
 
 
 def _block_sigma(resid: FloatArray, valid: BoolArray, block: int) -> FloatArray:
     """Local robust noise ``1.4826 MAD`` in ``block`` x ``block`` tiles, interpolated."""
     h, w = resid.shape
     nby, nbx = -(-h // block), -(-w // block)
-    pad = np.full((nby * block, nbx * block), np.nan)
-    pad[:h, :w] = np.where(valid, resid, np.nan)
-    tiles = pad.reshape(nby, block, nbx, block).transpose(0, 2, 1, 3).reshape(nby * nbx, -1)
-    count = np.sum(~np.isnan(tiles), axis=-1)
-    enough = count >= max(16, tiles.shape[-1] // 8)
     glob = _MAD_TO_SIGMA * _mad(resid[valid])
-    sig = np.full(nby * nbx, glob)
-    if enough.any():
-        t, n = tiles[enough], count[enough]
-        med = _nan_median_rows(t, n)
-        sig[enough] = _MAD_TO_SIGMA * _nan_median_rows(np.abs(t - med[:, None]), n)
+    tile = _tile_mad(np.ascontiguousarray(resid), np.ascontiguousarray(valid), block,
+                     max(16, block * block // 8))
+    sig = np.where(np.isnan(tile), glob, tile)
     sig = np.maximum(sig, max(0.1 * glob, _SIGMA_FLOOR)).reshape(nby, nbx)
     full = cv2.resize(sig, (nbx * block, nby * block), interpolation=cv2.INTER_LINEAR)
     return full[:h, :w]
+
+
+@nb.njit(cache=True)
+def _tile_mad(resid: FloatArray, valid: BoolArray, block: int,
+              min_count: int) -> FloatArray:  # pragma: no cover - compiled
+    """``1.4826 MAD`` of each tile's valid (non-NaN) values, row-major over the tiles; NaN
+    for a tile with fewer than ``min_count``. Medians as :func:`_nan_median_rows`."""
+    h, w = resid.shape
+    nby, nbx = -(-h // block), -(-w // block)
+    out = np.full(nby * nbx, np.nan)
+    buf = np.empty(block * block)
+    for t in range(nby * nbx):
+        i, j = t // nbx, t % nbx
+        n = 0
+        for r in range(i * block, min((i + 1) * block, h)):
+            for c in range(j * block, min((j + 1) * block, w)):
+                x = resid[r, c]
+                if valid[r, c] and not np.isnan(x):
+                    buf[n] = x
+                    n += 1
+        if n >= min_count:
+            med = np.median(buf[:n])
+            for k in range(n):
+                buf[k] = abs(buf[k] - med)
+            out[t] = _MAD_TO_SIGMA * np.median(buf[:n])
+    return out
 
 
 def _nan_median_rows(rows: FloatArray, count: NDArray[np.int64]) -> FloatArray:
@@ -618,13 +697,54 @@ class _Slices:
 def _band_pixels(
     img: FloatArray, valid: BoolArray, region_a: BoolArray, line: _Line, reach: float
 ) -> _Band:
-    """The pixels within ``reach`` of ``line``."""
+    """The pixels within ``reach`` of ``line`` (row-major order)."""
     h, w = img.shape
-    u = np.arange(w, dtype=np.float64) - line.p0[0]
-    v = np.arange(h, dtype=np.float64) - line.p0[1]
-    rows, cols = np.nonzero(np.abs(v[:, None] * line.n[1] + u[None, :] * line.n[0]) <= reach)
+    rows, cols = _near_line(h, w, float(line.p0[0]), float(line.p0[1]), float(line.n[0]),
+                            float(line.n[1]), float(reach))
     coords = np.stack([cols, rows], axis=-1).astype(np.float64)
     return _Band(coords, img[rows, cols], valid[rows, cols], region_a[rows, cols], (w, h))
+
+
+@nb.njit(cache=True)
+def _row_span(r: int, w: int, p0u: float, p0v: float, n0: float, n1: float,
+              reach: float) -> tuple[int, int]:  # pragma: no cover - compiled
+    """Columns ``[c0, c1)`` of row ``r`` that may lie within ``reach`` of the line (2 px slack)."""
+    vn = (float(r) - p0v) * n1
+    if abs(n0) < 1e-9:
+        return 0, w
+    a, b = (-reach - vn) / n0 + p0u, (reach - vn) / n0 + p0u
+    lo, hi = min(a, b), max(a, b)
+    c0 = int(max(min(np.floor(lo) - 2.0, float(w)), 0.0))
+    c1 = int(max(min(np.ceil(hi) + 3.0, float(w)), 0.0))
+    return c0, c1
+
+
+@nb.njit(cache=True)
+def _near_line(h: int, w: int, p0u: float, p0v: float, n0: float, n1: float,
+               reach: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover
+    """Rows and columns (row-major) of the pixels with ``|(v - p0v) n1 + (u - p0u) n0| <= reach``."""
+    counts = np.zeros(h + 1, np.int64)
+    for r in range(h):
+        c0, c1 = _row_span(r, w, p0u, p0v, n0, n1, reach)
+        v = float(r) - p0v
+        k = 0
+        for c in range(c0, c1):
+            if abs(v * n1 + (float(c) - p0u) * n0) <= reach:
+                k += 1
+        counts[r + 1] = k
+    offs = np.cumsum(counts)
+    rows = np.empty(offs[-1], np.int64)
+    cols = np.empty(offs[-1], np.int64)
+    for r in range(h):
+        c0, c1 = _row_span(r, w, p0u, p0v, n0, n1, reach)
+        v = float(r) - p0v
+        k = offs[r]
+        for c in range(c0, c1):
+            if abs(v * n1 + (float(c) - p0u) * n0) <= reach:
+                rows[k] = r
+                cols[k] = c
+                k += 1
+    return rows, cols
 
 
 def _refine(
@@ -967,10 +1087,22 @@ def _band(
     u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, w - 1), min(v1, h - 1)
     if u1 < u0 or v1 < v0:
         return out
-    vv, uu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1]
-    rel_u, rel_v = uu - start[0], vv - start[1]
-    t = rel_u * d[0] + rel_v * d[1]
-    s = rel_u * n[0] + rel_v * n[1]
     length = float((stop - start) @ d)
-    out[v0 : v1 + 1, u0 : u1 + 1] = (np.abs(s) <= half) & (t >= -half) & (t <= length + half)
+    _fill_band(out, u0, u1, v0, v1, float(start[0]), float(start[1]), float(d[0]), float(d[1]),
+               float(n[0]), float(n[1]), float(half), length)
     return out
+
+
+@nb.njit(cache=True)
+def _fill_band(out: BoolArray, u0: int, u1: int, v0: int, v1: int, s0: float, s1: float,
+               d0: float, d1: float, n0: float, n1: float, half: float,
+               length: float) -> None:  # pragma: no cover - compiled
+    """``out[v, u]`` for ``[v0, v1] x [u0, u1]``: within ``half`` of the segment (see :func:`_band`)."""
+    top = length + half
+    for vv in range(v0, v1 + 1):
+        rel_v = vv - s1
+        for uu in range(u0, u1 + 1):
+            rel_u = uu - s0
+            t = rel_u * d0 + rel_v * d1
+            s = rel_u * n0 + rel_v * n1
+            out[vv, uu] = abs(s) <= half and t >= -half and t <= top

@@ -28,10 +28,12 @@ minimum.
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass, field
 
 import cv2
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -87,6 +89,15 @@ class FitSettings:
     gloss_exponents: tuple[float, ...] = (10.0, 50.0, 200.0)
     gloss_trigger: float = 3.0
     seed: int = 0
+    #: add light scattered twice to the model (``docs/estimator-fit.md``, "Double
+    #: scattering"): its basis is computed at the single-scattering fit's point on
+    #: ``double_pixels`` pixels per camera (interpolated to the others), held fixed in a
+    #: new search within ``double_halfwidth_mm``, recomputed at the new point up to
+    #: ``double_rounds`` times while the point moves more than ``fine_step_mm``
+    double_scattering: bool = False
+    double_pixels: int = 400
+    double_halfwidth_mm: float = 10.0
+    double_rounds: int = 2
 
 
 @dataclass
@@ -133,20 +144,10 @@ def noise_gain(image: NDArray, valid: NDArray, block: int = 32) -> NDArray:
     (H, W) ndarray
         The gain of every pixel (0 where nothing could be measured).
     """
-    img = np.where(valid, image, 0.0).astype(np.float64)
-    w = valid.astype(np.float64)
-    k = cv2.getGaussianKernel(9, 1.5)
-    k2 = k @ k.T
-    num = cv2.sepFilter2D(img, -1, k, k, borderType=cv2.BORDER_REFLECT)
-    den = cv2.sepFilter2D(w, -1, k, k, borderType=cv2.BORDER_REFLECT)
-    mean = num / np.maximum(den, 1e-12)
-    c = 1.0 - 2.0 * k2[4, 4] + np.sum(k2**2)
-    good = valid & (den > 0.9) & (mean > 0)
+    ratio, good = _noise_ratio(image, valid)
     H, W = image.shape
     if good.sum() < 50:
         return np.zeros((H, W))
-    ratio = np.full((H, W), np.nan)
-    ratio[good] = (img - mean)[good] ** 2 / (c * mean[good])
     overall = float(np.nanmedian(ratio)) / 0.455
     nb_r, nb_c = -(-H // block), -(-W // block)
     pad = np.full((nb_r * block, nb_c * block), np.nan)
@@ -158,6 +159,235 @@ def noise_gain(image: NDArray, valid: NDArray, block: int = 32) -> NDArray:
         med = np.nanmedian(np.where(count[..., None] >= 64, tiles, np.nan), axis=-1) / 0.455
     med = np.where(np.isfinite(med), med, overall)
     return np.repeat(np.repeat(med, block, 0), block, 1)[:H, :W]
+
+
+def _noise_ratio(image: NDArray, valid: NDArray) -> tuple[NDArray, NDArray]:
+    """``r^2 / (c I)`` of :func:`noise_gain` (NaN where not measurable) and where it is measured."""
+    img = np.where(valid, image, 0.0).astype(np.float64)
+    w = valid.astype(np.float64)
+    k = cv2.getGaussianKernel(9, 1.5)
+    k2 = k @ k.T
+    num = cv2.sepFilter2D(img, -1, k, k, borderType=cv2.BORDER_REFLECT)
+    den = cv2.sepFilter2D(w, -1, k, k, borderType=cv2.BORDER_REFLECT)
+    mean = num / np.maximum(den, 1e-12)
+    c = 1.0 - 2.0 * k2[4, 4] + np.sum(k2**2)
+    good = valid & (den > 0.9) & (mean > 0)
+    ratio = np.full(image.shape, np.nan)
+    ratio[good] = (img - mean)[good] ** 2 / (c * mean[good])
+    return ratio, good
+
+
+@nb.njit(cache=True)
+def _tile_medians(ratio: NDArray, tile_r: NDArray, tile_c: NDArray, block: int,
+                  min_count: int) -> NDArray:  # pragma: no cover - compiled
+    """``nanmedian`` of each ``block`` tile ``(tile_r, tile_c)`` of ``ratio``, NaN for a tile
+    with fewer than ``min_count`` finite values."""
+    H, W = ratio.shape
+    out = np.full(tile_r.size, np.nan)
+    buf = np.empty(block * block)
+    for i in range(tile_r.size):
+        n = 0
+        n_finite = 0
+        for r in range(tile_r[i] * block, min((tile_r[i] + 1) * block, H)):
+            for c in range(tile_c[i] * block, min((tile_c[i] + 1) * block, W)):
+                x = ratio[r, c]
+                if not math.isnan(x):
+                    buf[n] = x
+                    n += 1
+                    if math.isfinite(x):
+                        n_finite += 1
+        if n_finite >= min_count:
+            out[i] = np.median(buf[:n])
+    return out
+
+
+def _noise_gain_at(image: NDArray, excluded: NDArray, rows: NDArray, cols: NDArray,
+                   block: int = 32) -> NDArray:
+    """``noise_gain(image, ~excluded, block)[rows, cols]``, computed only on the tiles of
+    those pixels, the image's median (for tiles with too few pixels) only when needed.
+
+    The ratios are those of :func:`noise_gain` up to the rounding of the convolution
+    (a Numba kernel instead of OpenCV's: relative differences ~1e-16).
+    """
+    H, W = image.shape
+    rows, cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
+    if rows.size == 0:
+        return np.zeros(0)
+    if min(H, W) < 9:
+        return noise_gain(image, ~excluded, block)[rows, cols]
+    tr, tc = rows // block, cols // block
+    r0, r1 = int(tr.min()) * block, min((int(tr.max()) + 1) * block, H)
+    c0, c1 = int(tc.min()) * block, min((int(tc.max()) + 1) * block, W)
+    img = np.ascontiguousarray(image)
+    ex = np.ascontiguousarray(excluded, bool).view(np.uint8)
+    k, c = _gain_kernel()
+    ratio, n = _ratio_values(img, ex, k, c, r0, r1, c0, c1)
+    if n < 50:
+        return noise_gain(image, ~excluded, block)[rows, cols]  # maybe too few in the image
+    nbc = -(-W // block)
+    key = (tr - tr.min()) * nbc + (tc - tc.min())
+    uniq, inv = np.unique(key, return_inverse=True)
+    med = _tile_medians(ratio, uniq // nbc, uniq % nbc, block, 64) / 0.455
+    if not np.isfinite(med).all():
+        if (r0, r1, c0, c1) != (0, H, 0, W):
+            ratio, n = _ratio_values(img, ex, k, c, 0, H, 0, W)
+        overall = _median_nonneg(ratio.reshape(-1), n) / 0.455
+        med = np.where(np.isfinite(med), med, overall)
+    return med[inv.reshape(-1)]
+
+
+def _gain_kernel() -> tuple[NDArray, float]:
+    """The 9-tap Gaussian (sigma 1.5) of :func:`noise_gain` and its variance factor ``c``."""
+    k = cv2.getGaussianKernel(9, 1.5)
+    k2 = k @ k.T
+    return np.ascontiguousarray(k[:, 0], np.float64), float(1.0 - 2.0 * k2[4, 4] + np.sum(k2**2))
+
+
+@nb.njit(cache=True)
+def _ratio_values(image: NDArray, excluded: NDArray, k: NDArray, c: float, r0: int, r1: int,
+                  c0: int, c1: int) -> tuple[NDArray, int]:  # pragma: no cover - compiled
+    """:func:`_noise_ratio`'s values on ``[r0, r1) x [c0, c1)`` (NaN where not measured;
+    9 x 9 separable Gaussian over the whole image, reflected at its borders) and how many
+    there are; ``excluded`` as uint8 (0 or 1). Every value is computed from its own
+    neighbourhood in one fixed order: the same wherever the region lies."""
+    H, W = image.shape
+    w = c1 - c0
+    out = np.empty((r1 - r0, w))
+    n = 0
+    pn = np.zeros(w + 8)  # the vertical pass, columns c0 - 4 ... c1 + 3 (reflected)
+    pd = np.zeros(w + 8)
+    src = np.empty(w + 8, np.int64)
+    for p in range(w + 8):
+        col = c0 - 4 + p
+        src[p] = -col - 1 if col < 0 else (2 * W - col - 1 if col >= W else col)
+    p_lo, p_hi = max(0, 4 - c0), min(w + 8, W - c0 + 4)  # the columns inside the image
+    hn = np.zeros(w)
+    hd = np.zeros(w)
+    for r in range(r0, r1):
+        pn[:] = 0.0
+        pd[:] = 0.0
+        for i in range(9):
+            rr = r + i - 4
+            rr = -rr - 1 if rr < 0 else (2 * H - rr - 1 if rr >= H else rr)
+            ki = k[i]
+            for q in range(p_lo + (w + 8 - p_hi)):  # the reflected columns
+                p = q if q < p_lo else p_hi + q - p_lo
+                e = excluded[rr, src[p]]
+                pn[p] += ki * (image[rr, src[p]] if e == 0 else 0.0)
+                pd[p] += ki * (1.0 - e)
+            irow = image[rr, c0 - 4 + p_lo : c0 - 4 + p_hi]
+            erow = excluded[rr, c0 - 4 + p_lo : c0 - 4 + p_hi]
+            vn = pn[p_lo:p_hi]
+            vd = pd[p_lo:p_hi]
+            for q in range(p_hi - p_lo):
+                e = erow[q]
+                vn[q] += ki * (irow[q] if e == 0 else 0.0)
+                vd[q] += ki * (1.0 - e)
+        hn[:] = 0.0
+        hd[:] = 0.0
+        for j in range(9):  # the horizontal pass
+            kj = k[j]
+            for q in range(w):
+                hn[q] += kj * pn[q + j]
+                hd[q] += kj * pd[q + j]
+        for q in range(w):
+            den = hd[q]
+            mean = hn[q] / max(den, 1e-12)
+            if excluded[r, c0 + q] == 0 and den > 0.9 and mean > 0:
+                d = image[r, c0 + q] - mean
+                out[r - r0, q] = d * d / (c * mean)
+                n += 1
+            else:
+                out[r - r0, q] = np.nan
+    return out, n
+
+
+@nb.njit(cache=True)
+def _median_nonneg(x: NDArray, n: int) -> float:  # pragma: no cover - compiled
+    """``np.median`` of the ``n`` non-NaN values of ``x``, all >= 0: a radix select on the
+    leading 20 bits (non-negative floats order as their bit patterns)."""
+    if n == 0:
+        return np.nan
+    bits = x.view(np.uint64)
+    hist = np.zeros(1 << 20, np.int64)
+    for i in range(x.size):
+        if not np.isnan(x[i]):
+            hist[bits[i] >> np.uint64(44)] += 1
+    lo_k, hi_k = (n - 1) // 2, n // 2
+    acc = 0
+    b_lo, b_hi, base_lo, base_hi = -1, -1, 0, 0
+    for b in range(hist.size):
+        if b_lo < 0 and acc + hist[b] > lo_k:
+            b_lo, base_lo = b, acc
+        if acc + hist[b] > hi_k:
+            b_hi, base_hi = b, acc
+            break
+        acc += hist[b]
+    sel_lo = np.empty(hist[b_lo])
+    sel_hi = np.empty(hist[b_hi])
+    i_lo, i_hi = 0, 0
+    for i in range(x.size):
+        if not np.isnan(x[i]):
+            b = bits[i] >> np.uint64(44)
+            if b == b_lo:
+                sel_lo[i_lo] = x[i]
+                i_lo += 1
+            if b == b_hi:
+                sel_hi[i_hi] = x[i]
+                i_hi += 1
+    a = np.sort(sel_lo)[lo_k - base_lo]
+    b2 = np.sort(sel_hi)[hi_k - base_hi]
+    return (a + b2) / 2.0
+
+
+@nb.njit(cache=True, inline="always")
+def _within(pu: float, pv: float, a0: float, a1: float, ab0: float, ab1: float, L2: float,
+            r_px: float, r2_lo: float, r2_hi: float) -> bool:  # pragma: no cover - compiled
+    """``hypot(p - closest point of the segment) <= r_px``, decided by the squares away from
+    the boundary (``r2_lo``, ``r2_hi``: r_px^2 -/+ 1e-9 relative) and by ``hypot`` near it."""
+    tt = min(max(((pu - a0) * ab0 + (pv - a1) * ab1) / L2, 0.0), 1.0)
+    dx, dy = pu - (a0 + tt * ab0), pv - (a1 + tt * ab1)
+    d2 = dx * dx + dy * dy
+    if d2 < r2_lo:
+        return True
+    if d2 > r2_hi:
+        return False
+    return math.hypot(dx, dy) <= r_px
+
+
+@nb.njit(cache=True)
+def _near_segment(a0: float, a1: float, ab0: float, ab1: float, L2: float, r_px: float,
+                  u0: int, u1: int, v0: int, v1: int, excluded: NDArray,
+                  image: NDArray) -> NDArray:  # pragma: no cover - compiled
+    """Row-major indices of the pixels of ``[v0, v1] x [u0, u1]`` within ``r_px`` of the
+    segment ``a + s ab`` (``s`` in [0, 1]), not excluded, finite (ascending)."""
+    H, W = image.shape
+    nr = v1 - v0 + 1
+    r2_lo, r2_hi = r_px * r_px * (1.0 - 1e-9), r_px * r_px * (1.0 + 1e-9)
+    counts = np.zeros(nr + 1, np.int64)
+    for i in range(nr):
+        v = v0 + i
+        pv = float(v)
+        n = 0
+        for u in range(u0, u1 + 1):
+            pu = float(u)
+            if _within(pu, pv, a0, a1, ab0, ab1, L2, r_px, r2_lo, r2_hi) and \
+                    not excluded[v, u] and math.isfinite(image[v, u]):
+                n += 1
+        counts[i + 1] = n
+    offs = np.cumsum(counts)
+    out = np.empty(offs[-1], np.int64)
+    for i in range(nr):
+        v = v0 + i
+        pv = float(v)
+        k = offs[i]
+        for u in range(u0, u1 + 1):
+            pu = float(u)
+            if _within(pu, pv, a0, a1, ab0, ab1, L2, r_px, r2_lo, r2_hi) and \
+                    not excluded[v, u] and math.isfinite(image[v, u]):
+                out[k] = v * W + u
+                k += 1
+    return out
 
 
 def _select_pixels(view: FitView, seg: NDArray, radius_mm: float, n: int,
@@ -176,15 +406,11 @@ def _select_pixels(view: FitView, seg: NDArray, radius_mm: float, n: int,
     v1 = int(min(np.ceil(max(a[1], b[1]) + r_px + 1), H - 1))
     if u1 < u0 or v1 < v0:
         return np.zeros((0, 2))
-    vv, uu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1]
-    pu, pv = uu.ravel().astype(np.float64), vv.ravel().astype(np.float64)
     ab = b - a
     L2 = max(float(ab @ ab), 1e-12)
-    tt = np.clip(((pu - a[0]) * ab[0] + (pv - a[1]) * ab[1]) / L2, 0, 1)
-    dist = np.hypot(pu - (a[0] + tt * ab[0]), pv - (a[1] + tt * ab[1]))
-    sub = (slice(v0, v1 + 1), slice(u0, u1 + 1))
-    ok = (dist <= r_px) & ~view.excluded[sub].ravel() & np.isfinite(view.image[sub]).ravel()
-    full = (vv.ravel() * W + uu.ravel())[ok]  # row-major indices, ascending
+    full = _near_segment(float(a[0]), float(a[1]), float(ab[0]), float(ab[1]), L2, r_px,
+                         int(u0), u1, int(v0), v1, np.ascontiguousarray(view.excluded, bool),
+                         np.ascontiguousarray(view.image))
     if full.size > n:
         full = np.sort(rng.choice(full, size=n, replace=False))
     return np.stack([full % W, full // W], -1).astype(np.float64)
@@ -214,8 +440,7 @@ class _Problem:
             o, d, sn, sf, uv = o[keep], d[keep], sn[keep], sf[keep], uv[keep]
             rr, cc = np.round(uv[:, 1]).astype(int), np.round(uv[:, 0]).astype(int)
             y = v.image[rr, cc]
-            gain_map = noise_gain(v.image, ~v.excluded)
-            gain = gain_map[rr, cc]
+            gain = _noise_gain_at(v.image, v.excluded, rr, cc)
             O.append(o)
             D.append(d)
             SN.append(sn)
@@ -244,10 +469,53 @@ class _Problem:
         self.v0 = (1e-6 * ymax) ** 2 + 1e-300
 
     gloss: tuple[float, ...] = ()
+    #: fixed extra model columns ``(N, k)`` fitted with ``m`` (the halos of a shot's
+    #: other beams, :mod:`scatterscan.estimate.multifit`); None: none
+    extra: NDArray | None = None
+
+    #: fixed double-scattering basis ``(N, 3)`` added to the halo's (``fit_point`` with
+    #: ``FitSettings.double_scattering``); None: single scattering only
+    double: NDArray | None = None
 
     def basis(self, P, clamp):
-        return halo_basis(self.o, self.d, self.sn, self.sf, P, self.medium, self.surfaces,
-                          clamp=clamp, n_nodes=self.settings.n_nodes)
+        G = halo_basis(self.o, self.d, self.sn, self.sf, P, self.medium, self.surfaces,
+                       clamp=clamp, n_nodes=self.settings.n_nodes)
+        return G if self.double is None else G + self.double
+
+    def double_basis(self, P, clamp, box):
+        """The double-scattering basis at ``P`` on every pixel: exact on up to
+        ``double_pixels`` per camera, linearly interpolated in between (over the view
+        rays' closest approach to ``P``, in the plane across the camera's mean ray)."""
+        from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
+
+        from ..physics.double import double_basis
+
+        out = np.zeros((self.y.size, 3))
+        rng = np.random.default_rng(self.settings.seed + 1)
+        for ci in np.unique(self.cam):
+            idx = np.flatnonzero(self.cam == ci)
+            k = min(idx.size, max(self.settings.double_pixels, 3))
+            sub = np.sort(rng.choice(idx, size=k, replace=False)) if k < idx.size else idx
+            G2 = double_basis(self.o[sub], self.d[sub], self.sn[sub], self.sf[sub], P, self.medium,
+                              self.surfaces, box, clamp=clamp)
+            if sub.size == idx.size or sub.size < 8:
+                out[sub] = G2
+                continue
+            dm = self.d[idx].mean(axis=0)
+            dm /= np.linalg.norm(dm)
+            a1 = np.cross(dm, [1.0, 0.0, 0.0] if abs(dm[0]) < 0.9 else [0.0, 1.0, 0.0])
+            a1 /= np.linalg.norm(a1)
+            a2 = np.cross(dm, a1)
+            o, d = self.o[idx], self.d[idx]
+            s0 = np.sum((P - o) * d, axis=1)
+            e = o + s0[:, None] * d - P
+            xy = np.stack([e @ a1, e @ a2], -1)
+            pos = np.searchsorted(idx, sub)
+            lin = LinearNDInterpolator(xy[pos], G2)(xy)
+            near = NearestNDInterpolator(xy[pos], G2)(xy)
+            out[idx] = np.where(np.isfinite(lin), lin, near)
+            out[sub] = G2
+        return out
 
     def var(self, pred):
         p = np.maximum(pred, 0.0)
@@ -292,6 +560,8 @@ class _Problem:
         best = None
         for _ in range(self.settings.clamp_passes):
             G = self.basis(P, clamp)
+            if self.extra is not None:
+                G = np.concatenate([G, self.extra], axis=1)
             x, r2 = self.solve(G)
             m = x[:3]
             loss = float(r2.sum())
@@ -372,7 +642,23 @@ def fit_point(views: list[FitView], beam: Line3D, t_range: tuple[float, float], 
         glossy = _search(prob, beam, t0, t1, settings)
         glossy.glossy = True
         if glossy.chi2 < res.chi2:
-            return glossy
+            res = glossy
+        else:
+            prob.gloss = ()
+    if settings.double_scattering and np.linalg.norm(res.m) > 0:
+        # y ~ (G1(t) + G2(t*)) m + c: the double-scattering basis, which varies slowly
+        # with t, at the current point t* (clamped with its m), held fixed in a search
+        # near t*; recomputed at the new point while the point moves
+        lo, hi = np.asarray(box[0], float), np.asarray(box[1], float)
+        h = settings.double_halfwidth_mm
+        for _ in range(max(1, settings.double_rounds)):
+            prob.double = prob.double_basis(beam.at(res.t), res.m, (lo, hi))
+            new = _search(prob, beam, max(t0, res.t - h), min(t1, res.t + h), settings)
+            new.glossy = res.glossy
+            moved = abs(new.t - res.t)
+            res = new
+            if moved <= settings.fine_step_mm or np.linalg.norm(res.m) == 0:
+                break
     return res
 
 

@@ -1,0 +1,157 @@
+"""The trail detector's Numba kernels and shortcuts equal the straightforward NumPy/OpenCV
+versions they replace (exactly, or to rounding where noted)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from scatterscan.detect import trail as T
+from scatterscan.pipeline import _inpaint_bands
+
+
+def _data(seed, shape=(203, 311)):
+    rng = np.random.default_rng(seed)
+    img = rng.gamma(2.0, 50.0, shape)
+    valid = rng.random(shape) > 0.15
+    valid[40:90, 100:180] = False
+    return img, valid
+
+
+@pytest.mark.parametrize("f", [2, 3, 7])
+def test_reduce_is_the_block_mean_and_any(f):
+    img, valid = _data(f)
+    h2, w2 = img.shape[0] // f, img.shape[1] // f
+    small, small_mask = T._reduce(img, ~valid, f)
+    ref = img[: h2 * f, : w2 * f].reshape(h2, f, w2, f).mean(axis=(1, 3))
+    np.testing.assert_allclose(small, ref, rtol=1e-14)
+    np.testing.assert_array_equal(small_mask,
+                                  (~valid)[: h2 * f, : w2 * f].reshape(h2, f, w2, f).any(axis=(1, 3)))
+
+
+@pytest.mark.parametrize("theta", [0.0, 0.3, np.pi / 2, 2.0, 1e-12, np.pi / 2 + 1e-10])
+def test_band_pixels_are_those_of_the_whole_image_test(theta):
+    img, valid = _data(1)
+    region_a = valid & (img > 100)
+    line = T._Line(np.array([151.3, 97.8]), np.array([np.cos(theta), np.sin(theta)]))
+    band = T._band_pixels(img, valid, region_a, line, 17.5)
+    h, w = img.shape
+    u = np.arange(w, dtype=np.float64) - line.p0[0]
+    v = np.arange(h, dtype=np.float64) - line.p0[1]
+    rows, cols = np.nonzero(np.abs(v[:, None] * line.n[1] + u[None, :] * line.n[0]) <= 17.5)
+    np.testing.assert_array_equal(band.coords, np.stack([cols, rows], -1).astype(float))
+    np.testing.assert_array_equal(band.values, img[rows, cols])
+    np.testing.assert_array_equal(band.ok, valid[rows, cols])
+    np.testing.assert_array_equal(band.in_a, region_a[rows, cols])
+
+
+@pytest.mark.parametrize("theta", [0.0, 0.7, np.pi / 2, 2.5])
+def test_band_mask_equals_the_mgrid_version(theta):
+    shape = (203, 311)
+    d = np.array([np.cos(theta), np.sin(theta)])
+    n = np.array([-d[1], d[0]])
+    start = np.array([20.25, 180.5])
+    stop = start + 150.0 * d
+    got = T._band(shape, start, stop, d, n, 4.3)
+    h, w = shape
+    vv, uu = np.mgrid[0:h, 0:w]
+    rel_u, rel_v = uu - start[0], vv - start[1]
+    t = rel_u * d[0] + rel_v * d[1]
+    s = rel_u * n[0] + rel_v * n[1]
+    length = float((stop - start) @ d)
+    want = (np.abs(s) <= 4.3) & (t >= -4.3) & (t <= length + 4.3)
+    np.testing.assert_array_equal(got, want)
+
+
+def _block_sigma_reference(resid, valid, block):
+    """The former NumPy implementation of ``_block_sigma``."""
+    h, w = resid.shape
+    nby, nbx = -(-h // block), -(-w // block)
+    pad = np.full((nby * block, nbx * block), np.nan)
+    pad[:h, :w] = np.where(valid, resid, np.nan)
+    tiles = pad.reshape(nby, block, nbx, block).transpose(0, 2, 1, 3).reshape(nby * nbx, -1)
+    count = np.sum(~np.isnan(tiles), axis=-1)
+    enough = count >= max(16, tiles.shape[-1] // 8)
+    glob = T._MAD_TO_SIGMA * T._mad(resid[valid])
+    sig = np.full(nby * nbx, glob)
+    if enough.any():
+        t, n = tiles[enough], count[enough]
+        med = T._nan_median_rows(t, n)
+        sig[enough] = T._MAD_TO_SIGMA * T._nan_median_rows(np.abs(t - med[:, None]), n)
+    sig = np.maximum(sig, max(0.1 * glob, T._SIGMA_FLOOR)).reshape(nby, nbx)
+    full = cv2.resize(sig, (nbx * block, nby * block), interpolation=cv2.INTER_LINEAR)
+    return full[:h, :w]
+
+
+@pytest.mark.parametrize("block", [16, 23, 40])
+def test_block_sigma_equals_the_numpy_version(block):
+    img, valid = _data(block)
+    resid = np.log(img) - np.log(img).mean()
+    np.testing.assert_array_equal(T._block_sigma(resid, valid, block),
+                                  _block_sigma_reference(resid, valid, block))
+
+
+def _local_linear_reference(values, weights, sigma):
+    """The former implementation: nine 2D filters, then the solve in NumPy."""
+    r = int(np.ceil(3.0 * sigma))
+    x = np.arange(-r, r + 1, dtype=np.float32) / np.float32(sigma)
+    g = np.exp(-0.5 * x * x)
+    kern = (g, x * g, x * x * g)
+    sel = weights > 0
+    offset = float(np.median(values[sel])) if sel.any() else 0.0
+    w32 = weights.astype(np.float32)
+    wf = (weights * (values - offset)).astype(np.float32)
+
+    def conv(src, i, j):
+        out = cv2.sepFilter2D(src, cv2.CV_32F, kern[i], kern[j], borderType=cv2.BORDER_CONSTANT)
+        return out.astype(np.float64)
+
+    m00 = conv(w32, 0, 0)
+    m00 += 1e-6 * float(m00.max()) + 1e-30
+    m10, m01, m11 = conv(w32, 1, 0), conv(w32, 0, 1), conv(w32, 1, 1)
+    m20, m02 = conv(w32, 2, 0) + 1e-3 * m00, conv(w32, 0, 2) + 1e-3 * m00
+    b0, b1, b2 = conv(wf, 0, 0), conv(wf, 1, 0), conv(wf, 0, 1)
+    c0 = m20 * m02 - m11 * m11
+    c1 = m01 * m11 - m10 * m02
+    c2 = m10 * m11 - m01 * m20
+    return (c0 * b0 + c1 * b1 + c2 * b2) / (m00 * c0 + m10 * c1 + m01 * c2) + offset
+
+
+@pytest.mark.parametrize("sigma", [6.0, 14.8])
+def test_local_linear_equals_the_nine_filter_version(sigma):
+    img, valid = _data(int(sigma))
+    values = np.log(img)
+    np.testing.assert_array_equal(T._local_linear(values, valid.astype(np.float64), sigma),
+                                  _local_linear_reference(values, valid.astype(np.float64), sigma))
+
+
+def test_float32_values():
+    x = np.random.default_rng(0).normal(size=(31, 17)) * 1e3
+    np.testing.assert_array_equal(T._float32_values(x), x.astype(np.float32).astype(np.float64))
+
+
+class _Tr:
+    def __init__(self, mask):
+        self.trail_mask = mask
+
+
+@pytest.mark.parametrize("where", ["inside", "edge"])
+def test_inpaint_on_the_bands_box_equals_the_whole_image(where):
+    img, _ = _data(5, (300, 400))
+    work = img.astype(np.float32)
+    masks = [np.zeros(img.shape, bool), np.zeros(img.shape, bool)]
+    if where == "inside":
+        masks[0][100:104, 60:250] = True
+        masks[1][150:230, 200:203] = True
+    else:
+        masks[0][0:3, 0:400] = True
+        masks[1][100:300, 395:400] = True
+    trails = [_Tr(m) for m in masks]
+    band = np.zeros(img.shape, np.uint8)
+    for m in masks:
+        band |= m.astype(np.uint8)
+    band = cv2.dilate(band, np.ones((5, 5), np.uint8))
+    want = cv2.inpaint(work, band, 5, cv2.INPAINT_TELEA)
+    got = _inpaint_bands(T._float32_values(img), trails)
+    np.testing.assert_array_equal(got, want.astype(np.float64))

@@ -1,0 +1,139 @@
+"""The fit's pixel selection and noise gain, computed near the beam only, equal the
+straightforward whole-image versions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from scatterscan.estimate.modelfit import FitView, _noise_gain_at, _select_pixels, noise_gain
+
+
+class _Cam:
+    """Stands in for a Camera: the identity projection of (u, v, *) points, 1 px per mm."""
+
+    def project(self, X):
+        return np.asarray(X, float)[..., :2]
+
+    def image_length(self, X, mm):
+        return mm
+
+
+def _reference_select(view, seg, radius_mm, n, rng):
+    """The former implementation (every pixel of the bounding box, NumPy)."""
+    cam = view.camera
+    uv = cam.project(seg)
+    r_px = float(cam.image_length(seg.mean(axis=0), radius_mm))
+    H, W = view.image.shape
+    a, b = uv
+    u0, v0 = np.maximum(np.floor(np.minimum(a, b) - r_px - 1), 0).astype(int)
+    u1 = int(min(np.ceil(max(a[0], b[0]) + r_px + 1), W - 1))
+    v1 = int(min(np.ceil(max(a[1], b[1]) + r_px + 1), H - 1))
+    if u1 < u0 or v1 < v0:
+        return np.zeros((0, 2))
+    vv, uu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1]
+    pu, pv = uu.ravel().astype(np.float64), vv.ravel().astype(np.float64)
+    ab = b - a
+    L2 = max(float(ab @ ab), 1e-12)
+    tt = np.clip(((pu - a[0]) * ab[0] + (pv - a[1]) * ab[1]) / L2, 0, 1)
+    dist = np.hypot(pu - (a[0] + tt * ab[0]), pv - (a[1] + tt * ab[1]))
+    sub = (slice(v0, v1 + 1), slice(u0, u1 + 1))
+    ok = (dist <= r_px) & ~view.excluded[sub].ravel() & np.isfinite(view.image[sub]).ravel()
+    full = (vv.ravel() * W + uu.ravel())[ok]
+    if full.size > n:
+        full = np.sort(rng.choice(full, size=n, replace=False))
+    return np.stack([full % W, full // W], -1).astype(np.float64)
+
+
+def _image(seed, shape=(301, 437)):
+    rng = np.random.default_rng(seed)
+    H, W = shape
+    vv, uu = np.mgrid[0:H, 0:W]
+    lam = 50.0 + 400.0 * np.exp(-((uu - 0.6 * W) ** 2 + (vv - 0.4 * H) ** 2) / (0.1 * W * W))
+    gain = np.where(uu < W // 2, 0.5, 2.0)  # two gains, as an HDR merge has
+    img = rng.poisson(lam / gain) * gain
+    excluded = (np.abs((uu - 0.3 * W) * 0.8 - (vv - 0.5 * H) * 0.6) < 9)  # a band
+    excluded |= (uu - 0.8 * W) ** 2 + (vv - 0.7 * H) ** 2 < 40**2  # a disc
+    excluded |= rng.random(shape) < 0.02
+    return img, excluded
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seg", [((100.0, 80.0), (160.5, 200.2)), ((3.0, 2.5), (3.0, 2.5)),
+                                 ((430.0, 10.0), (300.0, 290.0)),
+                                 ((100.0, 80.0), (100.0, 80.0))])  # pixels at exactly 70 px
+def test_select_pixels_equals_the_whole_box_version(seed, seg):
+    img, excluded = _image(seed)
+    img[5, 7] = np.nan
+    seg = np.array([[*seg[0], 0.0], [*seg[1], 0.0]])
+    view = FitView(_Cam(), img, excluded)
+    for n in (200, 10**7):
+        got = _select_pixels(view, seg, 70.0, n, np.random.default_rng(seed))
+        want = _reference_select(view, seg, 70.0, n, np.random.default_rng(seed))
+        np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_noise_gain_at_pixels_equals_the_whole_map(seed):
+    img, excluded = _image(seed)
+    full = noise_gain(img, ~excluded)
+    rng = np.random.default_rng(seed)
+    # pixels everywhere (edges, tiles cut by the band and the disc: the image's median)
+    rows = rng.integers(0, img.shape[0], 500)
+    cols = rng.integers(0, img.shape[1], 500)
+    got = _noise_gain_at(img, excluded, rows, cols)
+    np.testing.assert_allclose(got, full[rows, cols], rtol=1e-12, atol=0)
+    # a few pixels in one corner (only its tiles computed)
+    rows, cols = rng.integers(250, 301, 40), rng.integers(0, 60, 40)
+    np.testing.assert_allclose(_noise_gain_at(img, excluded, rows, cols), full[rows, cols],
+                               rtol=1e-12, atol=0)
+    # pixels only in tiles with too few valid pixels: the whole image's median
+    ex = excluded.copy()
+    ex[64:128, 64:128] = True
+    ex[70, 70] = False
+    full = noise_gain(img, ~ex)
+    got = _noise_gain_at(img, ex, np.array([70]), np.array([70]))
+    np.testing.assert_allclose(got, full[[70], [70]], rtol=1e-12, atol=0)
+
+
+def test_noise_gain_at_with_almost_nothing_valid_is_zero():
+    img, _ = _image(0, (80, 90))
+    ex = np.ones(img.shape, bool)
+    ex[10:14, 10:14] = False
+    assert np.all(_noise_gain_at(img, ex, np.array([11]), np.array([12])) == 0)
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 1000, 1001])
+def test_median_kernel_equals_numpy(n):
+    from scatterscan.estimate.modelfit import _median_nonneg
+
+    rng = np.random.default_rng(n)
+    for x in (rng.exponential(size=n), np.round(rng.exponential(size=n), 1),
+              np.concatenate([rng.random(n) * 1e-300, [np.inf] * (n // 3)])):
+        with_nan = np.concatenate([x, [np.nan] * 5])
+        rng.shuffle(with_nan)
+        assert _median_nonneg(with_nan, x.size) == np.median(x)
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_ratio_kernel_equals_the_opencv_version(seed):
+    """The fused kernel's ratios equal those of ``_noise_ratio`` (OpenCV) to rounding, the
+    same on a region as on the whole image, and their median is ``nanmedian``'s."""
+    from scatterscan.estimate.modelfit import _gain_kernel, _median_nonneg, _noise_ratio, _ratio_values
+
+    img, excluded = _image(seed)
+    ratio, good = _noise_ratio(img, ~excluded)
+    k, c = _gain_kernel()
+    ex = excluded.view(np.uint8)
+    full, n = _ratio_values(img, ex, k, c, 0, img.shape[0], 0, img.shape[1])
+    assert n == good.sum()
+    np.testing.assert_array_equal(np.isnan(full), ~good)
+    # (r^2 of a residual near 0 carries the rounding of the local mean: absolute error)
+    np.testing.assert_allclose(full[good], ratio[good], rtol=1e-12,
+                               atol=1e-12 * float(np.median(ratio[good])))
+    for r0, r1, c0, c1 in ((0, 32, 0, 64), (64, 301, 96, 437), (5, 17, 300, 301)):
+        part, m = _ratio_values(img, ex, k, c, r0, r1, c0, c1)
+        np.testing.assert_array_equal(part, full[r0:r1, c0:c1])
+        assert m == np.isfinite(part).sum()
+    assert _median_nonneg(full.reshape(-1), n) == pytest.approx(float(np.nanmedian(ratio)),
+                                                                rel=1e-12)
