@@ -2,15 +2,18 @@
 
 Usage::
 
-    python benchmarks/bench_geometry.py [--work DIR] [--models fit,paper] [--resolution 1024x768]
+    python benchmarks/bench_geometry.py [--work DIR] [--models fit,paper,paper-exact]
+                                        [--resolution 1024x768]
 
 Simulates (seed 0, default noise) the white plate three ways -- the paper's orthographic
 cameras 4 m away looking orthogonally through the walls (``white-plate``), pinhole
 cameras 1 m away with lens distortion (``white-plate-perspective``), and the
 orthographic cameras turned 20 deg off the walls' normals (``white-plate-oblique``) --
 and reconstructs each with refraction through the walls (the default) and with
-straight view rays (``--no-refraction``). Prints a Markdown table and writes
-``benchmarks/geometry.md``.
+straight view rays (``--no-refraction``). Estimators: ``fit`` (the default), ``paper``
+(the paper's score, 1/k; k in 3D for pinholes) and ``paper-exact`` (the paper's score
+with the exact fall-off, ``--falloff exact``). Prints a Markdown table and writes
+``benchmarks/geometry.md`` (rows of estimators not run are kept from the last run).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import json
 import time
 from pathlib import Path
 
+from scatterscan.estimate.ratio import RatioSettings
 from scatterscan.evaluate import evaluate
 from scatterscan.pipeline import ReconstructSettings, reconstruct_scan
 from scatterscan.simulate.scenes import builtin_scene
@@ -36,7 +40,7 @@ SCENES = {
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--work", type=Path, default=Path("bench-geometry"))
-    ap.add_argument("--models", default="fit,paper")
+    ap.add_argument("--models", default="fit,paper,paper-exact")
     ap.add_argument("--resolution", default="1024x768")
     ap.add_argument("--shots", type=int, default=None)
     args = ap.parse_args()
@@ -55,8 +59,11 @@ def main() -> None:
                 if name == "white-plate" and not refraction:
                     continue  # orthogonal orthographic views: refraction changes nothing
                 out = args.work / f"out-{name}-{model}-{'refr' if refraction else 'straight'}"
-                reconstruct_scan(scan, out, model=model,
-                                 settings=ReconstructSettings(model=model, refraction=refraction))
+                est = "paper" if model.startswith("paper") else model
+                ratio = RatioSettings(falloff="exact" if model == "paper-exact" else "1/k")
+                reconstruct_scan(scan, out, model=est,
+                                 settings=ReconstructSettings(model=est, refraction=refraction,
+                                                              ratio=ratio))
                 shots = json.loads((out / "report.json").read_text())["shots"]
                 dt = sum(sum(s.get("timings_s", {}).values()) for s in shots)
                 s = evaluate(out / "points.csv", truth)["summary"]

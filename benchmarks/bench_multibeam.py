@@ -8,8 +8,9 @@ Simulates (seed 0, default noise) the white plate's 12 points lit one at a time
 (``white-plate``), two at a time (``white-plate-2beams``, 6 shots) and four at a time
 (``white-plate-4beams``, 3 shots), with the beams unknown to the reconstruction (two
 views: trails matched across the cameras), and reconstructs each with the joint fit of
-the superposed halos and, for comparison, with independent fits (each beam's model
-lacking the other beams' halos, ``joint_rounds=0``). Prints a Markdown table and writes
+the superposed halos and, for comparison (two beams), with independent fits (each
+beam's model lacking the other beams' halos, ``joint_rounds=0``; the trails are still
+matched with the joint model). Prints a Markdown table and writes
 ``benchmarks/multibeam.md``.
 """
 
@@ -43,7 +44,7 @@ def main() -> None:
             simulate_scan(builtin_scene(name, w, h), scan, seed=0)
             print(f"simulated {name} in {time.perf_counter() - t:.0f} s", flush=True)
         truth = scan.parent / f"{scan.name}.truth.csv"
-        for joint in ((True,) if beams == 1 else (True, False)):
+        for joint in ((True,) if beams != 2 else (True, False)):
             out = args.work / f"out-{name}-{'joint' if joint else 'independent'}"
             t = time.perf_counter()
             reconstruct_scan(scan, out, settings=ReconstructSettings(joint_rounds=8 if joint else 0))

@@ -213,3 +213,20 @@ def test_journal_keeps_every_beam_of_a_shot(tmp_path):
     assert back[0].xyz == (1.0, 2.0, 3.0) and back[1].status == "poor_fit"
     flat = flat_rows([shots["m01"][0], shots["p02"][0]])
     assert [r.key for r in flat] == ["m01:1", "m01:2", "p02:1"]  # the single-beam shot: beam 1
+
+
+def test_evaluate_pairs_unknown_beams_by_distance(tmp_path):
+    """Unknown beams are numbered in the order their trails were found: a shot's points
+    are paired with its true points by least total distance."""
+    truth = [TruthRow("m01", (0.0, 0.0, 0.0), beam=1), TruthRow("m01", (50.0, 0.0, 0.0), beam=2),
+             TruthRow("m02", (0.0, 9.0, 0.0), beam=1), TruthRow("m02", (0.0, 90.0, 0.0), beam=2)]
+    t = write_truth_csv(tmp_path / "s.truth.csv", truth)
+    rows = [PointRow("m01", "ok", (50.1, 0.0, 0.0), 1.0, {}, {"beam": 1}),
+            PointRow("m01", "ok", (0.0, 0.2, 0.0), 1.0, {}, {"beam": 2}),
+            PointRow("m02", "no_trail", extra={"beam": 1}),
+            PointRow("m02", "ok", (0.0, 9.3, 0.0), 1.0, {}, {"beam": 2})]
+    ev = evaluate(write_points_csv(tmp_path / "points.csv", rows, []), t)
+    err = {s["shot"]: s["error_3d_mm"] for s in ev["shots"]}
+    assert err == {"m01:1": pytest.approx(0.1), "m01:2": pytest.approx(0.2),
+                   "m02:2": pytest.approx(0.3), "m02:1": None}
+    assert ev["summary"]["n_ok"] == 3

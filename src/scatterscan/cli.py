@@ -119,11 +119,16 @@ def simulate(
     noise: Annotated[bool, typer.Option("--noise/--no-noise", help="Photon + read noise.")] = True,
     bracket: Annotated[bool, typer.Option(help="Write 7-exposure brackets (16-bit).")] = False,
     seed: Annotated[int, typer.Option(help="Noise seed.")] = 0,
-    known_beam: Annotated[bool, typer.Option(help="Write each shot's beam as `laser`.")] = False,
+    known_beam: Annotated[bool, typer.Option(help="Write each shot's beam as `laser` "
+                                             "(several beams: `lasers`).")] = False,
+    double_scattering: Annotated[bool, typer.Option(
+        "--double-scattering", help="Also render light scattered twice in the medium "
+        "(every 8th pixel, interpolated; slower).")] = False,
     force: Annotated[bool, typer.Option(help="Replace an existing output folder.")] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
 ) -> None:
     """Render a scene into a scan folder OUTPUT/ and its truth OUTPUT.truth.csv."""
+    from .simulate.render import RenderSettings
     from .simulate.scene import SceneError
     from .simulate.writer import simulate_scan
 
@@ -134,6 +139,7 @@ def simulate(
             task = prog.add_task(f"simulate {sc.name}", total=len(sc.shots) * len(sc.cameras))
             r = simulate_scan(sc, output, noise=noise, bracket=bracket, seed=seed, force=force,
                               known_beam=known_beam,
+                              settings=RenderSettings(double_scattering=double_scattering),
                               progress=lambda stage, d, t: prog.update(task, completed=d))
     except SceneError as e:
         _fail(str(e))
@@ -166,6 +172,9 @@ def reconstruct(
     refraction: Annotated[bool, typer.Option(help="Refract view rays through the tank walls "
                                              "(Snell's law, the manifest's [tank]); "
                                              "--no-refraction assumes straight rays.")] = True,
+    double_scattering: Annotated[bool, typer.Option(
+        "--double-scattering", help="--model fit: add light scattered twice in the medium to "
+        "the forward model (dense media; slower).")] = False,
 ) -> None:
     """Find the occluded reflecting point of every shot: OUTPUT/points.csv, .ply, report.json."""
     from .pipeline import ReconstructSettings, reconstruct_scan
@@ -173,6 +182,7 @@ def reconstruct(
 
     if model not in ("fit", "paper"):
         _fail(f"--model: must be 'fit' or 'paper', got {model!r}")
+    from .estimate.modelfit import FitSettings
     from .estimate.ratio import FALLOFFS, RatioSettings
 
     if falloff not in FALLOFFS:
@@ -183,7 +193,8 @@ def reconstruct(
             res = reconstruct_scan(
                 scan, output, model=model, workers=workers, scheduler=scheduler,
                 settings=ReconstructSettings(model=model, refraction=refraction,
-                                             ratio=RatioSettings(falloff=falloff)),
+                                             ratio=RatioSettings(falloff=falloff),
+                                             fit=FitSettings(double_scattering=double_scattering)),
                 transfer=transfer, resume=resume,
                 progress=lambda d, t: prog.update(task, completed=d, total=t))
     except ScanError as e:

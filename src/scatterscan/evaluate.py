@@ -24,7 +24,15 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
-from scatterscan.results import PointRow, ResultsError, TruthRow, read_points_csv, read_truth_csv
+from scatterscan.results import (
+    PointRow,
+    PointsTable,
+    ResultsError,
+    TruthRow,
+    TruthTable,
+    read_points_csv,
+    read_truth_csv,
+)
 
 __all__ = ["evaluate", "format_table", "surface_path_for_truth"]
 
@@ -81,6 +89,40 @@ def surface_path_for_truth(truth_csv: str | os.PathLike[str]) -> Path:
     return p.with_name(f"{name}.surface.ply")
 
 
+def _pair_beams(pts: PointsTable, truth: TruthTable) -> TruthTable:
+    """Renumber the true beams of each multi-beam shot after the points they pair with.
+
+    Beams the reconstruction had to tell apart itself (no ``lasers``) get numbers in the
+    order it found their trails, not the scene's; so a shot's ``ok`` points are paired
+    with its true points by the assignment of least total distance (Hungarian), and
+    the remaining true beams take the remaining numbers in order.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    by_shot: dict[str, list[TruthRow]] = {}
+    for t in truth.rows:
+        if t.beam is not None:
+            by_shot.setdefault(t.shot, []).append(t)
+    renum: dict[int, int] = {}
+    for shot, trs in by_shot.items():
+        prs = [p for p in pts.rows if p.shot == shot and p.beam is not None]
+        ok = [p for p in prs if p.ok and p.xyz is not None]
+        if len(trs) < 2 or not ok:
+            continue
+        cost = np.array([[np.linalg.norm(np.subtract(p.xyz, t.xyz)) for t in trs] for p in ok])
+        pi, ti = linear_sum_assignment(cost)
+        taken = {int(ok[i].beam): trs[j] for i, j in zip(pi, ti, strict=True)}  # type: ignore[arg-type]
+        free_nums = [p.beam for p in prs if p.beam not in taken]
+        free_nums += [t.beam for t in trs if t.beam not in taken and t.beam not in free_nums]
+        rest = [t for t in trs if all(t is not v for v in taken.values())]
+        for num, t in list(taken.items()) + list(zip(free_nums, rest, strict=False)):
+            renum[id(t)] = int(num)  # type: ignore[arg-type]
+    if not renum:
+        return truth
+    rows = [TruthRow(t.shot, t.xyz, t.uv, renum.get(id(t), t.beam)) for t in truth.rows]
+    return TruthTable(truth.cameras, rows)
+
+
 def evaluate(
     points_csv: str | os.PathLike[str], truth_csv: str | os.PathLike[str],
     surface: str | os.PathLike[str] | None = None,
@@ -123,6 +165,7 @@ def evaluate(
     """
     pts = read_points_csv(points_csv)
     truth = read_truth_csv(truth_csv)
+    truth = _pair_beams(pts, truth)
     cams = [c for c in pts.cameras if c in truth.cameras]
     pmap = {r.key: r for r in pts.rows}
     tmap = {r.key: r for r in truth.rows}

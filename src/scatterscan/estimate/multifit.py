@@ -125,6 +125,14 @@ def fit_points(views: list[FitView], beams: list[Line3D], t_ranges: list[tuple[f
     if not probs:
         raise ValueError("no pixel to fit: every pixel near the beams is masked")
     prob = _merge(probs)
+    results, info = _descent(prob, beams, ranges, settings, rounds, tol_mm)
+    info["n_pixels"] = prob.n_pixels
+    return results, info
+
+
+def _descent(prob: _Problem, beams: list[Line3D], ranges: list[tuple[float, float]],
+             settings: FitSettings, rounds: int, tol_mm: float) -> tuple[list[FitResult], dict]:
+    """The coordinate descent of :func:`fit_points` on the merged problem ``prob``."""
 
     def search(b: int, others: list[FitResult | None], lo: float, hi: float) -> FitResult:
         cols = [prob.basis(r.point, r.m) for k, r in enumerate(others)
@@ -158,31 +166,34 @@ def fit_points(views: list[FitView], beams: list[Line3D], t_ranges: list[tuple[f
         if moved <= tol_mm:
             break
     prob.extra = None
-    info = {"rounds": len(moves), "moves_mm": moves, "independent_t_mm": independent,
-            "n_pixels": prob.n_pixels}
-    return [r for r in results if r is not None], info
+    return ([r for r in results if r is not None],
+            {"rounds": len(moves), "moves_mm": moves, "independent_t_mm": independent})
 
 
 def rank_assignments(views: list[FitView], lines: list[Line3D],
                      t_ranges: list[tuple[float, float]], assignments: list[list[int]],
                      medium: Medium, box: tuple[NDArray, NDArray],
                      surfaces: Surfaces | None = None,
-                     settings: FitSettings | None = None) -> tuple[int, list[float]]:
+                     settings: FitSettings | None = None, joint_top: int = 3
+                     ) -> tuple[int, list[float]]:
     """Which set of candidate beams explains the images best (matching trails by the model).
 
     Every candidate line (a pair of trails of two cameras) is fitted alone (a coarser
     search: twice the coarse step, 1 mm fine steps) over the pixels near *all*
     candidates (``n_pixels / len(lines)`` drawn near each, at least 500); each
-    assignment (a set of lines, one per beam) is then scored by the loss of the joint
-    linear model with its lines' halos at their fitted points, over those same pixels,
-    so the scores compare.
+    assignment (a set of lines, one per beam) gets the loss of the joint linear model
+    with its lines' halos at those points, over those same pixels. The ``joint_top``
+    best then get a quick joint fit (the coordinate descent of :func:`fit_points` with
+    the coarser search, at most 3 rounds) and are scored again by the joint loss at
+    its points; the lowest of these wins. (Alone, a line's minimum is pulled toward the
+    other beams' halos, which can make a wrong pairing look better.)
 
     Returns
     -------
     best : int
         Index of the assignment with the lowest loss.
     losses : list of float
-        Loss of each assignment.
+        Loss of each assignment (after its joint fit for the ``joint_top`` best).
     """
     settings = FitSettings() if settings is None else settings
     surfaces = empty_surfaces() if surfaces is None else surfaces
@@ -198,19 +209,35 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
     if not probs:
         raise ValueError("no pixel to fit: every pixel near the beams is masked")
     prob = _merge(probs)
-    cols = []
     quick = replace(settings, coarse_step_mm=2 * settings.coarse_step_mm, fine_step_mm=1.0,
                     fine_halfwidth_mm=settings.coarse_step_mm)
+    # 1. every candidate line alone: a first ranking (each line's halo at its own minimum)
+    cols = []
+    fits = []
     for line, (t0, t1) in zip(lines, t_ranges, strict=True):
         prob.beam = line
         res = _search(prob, line, float(t0), float(max(t1, t0 + 1.0)), quick)
+        fits.append(res)
         cols.append(prob.basis(res.point, res.m) if np.linalg.norm(res.m) > 0 else None)
-    losses = []
-    for a in assignments:
-        G = [cols[i] for i in a if cols[i] is not None]
+
+    def joint_loss(columns):
+        G = [c for c in columns if c is not None]
         if not G:
-            losses.append(float("inf"))
-            continue
+            return float("inf")
         _, r2 = prob.solve(np.concatenate(G, axis=1))
-        losses.append(float(r2.sum()))
-    return int(np.argmin(losses)), losses
+        return float(r2.sum())
+
+    first = [joint_loss([cols[i] for i in a]) for a in assignments]
+    # 2. the best few: a (quick) joint fit each, on the same pixels, scored the same way
+    # (alone, a line's minimum is pulled by the other beams' halos, which can favour a
+    # wrong pairing)
+    losses = list(first)
+    top = list(np.argsort(first)[:joint_top]) if len(assignments) > 1 else []
+    for k in top:
+        a = assignments[k]
+        res, _ = _descent(prob, [lines[i] for i in a],
+                          [(float(t_ranges[i][0]), float(max(t_ranges[i][1], t_ranges[i][0] + 1.0)))
+                           for i in a], quick, rounds=3, tol_mm=quick.fine_step_mm)
+        losses[k] = joint_loss([prob.basis(r.point, r.m) for r in res if np.linalg.norm(r.m) > 0])
+    ranked = [losses[k] if k in top else float("inf") for k in range(len(assignments))]
+    return int(np.argmin(ranked)), losses

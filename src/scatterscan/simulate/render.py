@@ -47,6 +47,12 @@ class RenderSettings:
         the smooth cells in between (rough cells are integrated exactly); ``0``
         chooses 4 for pixels finer than 0.1 mm (full-size DSLR shots), 2 below 0.2 mm,
         else 1 (the default 1024 x 768 shots are integrated at every pixel).
+    double_scattering : bool
+        Add the light scattered twice in the medium
+        (:func:`scatterscan.physics.double.double_radiance`), integrated on every
+        ``double_stride``-th pixel and interpolated (:func:`_double_halo`).
+    double_stride : int
+        Grid step of the double-scattered halo, px.
     """
 
     n_nodes: int = 32
@@ -56,6 +62,8 @@ class RenderSettings:
     edge_tol: float = 0.05
     spot_radius_px: float = 6.0
     halo_stride: int = 0
+    double_scattering: bool = False
+    double_stride: int = 8
 
 
 @dataclass
@@ -221,7 +229,48 @@ def render_camera(scene: Scene, camera: Camera, geo: ShotGeometry, surfaces: Sur
             base = np.stack([sub % W, sub // W], axis=-1).astype(np.float64)
             h, _ = _halo((base[:, None, :] + off_h[None]).reshape(-1, 2))
             flat[sub] = h.reshape(sub.size, -1).mean(axis=1)
+    if settings.double_scattering:
+        halo += _double_halo(scene, camera, geo, surfaces, medium, lobe, settings.double_stride,
+                             surf)
     return (halo + trail).astype(np.float32)
+
+
+def _grid_lines(n: int, stride: int) -> np.ndarray:
+    """``0, stride, 2 stride, ...`` and the last index ``n - 1``."""
+    g = np.arange(0, n, max(1, stride))
+    return g if g[-1] == n - 1 else np.append(g, n - 1)
+
+
+def _double_halo(scene, camera, geo, surfaces, medium, lobe, stride, surf) -> np.ndarray:
+    """The double-scattered halo ``(H, W)``: exact on a grid of every ``stride``-th pixel
+    (and the last row / column), bilinear in between over the cell's corners that see the
+    same surface as the pixel (``surf``; all four where none does), so that the values of
+    a silhouette's two sides are not mixed."""
+    from ..physics.double import double_radiance
+
+    H, W = surf.shape
+    rows, cols = _grid_lines(H, stride), _grid_lines(W, stride)
+    vv, uu = np.meshgrid(rows.astype(float), cols.astype(float), indexing="ij")
+    o, d, sn, sf, pid = view_rays(camera, np.stack([uu.ravel(), vv.ravel()], -1), scene, surfaces)
+    val = double_radiance(o, d, sn, sf, geo.spot, geo.normal, geo.direction, geo.power_at_spot,
+                          lobe, medium, surfaces, scene.box).reshape(rows.size, cols.size)
+    gpid = pid.reshape(rows.size, cols.size)
+    ir = np.clip(np.searchsorted(rows, np.arange(H), side="right") - 1, 0, rows.size - 2)
+    ic = np.clip(np.searchsorted(cols, np.arange(W), side="right") - 1, 0, cols.size - 2)
+    fr = (np.arange(H) - rows[ir]) / (rows[ir + 1] - rows[ir])
+    fc = (np.arange(W) - cols[ic]) / (cols[ic + 1] - cols[ic])
+    num = np.zeros((H, W))
+    den = np.zeros((H, W))
+    num_all = np.zeros((H, W))
+    for dr, wr in ((0, 1.0 - fr), (1, fr)):
+        for dc, wc in ((0, 1.0 - fc), (1, fc)):
+            w = wr[:, None] * wc[None, :]
+            v = val[(ir + dr)[:, None], (ic + dc)[None, :]]
+            same = gpid[(ir + dr)[:, None], (ic + dc)[None, :]] == surf
+            num_all += w * v
+            num += np.where(same, w * v, 0.0)
+            den += np.where(same, w, 0.0)
+    return np.where(den > 1e-9, num / np.maximum(den, 1e-300), num_all)
 
 
 def _auto_stride(camera: Camera, spot: np.ndarray) -> int:
