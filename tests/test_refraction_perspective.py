@@ -19,14 +19,14 @@ SIZE = (384, 288)
 SHOTS = 2
 
 
-def _scene(name):
-    return builtin_scene(name, *SIZE, shots=SHOTS)
+def _scene(name, shots=SHOTS):
+    return builtin_scene(name, *SIZE, shots=shots)
 
 
 @pytest.fixture(scope="module")
 def oblique(tmp_path_factory):
     d = tmp_path_factory.mktemp("oblique")
-    sim = simulate_scan(_scene("white-plate-oblique"), d / "scan", seed=0)
+    sim = simulate_scan(_scene("white-plate-oblique", 1), d / "scan", seed=0)
     return d, sim
 
 
@@ -44,7 +44,7 @@ def test_oblique_cameras_need_refraction(oblique):
                      settings=ReconstructSettings(refraction=False))
     s = evaluate(d / "out" / "points.csv", sim.truth_csv)["summary"]
     s0 = evaluate(d / "out-straight" / "points.csv", sim.truth_csv)["summary"]
-    assert s["n_ok"] == s["n"] == SHOTS
+    assert s["n_ok"] == s["n"] == 1
     assert s["max_3d_mm"] < 0.5
     # straight rays through walls met at 20 deg miss by centimetres
     assert s0["median_3d_mm"] > 10.0

@@ -51,7 +51,7 @@ import numba as nb
 import numpy as np
 
 from ..geometry.primitives import first_hit, ray_box
-from .halo import NMAX, Lobe, _f64, _gl_tables, _halo_ray, _poly_cones
+from .halo import NMAX, Lobe, _f64, _foot, _gl_tables, _halo_ray, _poly_cones
 
 __all__ = ["DoubleQuadrature", "double_radiance", "double_basis", "direction_sets"]
 
@@ -168,14 +168,8 @@ def _double_ray(o, d, sn, sf, p0, n, wi, E, lobe, mode, mclamp, sigma_t, sigma_s
         out[k] = 0.0
     if sf <= sn:
         return
-    r0 = p0[0] - o[0]
-    r1 = p0[1] - o[1]
-    r2 = p0[2] - o[2]
-    s0 = r0 * d[0] + r1 * d[1] + r2 * d[2]
-    q0 = o[0] + s0 * d[0] - p0[0]
-    q1 = o[1] + s0 * d[1] - p0[1]
-    q2 = o[2] + s0 * d[2] - p0[2]
-    D = max(math.sqrt(q0 * q0 + q1 * q1 + q2 * q2), 1e-3)
+    s0, _, _, _, D = _foot(o, d, p0)
+    D = max(D, 1e-3)
     pa = math.atan((sn - s0) / D)
     pb = math.atan((sf - s0) / D)
     if pb <= pa:

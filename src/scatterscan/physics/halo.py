@@ -238,6 +238,20 @@ def _visible_pieces(p0, o, d, sn, sf, polys, poly_nv, cones, lo, hi, pieces):
     return k
 
 
+@nb.njit(cache=True, inline="always")
+def _foot(o, d, p0):
+    """Closest approach of the ray ``o + s d`` to ``p0``: ``s0``, the offset ``e = o + s0 d - p0``
+    (3 numbers) and its length ``D`` (the angle substitution ``s = s0 + D tan phi``)."""
+    r0 = p0[0] - o[0]
+    r1 = p0[1] - o[1]
+    r2 = p0[2] - o[2]
+    s0 = r0 * d[0] + r1 * d[1] + r2 * d[2]
+    e0 = o[0] + s0 * d[0] - p0[0]
+    e1 = o[1] + s0 * d[1] - p0[1]
+    e2 = o[2] + s0 * d[2] - p0[2]
+    return s0, e0, e1, e2, math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+
+
 @nb.njit(cache=True)
 def _halo_ray(o, d, sn, sf, p0, n, wi, E, lobe, mode, mclamp, sigma_t, sigma_s, g,
               polys, poly_nv, cones, disks, spheres, n_nodes, glx, glw, out, lo, hi, pieces, w, x):
@@ -249,14 +263,7 @@ def _halo_ray(o, d, sn, sf, p0, n, wi, E, lobe, mode, mclamp, sigma_t, sigma_s, 
         out[k] = 0.0
     if sf <= sn:
         return
-    r0 = p0[0] - o[0]
-    r1 = p0[1] - o[1]
-    r2 = p0[2] - o[2]
-    s0 = r0 * d[0] + r1 * d[1] + r2 * d[2]
-    e0 = o[0] + s0 * d[0] - p0[0]
-    e1 = o[1] + s0 * d[1] - p0[1]
-    e2 = o[2] + s0 * d[2] - p0[2]
-    D = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    s0, e0, e1, e2, D = _foot(o, d, p0)
     if D < 1e-6:
         D = 1e-6
         # any perpendicular works when the ray passes through the spot
@@ -283,7 +290,7 @@ def _halo_ray(o, d, sn, sf, p0, n, wi, E, lobe, mode, mclamp, sigma_t, sigma_s, 
             c0, c1, c2 = n[0], n[1], n[2]
         else:
             c0, c1, c2 = mclamp[0], mclamp[1], mclamp[2]
-        alpha = -(c0 * r0 + c1 * r1 + c2 * r2)  # c . (o - p0)
+        alpha = c0 * (o[0] - p0[0]) + c1 * (o[1] - p0[1]) + c2 * (o[2] - p0[2])  # c . (o - p0)
         beta = c0 * d[0] + c1 * d[1] + c2 * d[2]
         if beta > 0.0:
             sa = max(sa, -alpha / beta)
