@@ -10,11 +10,12 @@ Here a shot may hold ``N`` beams (a multi-beam projector, a diffractive element)
    extent, at most ``MATCH_PX`` px plus the trail's width). Without, two cameras' trails
    are matched by a one-to-one assignment: each pair of trails gives a 3D line (the
    intersection of their view planes, refined where those are not planes); a pair is
-   consistent when the two trails cover overlapping parts of that line and end (near the
-   object) close together along it; the assignment with the most consistent pairs, then
-   the smallest summed end gap, wins. Two views cannot always tell which trail is which
-   (every pair of view planes meets in *some* line): when beams lie close together, give
-   ``lasers``.
+   consistent when the two trails cover overlapping parts of that line and the line has
+   candidate points inside every object mask. Two views cannot tell which trail is which
+   by geometry alone (every pair of view planes meets in *some* line), so when more than
+   one assignment has the most consistent pairs, the model decides
+   (:func:`scatterscan.estimate.multifit.rank_assignments`; the pairs' end gaps along
+   their lines are only reported). When beams lie close together, give ``lasers``.
 3. **Points.** All trails' bands and the object masks are left out; the beams' points
    are found together by the joint fit of their superposed halos
    (:func:`scatterscan.estimate.multifit.fit_points`).
@@ -109,7 +110,7 @@ def _match_two_views(scan, sid, cams, found, n_beams, settings, ranges_of, rank)
         how = {"by": "model fit", "assignments": len(options), "losses": losses}
     else:
         chosen = options[0] if options else []
-    out = [({a: A[i], b: B[j]}, pairs[(i, j)][0], pairs[(i, j)][1]) for i, j in chosen]
+    out = [({a: A[i], b: B[j]}, *pairs[(i, j)]) for i, j in chosen]
     return out, (a, b), how
 
 
@@ -174,7 +175,8 @@ def reconstruct_multibeam(scan: Scan, shot_id: str, masks: dict[str, np.ndarray]
                 return None
 
         # beams, each with its trail per camera
-        per_beam: list[tuple[dict[str, Trail2D], Line3D, dict] | None] = []
+        # per beam: its trail per camera, its line, the line's report, its t range
+        per_beam: list[tuple[dict[str, Trail2D], Line3D, dict, tuple | None] | None] = []
         known = shot.known_beams()
         if known is not None:
             for las in known:
@@ -188,8 +190,9 @@ def reconstruct_multibeam(scan: Scan, shot_id: str, masks: dict[str, np.ndarray]
                 try:
                     if not trails:
                         raise ShotError("no_trail", "no trail of this beam found")
-                    per_beam.append((trails, *_beam(scan, shot_id, cams, trails,
-                                                    settings.beam_gap_tol, laser=las)))
+                    beam, info = _beam(scan, shot_id, cams, trails, settings.beam_gap_tol,
+                                       laser=las)
+                    per_beam.append((trails, beam, info, t_range(beam, info)))
                 except ShotError:
                     per_beam.append(None)
             rep["matching"] = "known beams (lasers)"
@@ -212,7 +215,7 @@ def reconstruct_multibeam(scan: Scan, shot_id: str, masks: dict[str, np.ndarray]
         for k, pb in enumerate(per_beam):
             entry: dict[str, Any] = {"beam": k + 1}
             rep["beams"].append(entry)
-            rng = None if pb is None else t_range(pb[1], pb[2])
+            rng = None if pb is None else pb[3]
             ranges.append(rng)
             if pb is not None:
                 entry["line"] = pb[2]
