@@ -2,8 +2,8 @@
 
 Usage::
 
-    python benchmarks/bench_accuracy.py [--work DIR] [--scenes white-plate,...] [--models fit,paper]
-                                        [--resume]
+    python benchmarks/bench_accuracy.py [--work DIR] [--scenes white-plate,...]
+                                        [--models fit,halo,paper] [--resume]
 
 Simulates each built-in scene at its default size with default noise (seed 0),
 reconstructs it with each estimator, evaluates against the truth, and prints a
@@ -12,7 +12,9 @@ errors, how often the 1-sigma interval (``sigma_mm``) holds the true point, and 
 error of sigma_t estimated from the trail (``medium_from_scan``), and the time per
 shot (the sum of the stages in ``report.json``). The bracketed
 white-plate (``--bracket``) and the Mitsuba 3 sample (``shared/samples``) are
-included.
+included. Estimators: ``fit`` (the default, with the mirror crossing where a reflected
+beam's trail is seen), ``halo`` (``fit`` with ``--no-mirror``: the halo fit alone) and
+``paper``; ``halo`` rows are written only for the scenes with a mirror-like target.
 """
 
 from __future__ import annotations
@@ -23,12 +25,14 @@ import time
 from pathlib import Path
 
 from scatterscan.evaluate import evaluate
-from scatterscan.pipeline import reconstruct_scan
+from scatterscan.pipeline import ReconstructSettings, reconstruct_scan
 from scatterscan.simulate.scenes import builtin_scene
 from scatterscan.simulate.writer import simulate_scan
 
 HERE = Path(__file__).resolve().parent
 SAMPLE = HERE.parent.parent / "shared" / "samples" / "mitsuba-plate"
+#: scenes whose target sends a reflected beam (their ``halo`` row: the fit without it)
+MIRROR_SCENES = ("spoon", "cd-r")
 
 
 def _medium(out: Path, truth_sigma_t: float | None) -> str:
@@ -62,7 +66,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--work", type=Path, default=Path("bench-accuracy"))
     ap.add_argument("--scenes", default="white-plate,white-plate-bracket,occluded-plate,spoon,cd-r")
-    ap.add_argument("--models", default="fit,paper")
+    ap.add_argument("--models", default="fit,halo,paper")
     ap.add_argument("--no-sample", action="store_true")
     ap.add_argument("--resume", action="store_true",
                     help="keep the shots already reconstructed in --work (same settings)")
@@ -90,12 +94,18 @@ def main() -> None:
             sigma_t["mitsuba-plate (sample)"] = med.sigma_t
     for name, scan, truth in jobs:
         for model in args.models.split(","):
+            if model == "halo" and name not in MIRROR_SCENES:
+                continue
             out = args.work / f"out-{scan.name}-{model}"
-            reconstruct_scan(scan, out, model=model, resume=args.resume)
+            settings = ReconstructSettings(mirror=False) if model == "halo" else \
+                ReconstructSettings(model=model)
+            reconstruct_scan(scan, out, model="fit" if model == "halo" else model,
+                             settings=settings, resume=args.resume)
             shots = json.loads((out / "report.json").read_text())["shots"]
             dt = sum(sum(s.get("timings_s", {}).values()) for s in shots)
             ev = evaluate(out / "points.csv", truth)
-            rows.append(_row(name, model, ev, dt, _medium(out, sigma_t.get(name))))
+            label = "fit --no-mirror" if model == "halo" else model
+            rows.append(_row(name, label, ev, dt, _medium(out, sigma_t.get(name))))
             print(rows[-1], flush=True)
     head = ("| scan | estimator | ok | median 3D (mm) | max 3D (mm) | median 2D (px, per camera) "
             "| other status | 1σ coverage | σt from the trail | s/shot |\n"

@@ -25,9 +25,14 @@ def _run(tmp_path, name, **kw):
     return evaluate(out / "points.csv", sim.truth_csv)
 
 
-def test_white_plate_masked(tmp_path):
-    ev = _run(tmp_path, "white-plate")
-    s = ev["summary"]
+@pytest.fixture(scope="module")
+def white_plate(tmp_path_factory):
+    """The float white-plate scan (12 shots), reconstructed once for the tests below."""
+    return _run(tmp_path_factory.mktemp("wp"), "white-plate")
+
+
+def test_white_plate_masked(white_plate):
+    s = white_plate["summary"]
     assert s["n"] == 12 and s["n_ok"] == 12
     assert s["median_3d_mm"] <= 0.2
     assert s["max_3d_mm"] <= 0.6
@@ -43,11 +48,14 @@ def test_occluded_plate_by_subtraction(tmp_path):
     assert s["max_3d_mm"] <= 1.5
 
 
-def test_bracketed_white_plate_close_to_float(tmp_path):
-    """Four shots as 7-exposure 16-bit brackets vs the same shots as float images."""
-    a = _run(tmp_path / "f", "white-plate", shots=4)
+def test_bracketed_white_plate_close_to_float(tmp_path, white_plate):
+    """The first four shots as 7-exposure 16-bit brackets vs the same shots as float images
+    (the same scene, seed and noise model; only the sensor's output differs)."""
     b = _run(tmp_path / "b", "white-plate", shots=4, bracket=True)
     assert b["summary"]["n_ok"] == 4
-    ma, mb = a["summary"]["median_3d_mm"], b["summary"]["median_3d_mm"]
-    assert np.isfinite(mb)
+    first4 = sorted(white_plate["shots"], key=lambda r: r["shot"])[:4]
+    assert [r["shot"] for r in first4] == sorted(r["shot"] for r in b["shots"])
+    ma = float(np.median([r["error_3d_mm"] for r in first4]))
+    mb = b["summary"]["median_3d_mm"]
+    assert np.isfinite(mb) and np.isfinite(ma)
     assert mb <= 1.2 * ma  # within 20 % of the float version

@@ -175,6 +175,10 @@ def reconstruct(
     double_scattering: Annotated[bool, typer.Option(
         "--double-scattering", help="--model fit: add light scattered twice in the medium to "
         "the forward model (dense media; slower).")] = False,
+    mirror: Annotated[bool, typer.Option(help="--model fit: where the incident and a reflected "
+                                         "beam's trails cross in the object mask (mirror-like "
+                                         "targets), take their crossing as the point; "
+                                         "--no-mirror always fits the halo.")] = True,
 ) -> None:
     """Find the occluded reflecting point of every shot: OUTPUT/points.csv, .ply, report.json."""
     from .pipeline import ReconstructSettings, reconstruct_scan
@@ -192,7 +196,7 @@ def reconstruct(
             task = prog.add_task("reconstruct", total=None)
             res = reconstruct_scan(
                 scan, output, model=model, workers=workers, scheduler=scheduler,
-                settings=ReconstructSettings(model=model, refraction=refraction,
+                settings=ReconstructSettings(model=model, refraction=refraction, mirror=mirror,
                                              ratio=RatioSettings(falloff=falloff),
                                              fit=FitSettings(double_scattering=double_scattering)),
                 transfer=transfer, resume=resume,

@@ -19,7 +19,8 @@ import numpy as np
 
 from .detect.mask import object_mask_from_file, object_mask_from_subtraction
 from .detect.trail import Trail2D, TrailError, _float32_values, detect_trail
-from .estimate.modelfit import FitSettings, FitView, fit_point
+from .estimate.mirror import mirror_point
+from .estimate.modelfit import FitSettings, FitView, TrailLine, fit_point
 from .estimate.ratio import RatioSettings
 from .geometry.camera import Camera
 from .geometry.lines import (
@@ -90,6 +91,11 @@ class ReconstructSettings:
         Shots with several beams: most rounds of the joint fit of their halos after
         each beam's independent fit (0: independent fits only, each beam's model
         lacking the others' halos).
+    mirror : bool
+        With ``model="fit"``: where an image shows the incident and a reflected beam's
+        trails crossing in the object mask (a mirror-like target), the point is their
+        crossing (:mod:`scatterscan.estimate.mirror`) rather than the halo fit
+        (``--no-mirror``: always the halo fit).
     fit : FitSettings
         Settings of the model fit.
     ratio : RatioSettings
@@ -106,6 +112,7 @@ class ReconstructSettings:
     estimate_medium: bool = True
     refraction: bool = True
     joint_rounds: int = 8
+    mirror: bool = True
     fit: FitSettings = field(default_factory=FitSettings)
     ratio: RatioSettings = field(default_factory=RatioSettings)
 
@@ -393,23 +400,38 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
         rep["other_trails"] = {n: [_trail_info(tr) for tr in v] for n, v in others.items() if v}
         tm["trail"] = time.perf_counter() - t
         t = time.perf_counter()
+        mirror = None
+        if settings.model == "fit" and settings.mirror:
+            mirror = mirror_point(found, cams, masks)
+        tm["mirror"] = time.perf_counter() - t
+        t = time.perf_counter()
         box = DEFAULT_TANK if scan.tank is None else (np.asarray(scan.tank.min, float),
                                                       np.asarray(scan.tank.max, float))
-        beam, rep["beam"] = _beam(scan, shot_id, cams, trails, settings.beam_gap_tol)
-        t_lo, t_hi = _t_range(beam, rep["beam"]["spans"], {n: cams[n] for n in images},
-                              masks, box, settings.candidate_margin_mm)
-        rep["candidates_t_mm"] = [t_lo, t_hi]
-        tm["beam"] = time.perf_counter() - t
         medium, rep["medium"] = scan_medium(scan)
         rep["tank"] = {"min": box[0].tolist(), "max": box[1].tolist(),
                        "source": "manifest" if scan.tank is not None else "paper default"}
-        if settings.estimate_medium:
+        try:
+            beam, rep["beam"] = _beam(scan, shot_id, cams, trails, settings.beam_gap_tol)
+            t_lo, t_hi = _t_range(beam, rep["beam"]["spans"], {n: cams[n] for n in images},
+                                  masks, box, settings.candidate_margin_mm)
+            rep["candidates_t_mm"] = [t_lo, t_hi]
+        except ShotError as e:
+            if mirror is None:
+                raise
+            # the reflected beam's crossing needs no 3D beam (e.g. one camera's brightest
+            # trail is the incident beam, the other's the reflected one)
+            beam = None
+            rep["beam_error"] = {"status": e.status, "reason": str(e)}
+        tm["beam"] = time.perf_counter() - t
+        if settings.estimate_medium and beam is not None:
             t = time.perf_counter()
             rep["medium_from_scan"] = _medium_from_trail(images, cams, beam, trails, masks, box,
                                                          medium)
             tm["medium"] = time.perf_counter() - t
         t = time.perf_counter()
-        if settings.model == "paper":
+        if mirror is not None:
+            point, score, est = mirror.point, max(mirror.reprojection_px.values()), mirror.as_dict()
+        elif settings.model == "paper":
             point, score, est = _estimate_paper(images, masks, trails, cams, beam, settings, medium, box)
         else:
             point, score, est = _estimate_fit(images, masks, trails, others, cams, beam,
@@ -417,7 +439,7 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
                                               saturated)
         tm["estimate"] = time.perf_counter() - t
         rep["estimate"] = est
-        if settings.model == "fit" and not score <= settings.max_reduced_chi2:
+        if est["model"] == "fit" and not score <= settings.max_reduced_chi2:
             rep["point_rejected"] = [float(x) for x in point]
             raise ShotError("poor_fit", f"the model does not explain the images (reduced chi2 "
                             f"{score:.1f} > {settings.max_reduced_chi2:g}): a surface or light "
@@ -501,11 +523,16 @@ def _trail_level(img: np.ndarray, tr: Trail2D) -> float:
 
 
 def _inpaint_bands(work: np.ndarray, trails: list[Trail2D]) -> np.ndarray:
-    """``work`` with the trails' bands (dilated 2 px) inpainted in place (OpenCV Telea, radius 5).
+    """``work`` with the trails' bands (dilated 2 px) filled in place from their surroundings.
 
-    Only the bands' bounding box, with a margin far beyond the inpainting's reach, is
-    passed to OpenCV: the result is that of the whole image (pixels outside the bands
-    are not changed), at a fraction of the cost on a full-size image.
+    The fill is a normalised Gaussian convolution of the pixels outside the bands
+    (``G * (I w) / G * w``, ``w = 0`` in the bands), with sigma the bands' largest
+    half-width (at least 2 px), doubled where a band pixel still has too little weight
+    around it: a smooth background under each found trail, so that the next trail is
+    looked for against it. (OpenCV's Telea inpainting returns noise of 1e7 times the
+    image's scale on float32 images of radiance, and a checkerboard when rescaled.)
+    Only the bands' bounding box with a margin of 4 sigma is convolved: pixels outside
+    the bands are not changed.
     """
     rows = np.zeros(work.shape[0], bool)
     cols = np.zeros(work.shape[1], bool)
@@ -514,17 +541,42 @@ def _inpaint_bands(work: np.ndarray, trails: list[Trail2D]) -> np.ndarray:
         cols |= tr.trail_mask.any(axis=0)
     if not rows.any():
         return work
-    m = 32
     r, c = np.flatnonzero(rows), np.flatnonzero(cols)
-    r0, r1 = max(int(r[0]) - m, 0), min(int(r[-1]) + 1 + m, work.shape[0])
-    c0, c1 = max(int(c[0]) - m, 0), min(int(c[-1]) + 1 + m, work.shape[1])
-    band = np.zeros((r1 - r0, c1 - c0), np.uint8)
+    band_full = np.zeros(work.shape, np.uint8)
     for tr in trails:
-        band |= tr.trail_mask[r0:r1, c0:c1].astype(np.uint8)
-    band = cv2.dilate(band, np.ones((5, 5), np.uint8))
-    work[r0:r1, c0:c1] = cv2.inpaint(work[r0:r1, c0:c1].astype(np.float32), band, 5,
-                                     cv2.INPAINT_TELEA)
+        band_full |= tr.trail_mask.astype(np.uint8)
+    band_full = cv2.dilate(band_full, np.ones((5, 5), np.uint8))
+    half = float(cv2.distanceTransform(band_full, cv2.DIST_L2, 3).max())
+    sigma = max(2.0, half)
+    for _ in range(4):
+        m = int(np.ceil(4 * sigma)) + 2
+        r0, r1 = max(int(r[0]) - m, 0), min(int(r[-1]) + 1 + m, work.shape[0])
+        c0, c1 = max(int(c[0]) - m, 0), min(int(c[-1]) + 1 + m, work.shape[1])
+        band = band_full[r0:r1, c0:c1].astype(bool)
+        sub = work[r0:r1, c0:c1]
+        w = (~band & np.isfinite(sub)).astype(np.float64)
+        k = int(2 * np.ceil(3 * sigma) + 1)
+        num = cv2.GaussianBlur(np.where(w > 0, sub, 0.0), (k, k), sigma, borderType=cv2.BORDER_REFLECT)
+        den = cv2.GaussianBlur(w, (k, k), sigma, borderType=cv2.BORDER_REFLECT)
+        ok = den > 1e-3
+        fill = band & ok
+        sub[fill] = num[fill] / den[fill]
+        band_full[r0:r1, c0:c1][fill] = 0
+        if not band_full.any():
+            break
+        r = np.flatnonzero(band_full.any(axis=1))
+        c = np.flatnonzero(band_full.any(axis=0))
+        sigma *= 2.0
     return work
+
+
+def _ghost(tr: Trail2D, o: Trail2D) -> bool:
+    """Whether ``tr`` is an edge of the filled band of the found trail ``o``: parallel to
+    it and within twice the filled band's half-width (1.5 FWHM + 1 px, dilated 2 px)."""
+    if abs(float(np.dot(tr.direction, o.direction))) <= 0.995:
+        return False
+    reach = 2.0 * (1.5 * o.width_px + 3.0)
+    return float(np.max(np.abs(o.distance(np.array([tr.start, tr.end]))))) < reach
 
 
 def _detect_trails(img: np.ndarray, mask: np.ndarray, max_trails: int) -> list[Trail2D]:
@@ -548,10 +600,7 @@ def _detect_trails(img: np.ndarray, mask: np.ndarray, max_trails: int) -> list[T
         except TrailError:
             break
         levels[id(tr)] = _trail_level(img, tr)
-        if levels[id(tr)] < 0.05 * level0 or any(
-                abs(float(np.dot(tr.direction, o.direction))) > 0.999
-                and float(np.max(np.abs(o.distance(np.array([tr.start, tr.end]))))) < 3 * o.width_px
-                for o in out):
+        if levels[id(tr)] < 0.05 * level0 or any(_ghost(tr, o) for o in out):
             break
         out.append(tr)
     out.sort(key=lambda tr: -levels[id(tr)])
@@ -636,7 +685,10 @@ def _estimate_fit(images, masks, trails, others, cams, beam, t_range, medium, bo
     hidden, screens, screen_info = _screens(images, masks, trails, cams, box, mask_info,
                                             saturated)
     try:
-        res = fit_point(views, beam, t_range, medium, box, surfaces=screens, settings=settings.fit)
+        lines = [TrailLine(cams[n], tr.point, tr.direction, tr.length_px, tr.residual_rms_px,
+                           tr.n_samples) for n, tr in trails.items()]
+        res = fit_point(views, beam, t_range, medium, box, surfaces=screens, settings=settings.fit,
+                        trails=lines)
     except ValueError as e:
         raise ShotError("no_fit", str(e)) from None
     ts = list(res.per_camera_t.values())
@@ -648,7 +700,7 @@ def _estimate_fit(images, masks, trails, others, cams, beam, t_range, medium, bo
            "sigma_mm": res.t_sigma,
            "n_pixels": res.n_pixels, "noise_gain": res.noise_gain,
            "spot_hidden": dict(zip(names, hidden, strict=True)), "screens": screen_info,
-           "glossy": res.glossy,
+           "glossy": res.glossy, "joint": res.joint,
            "t_grid": res.t_grid[::step].tolist(), "chi2_grid": res.chi2_grid[::step].tolist()}
     return res.point, res.reduced_chi2, est
 

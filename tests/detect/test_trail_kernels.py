@@ -136,22 +136,62 @@ class _Tr:
         self.trail_mask = mask
 
 
-@pytest.mark.parametrize("where", ["inside", "edge"])
-def test_inpaint_on_the_bands_box_equals_the_whole_image(where):
-    img, _ = _data(5, (300, 400))
-    work = img.astype(np.float32)
-    masks = [np.zeros(img.shape, bool), np.zeros(img.shape, bool)]
+def _fill_reference(img, band):
+    """The bands' fill of ``_inpaint_bands`` computed over the whole image."""
+    out = img.copy()
+    band = band.copy()
+    sigma = max(2.0, float(cv2.distanceTransform(band, cv2.DIST_L2, 3).max()))
+    for _ in range(4):
+        w = (band == 0).astype(np.float64)
+        k = int(2 * np.ceil(3 * sigma) + 1)
+        num = cv2.GaussianBlur(np.where(w > 0, out, 0.0), (k, k), sigma,
+                               borderType=cv2.BORDER_REFLECT)
+        den = cv2.GaussianBlur(w, (k, k), sigma, borderType=cv2.BORDER_REFLECT)
+        fill = (band > 0) & (den > 1e-3)
+        out[fill] = num[fill] / den[fill]
+        band[fill] = 0
+        if not band.any():
+            break
+        sigma *= 2.0
+    return out
+
+
+def _bands(where, shape):
+    masks = [np.zeros(shape, bool), np.zeros(shape, bool)]
     if where == "inside":
         masks[0][100:104, 60:250] = True
         masks[1][150:230, 200:203] = True
     else:
         masks[0][0:3, 0:400] = True
         masks[1][100:300, 395:400] = True
-    trails = [_Tr(m) for m in masks]
-    band = np.zeros(img.shape, np.uint8)
+    band = np.zeros(shape, np.uint8)
     for m in masks:
         band |= m.astype(np.uint8)
-    band = cv2.dilate(band, np.ones((5, 5), np.uint8))
-    want = cv2.inpaint(work, band, 5, cv2.INPAINT_TELEA)
+    return [_Tr(m) for m in masks], cv2.dilate(band, np.ones((5, 5), np.uint8))
+
+
+@pytest.mark.parametrize("where", ["inside", "edge"])
+def test_inpaint_on_the_bands_box_equals_the_whole_image(where):
+    img, _ = _data(5, (300, 400))
+    trails, band = _bands(where, img.shape)
+    want = _fill_reference(T._float32_values(img), band)
     got = _inpaint_bands(T._float32_values(img), trails)
-    np.testing.assert_array_equal(got, want.astype(np.float64))
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=0)
+    # outside the dilated bands nothing changes
+    np.testing.assert_array_equal(got[band == 0], T._float32_values(img)[band == 0])
+
+
+def test_band_fill_is_the_smooth_background():
+    vv, uu = np.mgrid[0:300, 0:400].astype(np.float64)
+    bg = 1e-8 * (1.0 + 0.001 * uu + 0.0005 * vv)  # radiance-like scale, a gentle ramp
+    trails, band = _bands("inside", bg.shape)
+    img = bg.copy()
+    img[101:103, 60:250] *= 50.0  # a bright trail inside the first band
+    got = _inpaint_bands(img.copy(), trails)
+    inside = band > 0
+    # the trail is gone and the fill follows the ramp (within 0.5 %: the weights are
+    # one-sided at the bands' ends, where the ramp biases the mean)
+    np.testing.assert_allclose(got[inside], bg[inside], rtol=5e-3)
+    # a constant image is filled with the constant
+    flat = np.full(bg.shape, 3e-9)
+    np.testing.assert_allclose(_inpaint_bands(flat.copy(), trails), flat, rtol=1e-12)

@@ -98,7 +98,7 @@ def test_double_share(renders):
         lines.append((lab, share, share_mi, se))
     report = "\n".join(f"{lab:>8s}  ours {s:.4f}  mitsuba {m:.4f} +- {e:.4f}" for lab, s, m, e in lines)
     print(report)
-    for lab, s, m, e in lines:
+    for _lab, s, m, e in lines:
         # 0.008: ours is 0.1-0.6 % (absolute) above Mitsuba in the outer rings from one set
         # of seeds to another, more than the passes' spread says (heavy-tailed passes)
         assert abs(s - m) <= max(3 * e, 0.008), report

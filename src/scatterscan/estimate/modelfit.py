@@ -43,7 +43,8 @@ from ..geometry.primitives import Surfaces, box_intervals, empty_surfaces
 from ..physics.halo import Lobe, halo_basis, halo_radiance
 from ..physics.medium import Medium
 
-__all__ = ["FitView", "FitSettings", "FitResult", "fit_point", "noise_gain", "SIGMA_CALIBRATION"]
+__all__ = ["FitView", "FitSettings", "FitResult", "TrailLine", "fit_point", "noise_gain",
+           "SIGMA_CALIBRATION"]
 
 #: Factor on the statistical width of the chi-square minimum that makes the 1-sigma
 #: interval hold the truth 68 % of the time. Calibrated once on simulated scans (the
@@ -95,6 +96,13 @@ class FitSettings:
     #: new search within ``double_halfwidth_mm``, recomputed at the new point up to
     #: ``double_rounds`` times while the point moves more than ``fine_step_mm``
     double_scattering: bool = False
+    #: refine the point off the beam, jointly with the beam (``docs/estimator-fit.md``,
+    #: "Joint refinement"): the halo's chi-square (rescaled to a reduced chi-square of 1)
+    #: plus each camera's trail-line term, minimised over the point in 3D from the fit's
+    #: point (Nelder-Mead, at most ``joint_evals`` evaluations); needs the trails. Off by
+    #: default: measured, it helps only where the halo model is off (``benchmarks/joint.md``)
+    joint_beam: bool = False
+    joint_evals: int = 40
     double_pixels: int = 400
     double_halfwidth_mm: float = 10.0
     double_rounds: int = 2
@@ -122,6 +130,9 @@ class FitResult:
     noise_gain: dict[str, float] = field(default_factory=dict)
     glossy: bool = False
     t_sigma: float = float("nan")
+    #: the joint refinement: the point's distance from the beam (mm), its move from the
+    #: fit's point on the beam (mm), the objective before and after; empty when not run
+    joint: dict = field(default_factory=dict)
 
     @property
     def reduced_chi2(self) -> float:
@@ -556,9 +567,13 @@ class _Problem:
     def _evaluate(self, t, clamp):
         """Loss at ``P(t)``: the clamp ``m . omega > 0`` is an active set, re-solved
         (at most ``clamp_passes`` times) until the direction of ``m`` is stable."""
-        P = self.beam.at(t)
+        return self.evaluate_point(self.beam.at(t), clamp)
+
+    def evaluate_point(self, P, clamp, passes=None):
+        """Loss at the 3D point ``P`` (on the beam or off it), as :meth:`_evaluate`
+        (``passes``: at most that many active-set passes, default ``clamp_passes``)."""
         best = None
-        for _ in range(self.settings.clamp_passes):
+        for _ in range(self.settings.clamp_passes if passes is None else passes):
             G = self.basis(P, clamp)
             if self.extra is not None:
                 G = np.concatenate([G, self.extra], axis=1)
@@ -606,7 +621,8 @@ class _Problem:
 
 def fit_point(views: list[FitView], beam: Line3D, t_range: tuple[float, float], medium: Medium,
               box: tuple[NDArray, NDArray], surfaces: Surfaces | None = None,
-              settings: FitSettings = FitSettings()) -> FitResult:
+              settings: FitSettings = FitSettings(),
+              trails: list[TrailLine] | None = None) -> FitResult:
     """Find the reflecting point on ``beam`` by fitting the halo model to the images.
 
     Parameters
@@ -624,6 +640,10 @@ def fit_point(views: list[FitView], beam: Line3D, t_range: tuple[float, float], 
     surfaces : Surfaces, optional
         Known blockers of reflected light (e.g. screens).
     settings : FitSettings
+    trails : list of TrailLine, optional
+        Each camera's trail line with its 1-sigma error, for the joint refinement of the
+        point and the beam (``settings.joint_beam``; two cameras or more, as one trail
+        leaves the point free along that camera's rays); None: the point stays on the beam.
 
     Returns
     -------
@@ -659,6 +679,97 @@ def fit_point(views: list[FitView], beam: Line3D, t_range: tuple[float, float], 
             res = new
             if moved <= settings.fine_step_mm or np.linalg.norm(res.m) == 0:
                 break
+    if settings.joint_beam and trails is not None and len(trails) >= 2 and np.linalg.norm(res.m) > 0:
+        res = _refine_jointly(prob, res, trails, settings)
+    return res
+
+
+@dataclass
+class TrailLine:
+    """A camera's fitted trail line and its 1-sigma error, for the joint refinement.
+
+    ``sigma_px(uv)`` is the perpendicular error of the fitted line at image point ``uv``:
+    offset ``rms / sqrt(n)`` and angle ``rms sqrt(12 / n) / L`` for ``n`` ridge samples
+    over ``L`` px with RMS residual ``rms``.
+    """
+
+    camera: Camera
+    point: NDArray[np.float64]
+    direction: NDArray[np.float64]
+    length_px: float
+    rms_px: float
+    n_samples: int
+
+    def residual_px(self, X: NDArray) -> float:
+        """Distance (px) of the projection of ``X`` from the line."""
+        uv = self.camera.project(X)
+        d = uv - self.point
+        return float(d[0] * self.direction[1] - d[1] * self.direction[0])
+
+    def sigma_px(self, X: NDArray) -> float:
+        uv = self.camera.project(X)
+        n = max(int(self.n_samples), 2)
+        rms = max(float(self.rms_px), 1e-3)
+        ell = float((uv - self.point) @ self.direction)
+        return float(np.hypot(rms / np.sqrt(n), ell * rms * np.sqrt(12.0 / n) / max(self.length_px, 1.0)))
+
+
+def _refine_jointly(prob: _Problem, res: FitResult, trails: list[TrailLine],
+                    settings: FitSettings) -> FitResult:
+    """The point refined in 3D, with the beam free within its trails' errors.
+
+    Objective: ``chi2_halo(P) / s + sum_c (r_c(P) / sigma_c)^2`` with ``s`` the fit's
+    reduced chi-square at its minimum (the halo's noise model rescaled to it, as for
+    ``t_sigma``), ``r_c`` the distance (px) of ``P``'s projection from camera ``c``'s
+    trail line and ``sigma_c`` that line's 1-sigma error there: the beam through the
+    refined point is the one that both trails and the halo agree on. Minimised by
+    Nelder-Mead over ``P`` from the fit's point (start simplex 2 ``t_sigma`` along the
+    beam, 2 trail sigmas across it); kept only when it lowers the objective.
+    """
+    from scipy.optimize import minimize
+
+    dof = max(res.dof, 1)
+    scale = max(res.chi2 / dof, 1e-12)
+    b = prob.beam.direction
+    e1 = np.cross(b, [1.0, 0.0, 0.0] if abs(b[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(b, e1)
+    P0 = res.point.copy()
+    # sizes of the start simplex: the uncertainties along and across the beam
+    px_mm = min(float(tl.camera.image_length(P0, 1.0)) for tl in trails)
+    across = max(max(tl.sigma_px(P0) for tl in trails) / max(px_mm, 1e-9), 1e-3)
+    along = 2.0 * res.t_sigma if np.isfinite(res.t_sigma) else settings.fine_step_mm
+    along = float(np.clip(along, 0.01, settings.fine_step_mm * 4))
+    basis = np.stack([b * along, e1 * 2 * across, e2 * 2 * across])
+
+    def objective(x):
+        P = P0 + x @ basis
+        # the clamp stays that of the fit's m: the point moves by micrometres
+        loss = prob.evaluate_point(P, res.m, passes=1)[0]
+        trail = sum((tl.residual_px(P) / tl.sigma_px(P)) ** 2 for tl in trails)
+        return loss / scale + trail
+
+    f0 = objective(np.zeros(3))
+    simplex = np.vstack([np.zeros(3), np.eye(3)])
+    opt = minimize(objective, np.zeros(3), method="Nelder-Mead",
+                   options=dict(initial_simplex=simplex, maxfev=settings.joint_evals,
+                                xatol=0.02, fatol=0.05))
+    info = {"objective_before": float(f0), "objective_after": float(opt.fun),
+            "evaluations": int(opt.nfev)}
+    if not opt.fun < f0:
+        info.update(moved_mm=0.0, off_beam_mm=float(prob.beam.distance(P0)))
+        res.joint = info
+        return res
+    P = P0 + opt.x @ basis
+    loss, m, _ = prob.evaluate_point(P, res.m, passes=1)
+    nm = np.linalg.norm(m)
+    info.update(moved_mm=float(np.linalg.norm(P - P0)), off_beam_mm=float(prob.beam.distance(P)))
+    res.joint = info
+    res.point = P
+    res.t = float(prob.beam.param(P))
+    res.chi2 = float(loss)
+    res.m = m
+    res.normal = m / nm if nm > 0 else res.normal
     return res
 
 

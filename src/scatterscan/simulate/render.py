@@ -14,8 +14,8 @@ import cv2
 import numpy as np
 
 from ..geometry.camera import Camera
-from ..geometry.refraction import attach_wall
 from ..geometry.primitives import Surfaces, box_intervals, first_hit, first_hits
+from ..geometry.refraction import attach_wall
 from ..physics.halo import Lobe, halo_radiance
 from ..physics.medium import Medium
 from ..physics.trail import BeamSegment, spot_irradiance, trail_radiance
