@@ -2,7 +2,8 @@
 
 Usage::
 
-    python benchmarks/bench_multibeam.py [--work DIR] [--resolution 512x384]
+    python benchmarks/bench_multibeam.py [--work DIR] [--resolution 512x384] [--beams 1,2,4]
+                                         [--shots N]
 
 Simulates (seed 0, default noise) the white plate's 12 points lit one at a time
 (``white-plate``), two at a time (``white-plate-2beams``, 6 shots) and four at a time
@@ -11,7 +12,8 @@ views: trails matched across the cameras), and reconstructs each with the joint 
 the superposed halos and, for comparison (two beams), with independent fits (each
 beam's model lacking the other beams' halos, ``joint_rounds=0``; the trails are still
 matched with the joint model). Prints a Markdown table and writes
-``benchmarks/multibeam.md``.
+``benchmarks/multibeam.md`` (only when every scene runs in full: ``--beams`` and
+``--shots``, a subset or the first N shots of each scene, print the table only).
 """
 
 from __future__ import annotations
@@ -33,15 +35,20 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--work", type=Path, default=Path("bench-multibeam"))
     ap.add_argument("--resolution", default="512x384")
+    ap.add_argument("--beams", default="1,2,4", help="which scenes: beams per shot")
+    ap.add_argument("--shots", type=int, default=None, help="the first N shots of each scene")
     args = ap.parse_args()
+    wanted = {int(b) for b in args.beams.split(",")}
     w, h = (int(x) for x in args.resolution.lower().split("x"))
     args.work.mkdir(parents=True, exist_ok=True)
     rows = []
     for name, beams in (("white-plate", 1), ("white-plate-2beams", 2), ("white-plate-4beams", 4)):
-        scan = args.work / name
+        if beams not in wanted:
+            continue
+        scan = args.work / (name if args.shots is None else f"{name}-{args.shots}")
         if not scan.exists():
             t = time.perf_counter()
-            simulate_scan(builtin_scene(name, w, h), scan, seed=0)
+            simulate_scan(builtin_scene(name, w, h, shots=args.shots), scan, seed=0)
             print(f"simulated {name} in {time.perf_counter() - t:.0f} s", flush=True)
         truth = scan.parent / f"{scan.name}.truth.csv"
         for joint in ((True,) if beams != 2 else (True, False)):
@@ -66,7 +73,8 @@ def main() -> None:
             "| median 2D (px, per camera) | shots matched by the model | s/shot |\n"
             "|---|---|---|---|---|---|---|---|---|")
     table = f"Resolution {w}x{h}, beams unknown (two views).\n\n" + head + "\n" + "\n".join(rows)
-    (HERE / "multibeam.md").write_text(table + "\n")
+    if wanted == {1, 2, 4} and args.shots is None:
+        (HERE / "multibeam.md").write_text(table + "\n")
     print(table)
 
 

@@ -400,9 +400,10 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
         rep["other_trails"] = {n: [_trail_info(tr) for tr in v] for n, v in others.items() if v}
         tm["trail"] = time.perf_counter() - t
         t = time.perf_counter()
-        mirror = None
-        if settings.model == "fit" and settings.mirror:
-            mirror = mirror_point(found, cams, masks)
+        # two trails crossing in the mask: a mirror's reflected beam (also used below to
+        # tell whether the trails' beam may be the reflected one)
+        crossing = mirror_point(found, cams, masks)
+        mirror = crossing if settings.model == "fit" and settings.mirror else None
         tm["mirror"] = time.perf_counter() - t
         t = time.perf_counter()
         box = DEFAULT_TANK if scan.tank is None else (np.asarray(scan.tank.min, float),
@@ -427,6 +428,14 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
             t = time.perf_counter()
             rep["medium_from_scan"] = _medium_from_trail(images, cams, beam, trails, masks, box,
                                                          medium)
+            if crossing is not None and rep["beam"].get("source") == "two-view" \
+                    and rep["medium_from_scan"].get("usable"):
+                # the trails' beam may be the reflected one, which travels away from the
+                # point (its decay runs the other way): which beam it is cannot be told
+                # from the images (light paths reverse), only from a known `laser`
+                rep["medium_from_scan"]["usable"] = False
+                rep["medium_from_scan"]["note"] = ("mirror shot: the beam may be the reflected "
+                                                   "one; give the shot's laser to use it")
             tm["medium"] = time.perf_counter() - t
         t = time.perf_counter()
         if mirror is not None:
@@ -490,14 +499,17 @@ def combine_medium(shot_reports: list[dict[str, Any]]) -> dict[str, Any] | None:
     """
     tried = [r["medium_from_scan"] for r in shot_reports
              if isinstance(r.get("medium_from_scan"), dict) and "sigma_t" in r["medium_from_scan"]]
-    est = [e for e in tried if _medium_usable(e)
+    est = [e for e in tried if _medium_usable(e) and e.get("usable", True)
            and np.isfinite(e.get("sigma_t_std") or np.nan) and e["sigma_t_std"] > 0]
     if not tried:
         return None
     if not est:
+        n_mirror = sum(1 for e in tried if "note" in e)
         return {"sigma_t": None, "n_shots": 0, "n_rejected": len(tried),
                 "note": "no shot's trail measures sigma_t (none is "
-                        f"{MEDIUM_MIN_SIGNIFICANCE:g} standard errors from zero)"}
+                        f"{MEDIUM_MIN_SIGNIFICANCE:g} standard errors from zero"
+                        + (f"; {n_mirror} may be a mirror's reflected beam" if n_mirror else "")
+                        + ")"}
     w = np.array([1.0 / e["sigma_t_std"] ** 2 for e in est])
     st = np.array([e["sigma_t"] for e in est])
     out: dict[str, Any] = {"sigma_t": float(w @ st / w.sum()),

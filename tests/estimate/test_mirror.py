@@ -139,8 +139,7 @@ def test_mirror_targets_end_to_end(tmp_path, scene):
     fit alone leaves them poor_fit: the bowl shades its halo, the glossy lobe dominates)."""
     import csv
 
-    from scatterscan.pipeline import (ReconstructSettings, camera_masks, reconstruct_scan,
-                                      reconstruct_shot)
+    from scatterscan.pipeline import ReconstructSettings, camera_masks, reconstruct_scan, reconstruct_shot
     from scatterscan.scan import load_scan
     from scatterscan.simulate.scenes import builtin_scene
     from scatterscan.simulate.writer import simulate_scan, truth_path_for
@@ -157,6 +156,8 @@ def test_mirror_targets_end_to_end(tmp_path, scene):
         assert rep["estimate"]["model"] == "mirror"
         errs.append(np.linalg.norm(np.asarray(row.xyz) - truth[row.key]))
     assert np.median(errs) < 0.2 and max(errs) < 0.5
+    # the trails' beam may be the reflected one: its decay never counts for sigma_t
+    assert not any(rep["medium_from_scan"].get("usable") for rep in res.report["shots"])
     # without the crossing, the first shot goes to the halo fit, which fails here
     scan = load_scan(scan_dir)
     masks, info = camera_masks(scan)

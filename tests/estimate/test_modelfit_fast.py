@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from scatterscan.estimate.modelfit import FitView, _noise_gain_at, _select_pixels, noise_gain
+from scatterscan.estimate.modelfit import FitSettings, FitView, _noise_gain_at, _select_pixels, noise_gain
 
 
 class _Cam:
@@ -137,3 +137,25 @@ def test_ratio_kernel_equals_the_opencv_version(seed):
         assert m == np.isfinite(part).sum()
     assert _median_nonneg(full.reshape(-1), n) == pytest.approx(float(np.nanmedian(ratio)),
                                                                 rel=1e-12)
+
+
+def test_problem_subset_keeps_each_cameras_pixels_consistent():
+    from scatterscan.estimate.modelfit import _Problem
+
+    prob = object.__new__(_Problem)
+    n = 50
+    cam = np.repeat([0, 1], [30, 20])
+    prob.__dict__.update(o=np.arange(n * 3.0).reshape(n, 3), d=np.ones((n, 3)),
+                         sn=np.arange(n, dtype=float), sf=np.arange(n, dtype=float) + 1,
+                         y=np.arange(n, dtype=float), cam=cam, gain=np.ones(n),
+                         onehot=(cam[:, None] == np.array([0, 1])[None]).astype(float),
+                         settings=FitSettings())
+    sub = prob.subset(10)
+    assert np.sum(sub.cam == 0) == 10 and np.sum(sub.cam == 1) == 10
+    # rows stay together: y indexes the original pixel
+    idx = sub.y.astype(int)
+    np.testing.assert_array_equal(sub.o, prob.o[idx])
+    np.testing.assert_array_equal(sub.cam, prob.cam[idx])
+    np.testing.assert_array_equal(sub.onehot, prob.onehot[idx])
+    assert np.all(np.diff(idx[sub.cam == 0]) > 0)  # in order
+    assert prob.subset(100) is prob

@@ -65,7 +65,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage, optimize, special
 
-__all__ = ["Trail2D", "TrailError", "TrailReason", "detect_trail"]
+__all__ = ["Trail2D", "TrailError", "TrailReason", "detect_trail", "line_sigma_px"]
 
 TrailReason = Literal["no_trail", "trail_misses_mask"]
 
@@ -91,6 +91,18 @@ class TrailError(ValueError):
     def __init__(self, reason: TrailReason, message: str) -> None:
         super().__init__(f"{reason}: {message}")
         self.reason: TrailReason = reason
+
+
+def line_sigma_px(along: ArrayLike, rms_px: float, n_samples: int, length_px: float) -> FloatArray:
+    """1-sigma perpendicular error (px) of a line fitted to ``n_samples`` ridge samples
+    spread evenly over ``length_px`` with RMS residual ``rms_px``, at ``along`` px from the
+    samples' centroid: offset ``rms / sqrt(n)`` and slope ``rms sqrt(12 / n) / L``
+    combined (least squares of evenly spaced samples)."""
+    n = max(int(n_samples), 2)
+    rms = max(float(rms_px), 1e-3)
+    s_off = rms / np.sqrt(n)
+    s_ang = rms * np.sqrt(12.0 / n) / max(float(length_px), 1.0)
+    return np.hypot(s_off, np.asarray(along, dtype=np.float64) * s_ang)
 
 
 @dataclass(frozen=True, eq=False)
@@ -147,6 +159,12 @@ class Trail2D:
     def length_px(self) -> float:
         """Length of the visible trail (px)."""
         return float(np.linalg.norm(self.end - self.start))
+
+    def line_sigma_px(self, points: ArrayLike) -> FloatArray:
+        """1-sigma perpendicular error (px) of the fitted line at ``(..., 2)`` points
+        (:func:`line_sigma_px` with this trail's fit)."""
+        return line_sigma_px(self.along(points), self.residual_rms_px, self.n_samples,
+                             self.length_px)
 
     def distance(self, points: ArrayLike) -> FloatArray:
         """Signed perpendicular distance (px) of ``(..., 2)`` points to the line."""

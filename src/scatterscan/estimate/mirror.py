@@ -78,17 +78,6 @@ def _cross2(a: NDArray, b: NDArray) -> float:
     return float(a[0] * b[1] - a[1] * b[0])
 
 
-def _line_sigma_at(tr: Trail2D, x: NDArray) -> float:
-    """1-sigma perpendicular error (px) of the trail's fitted line at ``x``."""
-    n = max(int(tr.n_samples), 2)
-    L = max(float(np.linalg.norm(tr.end - tr.start)), 1.0)
-    rms = max(float(tr.residual_rms_px), 1e-3)
-    s_off = rms / np.sqrt(n)
-    s_ang = rms * np.sqrt(12.0 / n) / L
-    ell = float((x - tr.point) @ tr.direction)
-    return float(np.hypot(s_off, ell * s_ang))
-
-
 def _beyond_end(tr: Trail2D, x: NDArray, settings: MirrorSettings) -> bool:
     s = float((x - tr.end) @ tr.direction)
     return -settings.end_tol_px <= s <= settings.reach_px
@@ -120,7 +109,7 @@ def trail_crossing(a: Trail2D, b: Trail2D, mask: NDArray[np.bool_],
     x = a.point + p * a.direction
     if not (_beyond_end(a, x, settings) and _beyond_end(b, x, settings) and _in_mask(mask, x)):
         return None
-    sig = float(np.hypot(_line_sigma_at(a, x), _line_sigma_at(b, x)) / abs(s))
+    sig = float(np.hypot(a.line_sigma_px(x), b.line_sigma_px(x)) / abs(s))
     return x, sig
 
 

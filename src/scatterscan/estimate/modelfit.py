@@ -78,6 +78,9 @@ class FitSettings:
     """Settings of the model fit (defaults documented in ``docs/estimator-fit.md``)."""
 
     coarse_step_mm: float = 2.0
+    #: pixels per camera of the coarse scan (a seeded subset of the fit's pixels; the fine
+    #: scan and the parabola use all): it only has to find the minimum's basin
+    coarse_pixels: int = 1000
     fine_step_mm: float = 0.25
     fine_halfwidth_mm: float = 3.0
     n_pixels: int = 3000
@@ -479,6 +482,29 @@ class _Problem:
         self.y_floor = 0.1 * float(np.median(np.maximum(self.y, 0.0)))
         self.v0 = (1e-6 * ymax) ** 2 + 1e-300
 
+    def subset(self, per_camera: int) -> _Problem:
+        """A view of at most ``per_camera`` pixels of each camera (seeded draw, in order),
+        sharing the settings; ``self`` when no camera has more."""
+        rng = np.random.default_rng(self.settings.seed + 2)
+        keep = []
+        for ci in np.unique(self.cam):
+            idx = np.flatnonzero(self.cam == ci)
+            if idx.size > per_camera:
+                idx = np.sort(rng.choice(idx, size=per_camera, replace=False))
+            keep.append(idx)
+        keep = np.concatenate(keep)
+        if keep.size == self.y.size:
+            return self
+        sub = object.__new__(_Problem)
+        sub.__dict__.update(self.__dict__)
+        for name in ("o", "d", "sn", "sf", "y", "cam", "gain", "onehot"):
+            setattr(sub, name, getattr(self, name)[keep])
+        for name in ("extra", "double"):
+            v = getattr(self, name)
+            if v is not None:
+                setattr(sub, name, v[keep])
+        return sub
+
     gloss: tuple[float, ...] = ()
     #: fixed extra model columns ``(N, k)`` fitted with ``m`` (the halos of a shot's
     #: other beams, :mod:`scatterscan.estimate.multifit`); None: none
@@ -707,11 +733,11 @@ class TrailLine:
         return float(d[0] * self.direction[1] - d[1] * self.direction[0])
 
     def sigma_px(self, X: NDArray) -> float:
-        uv = self.camera.project(X)
-        n = max(int(self.n_samples), 2)
-        rms = max(float(self.rms_px), 1e-3)
-        ell = float((uv - self.point) @ self.direction)
-        return float(np.hypot(rms / np.sqrt(n), ell * rms * np.sqrt(12.0 / n) / max(self.length_px, 1.0)))
+        """1-sigma error (px) of the line where ``X`` projects (:func:`line_sigma_px`)."""
+        from ..detect.trail import line_sigma_px
+
+        ell = float((self.camera.project(X) - self.point) @ self.direction)
+        return float(line_sigma_px(ell, self.rms_px, self.n_samples, self.length_px))
 
 
 def _refine_jointly(prob: _Problem, res: FitResult, trails: list[TrailLine],
@@ -780,12 +806,18 @@ def _search(prob, beam, t0, t1, settings) -> FitResult:
     percam = np.zeros((n, len(prob.names)))
     ms = np.zeros((n, 3))
     clamp = None
+    # the coarse scan on a subset of the pixels, its losses scaled to the full set's count
+    # (per camera) so that the reported curve and the per-camera minima are comparable
+    coarse = prob.subset(settings.coarse_pixels) if settings.coarse_pixels > 0 else prob
+    cams_all = np.unique(prob.cam)
+    scale = np.array([np.sum(prob.cam == c) / max(np.sum(coarse.cam == c), 1) for c in cams_all])
     for i, t in enumerate(grid):
-        chi[i], m, r2 = prob.evaluate(t, clamp)
+        _, m, r2 = coarse.evaluate(t, clamp)
         ms[i] = m
         clamp = m if np.linalg.norm(m) > 0 else None
         for k in range(len(prob.names)):
-            percam[i, k] = r2[prob.cam == np.unique(prob.cam)[k]].sum()
+            percam[i, k] = r2[coarse.cam == cams_all[k]].sum() * scale[k]
+        chi[i] = percam[i].sum()
     ib = int(np.argmin(chi))
     # fine scan around the best
     h = settings.fine_halfwidth_mm
