@@ -1,10 +1,12 @@
 """Accuracy of the default estimator on the built-in scenes at their default size and noise.
 
 These are the figures of the reconstruction issue; each simulates a full scene
-(1024 x 768, two cameras) and takes a few minutes on two cores.
+(1024 x 768, two cameras) and takes one to three minutes on two cores.
 """
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import pytest
@@ -59,3 +61,25 @@ def test_bracketed_white_plate_close_to_float(tmp_path, white_plate):
     mb = b["summary"]["median_3d_mm"]
     assert np.isfinite(mb) and np.isfinite(ma)
     assert mb <= 1.2 * ma  # within 20 % of the float version
+
+
+@pytest.mark.parametrize("name", ["spoon", "cd-r"])
+def test_mirror_like_targets(tmp_path, name):
+    """Every shot ok, median <= 1 mm, from the crossing of the incident and reflected
+    trails; the halo fit alone (``--no-mirror``) cannot explain these images."""
+    from scatterscan.pipeline import ReconstructSettings, camera_masks, reconstruct_shot
+    from scatterscan.scan import load_scan
+
+    ev = _run(tmp_path, name)
+    s = ev["summary"]
+    assert s["n_ok"] == s["n"] == 6
+    assert s["median_3d_mm"] <= 1.0
+    rep = json.loads((tmp_path / f"out-{name}" / "report.json").read_text())
+    assert all(sh["estimate"]["model"] == "mirror" for sh in rep["shots"])
+    # the trails' beam may be the reflected one: its decay never counts for sigma_t
+    assert not any(sh["medium_from_scan"].get("usable") for sh in rep["shots"])
+    scan = load_scan(tmp_path / name)
+    masks, info = camera_masks(scan)
+    row, shot = reconstruct_shot(scan, scan.shot_ids[0], masks, ReconstructSettings(mirror=False),
+                                 info)
+    assert row.status == "poor_fit" and shot["estimate"]["model"] == "fit"

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -131,36 +130,4 @@ def test_inconsistent_views_are_rejected():
     # no two-view point; a ray-plane point may exist but then not at both P and Q
     assert mp is None or mp.mode == "ray-plane"
 
-
-@pytest.mark.slow
-@pytest.mark.parametrize("scene", ["spoon", "cd-r"])
-def test_mirror_targets_end_to_end(tmp_path, scene):
-    """Simulated scans read from disk: every shot ok from the trails' crossing (the halo
-    fit alone leaves them poor_fit: the bowl shades its halo, the glossy lobe dominates)."""
-    import csv
-
-    from scatterscan.pipeline import ReconstructSettings, camera_masks, reconstruct_scan, reconstruct_shot
-    from scatterscan.scan import load_scan
-    from scatterscan.simulate.scenes import builtin_scene
-    from scatterscan.simulate.writer import simulate_scan, truth_path_for
-
-    sc = builtin_scene(scene, 512, 384, shots=2)
-    scan_dir = tmp_path / "scan"
-    simulate_scan(sc, scan_dir)
-    res = reconstruct_scan(scan_dir, tmp_path / "out")
-    truth = {r["shot"]: np.array([float(r["x"]), float(r["y"]), float(r["z"])])
-             for r in csv.DictReader(open(truth_path_for(scan_dir)))}
-    errs = []
-    for row, rep in zip(res.rows, res.report["shots"], strict=True):
-        assert row.status == "ok", (row.key, rep.get("reason"))
-        assert rep["estimate"]["model"] == "mirror"
-        errs.append(np.linalg.norm(np.asarray(row.xyz) - truth[row.key]))
-    assert np.median(errs) < 0.2 and max(errs) < 0.5
-    # the trails' beam may be the reflected one: its decay never counts for sigma_t
-    assert not any(rep["medium_from_scan"].get("usable") for rep in res.report["shots"])
-    # without the crossing, the first shot goes to the halo fit, which fails here
-    scan = load_scan(scan_dir)
-    masks, info = camera_masks(scan)
-    row, rep = reconstruct_shot(scan, scan.shot_ids[0], masks, ReconstructSettings(mirror=False),
-                                info)
-    assert row.status == "poor_fit" and rep["estimate"]["model"] == "fit"
+# End to end on the built-in spoon and CD-R: tests/test_accuracy.py::test_mirror_like_targets
