@@ -433,9 +433,10 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
                 # the trails' beam may be the reflected one, which travels away from the
                 # point (its decay runs the other way): which beam it is cannot be told
                 # from the images (light paths reverse), only from a known `laser`
-                rep["medium_from_scan"]["usable"] = False
-                rep["medium_from_scan"]["note"] = ("mirror shot: the beam may be the reflected "
-                                                   "one; give the shot's laser to use it")
+                rep["medium_from_scan"].update(
+                    usable=False, mirror_shot=True,
+                    note="mirror shot: the beam may be the reflected one; give the shot's laser "
+                         "to use it")
             tm["medium"] = time.perf_counter() - t
         t = time.perf_counter()
         if mirror is not None:
@@ -504,7 +505,7 @@ def combine_medium(shot_reports: list[dict[str, Any]]) -> dict[str, Any] | None:
     if not tried:
         return None
     if not est:
-        n_mirror = sum(1 for e in tried if "note" in e)
+        n_mirror = sum(1 for e in tried if e.get("mirror_shot"))
         return {"sigma_t": None, "n_shots": 0, "n_rejected": len(tried),
                 "note": "no shot's trail measures sigma_t (none is "
                         f"{MEDIUM_MIN_SIGNIFICANCE:g} standard errors from zero"
@@ -546,21 +547,16 @@ def _inpaint_bands(work: np.ndarray, trails: list[Trail2D]) -> np.ndarray:
     Only the bands' bounding box with a margin of 4 sigma is convolved: pixels outside
     the bands are not changed.
     """
-    rows = np.zeros(work.shape[0], bool)
-    cols = np.zeros(work.shape[1], bool)
-    for tr in trails:
-        rows |= tr.trail_mask.any(axis=1)
-        cols |= tr.trail_mask.any(axis=0)
-    if not rows.any():
-        return work
-    r, c = np.flatnonzero(rows), np.flatnonzero(cols)
     band_full = np.zeros(work.shape, np.uint8)
     for tr in trails:
         band_full |= tr.trail_mask.astype(np.uint8)
+    if not band_full.any():
+        return work
     band_full = cv2.dilate(band_full, np.ones((5, 5), np.uint8))
-    half = float(cv2.distanceTransform(band_full, cv2.DIST_L2, 3).max())
-    sigma = max(2.0, half)
+    sigma = max(2.0, float(cv2.distanceTransform(band_full, cv2.DIST_L2, 3).max()))
     for _ in range(4):
+        r = np.flatnonzero(band_full.any(axis=1))
+        c = np.flatnonzero(band_full.any(axis=0))
         m = int(np.ceil(4 * sigma)) + 2
         r0, r1 = max(int(r[0]) - m, 0), min(int(r[-1]) + 1 + m, work.shape[0])
         c0, c1 = max(int(c[0]) - m, 0), min(int(c[-1]) + 1 + m, work.shape[1])
@@ -576,8 +572,6 @@ def _inpaint_bands(work: np.ndarray, trails: list[Trail2D]) -> np.ndarray:
         band_full[r0:r1, c0:c1][fill] = 0
         if not band_full.any():
             break
-        r = np.flatnonzero(band_full.any(axis=1))
-        c = np.flatnonzero(band_full.any(axis=0))
         sigma *= 2.0
     return work
 
