@@ -691,8 +691,7 @@ def _estimate_fit(images, masks, trails, others, cams, beam, t_range, medium, bo
     hidden, screens, screen_info = _screens(images, masks, trails, cams, box, mask_info,
                                             saturated)
     try:
-        lines = [TrailLine(cams[n], tr.point, tr.direction, tr.length_px, tr.residual_rms_px,
-                           tr.n_samples) for n, tr in trails.items()]
+        lines = [TrailLine(cams[n], tr) for n, tr in trails.items()]
         res = fit_point(views, beam, t_range, medium, box, surfaces=screens, settings=settings.fit,
                         trails=lines)
     except ValueError as e:

@@ -7,6 +7,7 @@ import csv
 import numpy as np
 import pytest
 
+from scatterscan.detect.trail import Trail2D
 from scatterscan.estimate.modelfit import FitSettings, TrailLine
 from scatterscan.geometry.camera import Camera
 
@@ -18,9 +19,13 @@ def _cam():
 
 def test_trail_line_residual_and_sigma_are_exact():
     cam = _cam()
-    # the image line v = 150 (world y = 0), direction +u
-    tl = TrailLine(cam, np.array([200.0, 150.0]), np.array([1.0, 0.0]), length_px=100.0,
-                   rms_px=0.2, n_samples=100)
+    # the image line v = 150 (world y = 0) from u = 150 to 250, direction +u
+    tr = Trail2D(point=np.array([200.0, 150.0]), direction=np.array([1.0, 0.0]),
+                 normal=np.array([0.0, 1.0]), start=np.array([150.0, 150.0]),
+                 end=np.array([250.0, 150.0]), mask_hit=np.array([250.0, 150.0]), width_px=1.2,
+                 trail_mask=np.zeros((300, 400), bool), threshold=3.0, noise_sigma=0.1,
+                 hough_votes=100, residual_rms_px=0.2, n_samples=100)
+    tl = TrailLine(cam, tr)
     X = np.array([10.0, 0.0, 5.0])  # u = 220, v = 150: on the line
     assert tl.residual_px(X) == pytest.approx(0.0, abs=1e-12)
     Y = np.array([10.0, 1.5, 5.0])  # v = 147: 3 px off the line

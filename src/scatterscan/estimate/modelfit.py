@@ -37,6 +37,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
+from ..detect.trail import Trail2D
 from ..geometry.camera import Camera
 from ..geometry.lines import Line3D
 from ..geometry.primitives import Surfaces, box_intervals, empty_surfaces
@@ -712,32 +713,20 @@ def fit_point(views: list[FitView], beam: Line3D, t_range: tuple[float, float], 
 
 @dataclass
 class TrailLine:
-    """A camera's fitted trail line and its 1-sigma error, for the joint refinement.
-
-    ``sigma_px(uv)`` is the perpendicular error of the fitted line at image point ``uv``:
-    offset ``rms / sqrt(n)`` and angle ``rms sqrt(12 / n) / L`` for ``n`` ridge samples
-    over ``L`` px with RMS residual ``rms``.
-    """
+    """A camera and its fitted trail, for the joint refinement: how far a 3D point's
+    projection lies from the trail's line, and that line's 1-sigma error there
+    (:meth:`scatterscan.detect.trail.Trail2D.line_sigma_px`)."""
 
     camera: Camera
-    point: NDArray[np.float64]
-    direction: NDArray[np.float64]
-    length_px: float
-    rms_px: float
-    n_samples: int
+    trail: Trail2D
 
     def residual_px(self, X: NDArray) -> float:
-        """Distance (px) of the projection of ``X`` from the line."""
-        uv = self.camera.project(X)
-        d = uv - self.point
-        return float(d[0] * self.direction[1] - d[1] * self.direction[0])
+        """Signed distance (px) of the projection of ``X`` from the line."""
+        return float(self.trail.distance(self.camera.project(X)))
 
     def sigma_px(self, X: NDArray) -> float:
-        """1-sigma error (px) of the line where ``X`` projects (:func:`line_sigma_px`)."""
-        from ..detect.trail import line_sigma_px
-
-        ell = float((self.camera.project(X) - self.point) @ self.direction)
-        return float(line_sigma_px(ell, self.rms_px, self.n_samples, self.length_px))
+        """1-sigma error (px) of the line where ``X`` projects."""
+        return float(self.trail.line_sigma_px(self.camera.project(X)))
 
 
 def _refine_jointly(prob: _Problem, res: FitResult, trails: list[TrailLine],
