@@ -246,7 +246,7 @@ def merge_files(
     )
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _clip_radiance(rad: np.ndarray) -> tuple[np.ndarray, int, float, float, int]:  # pragma: no cover
     """``max(rad, 0)`` as float64, and of ``rad``: the count of non-finite values, the
     minimum, the maximum and the count of negative values (the last three meaningful

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from .detect.trail import Trail2D, TrailError
+from .detect.trail import Trail2D
 from .estimate.modelfit import FitView
 from .estimate.multifit import fit_points, rank_assignments
 from .geometry.camera import Camera
@@ -122,12 +122,12 @@ def reconstruct_multibeam(scan: Scan, shot_id: str, masks: dict[str, np.ndarray]
         DEFAULT_TANK,
         ShotError,
         _beam,
-        _detect_trails,
         _excluded,
         _screens,
         _shot_images,
         _t_range,
         _trail_info,
+        _trails_per_camera,
         scan_medium,
     )
 
@@ -142,13 +142,10 @@ def reconstruct_multibeam(scan: Scan, shot_id: str, masks: dict[str, np.ndarray]
                             "(--model fit): the paper's score assumes one halo")
         cams, images, saturated = _shot_images(scan, shot_id, settings, tm)
         t = time.perf_counter()
-        found: dict[str, list[Trail2D]] = {}
-        for n, img in images.items():
-            try:
-                found[n] = _detect_trails(img, masks[n], n_beams + settings.max_trails - 1)
-            except TrailError as e:
-                if shot.known_beams() is None:
-                    raise ShotError(e.reason, f"{n}: {e}") from None
+        found, fails = _trails_per_camera(images, masks, n_beams + settings.max_trails - 1)
+        if fails and shot.known_beams() is None:
+            n, e = next(iter(fails.items()))
+            raise ShotError(e.reason, f"{n}: {e}")
         if not found:
             raise ShotError("no_trail", "no trail in any camera")
         rep["trails"] = {n: [_trail_info(tr) for tr in v] for n, v in found.items()}

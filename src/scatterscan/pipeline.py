@@ -178,6 +178,35 @@ def _plain(v):
     return v
 
 
+def _camera_threads(n: int) -> int:
+    """Threads for ``n`` cameras' independent work (images, trails): one per camera, at
+    most Numba's thread count (the cores this process may use: 1 in a batch worker of
+    one thread, so nothing is oversubscribed)."""
+    import numba
+
+    return max(1, min(n, numba.get_num_threads()))
+
+
+def _per_camera(fn: Callable[[str], Any], names: list[str]) -> dict[str, tuple[bool, Any]]:
+    """``fn(name)`` for every camera, in threads when cores allow (the image kernels
+    release the GIL): ``name -> (True, result)`` or ``(False, exception)``, in the order
+    of ``names``. The results do not depend on the threads (each camera's work is its own)."""
+
+    def call(n: str) -> tuple[bool, Any]:
+        try:
+            return True, fn(n)
+        except Exception as e:  # noqa: BLE001 - handed back to the caller, in order
+            return False, e
+
+    k = _camera_threads(len(names))
+    if k == 1:
+        return {n: call(n) for n in names}
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=k) as pool:
+        return dict(zip(names, pool.map(call, names), strict=True))
+
+
 def camera_radiance(scan: Scan, files, cam: Camera):
     """Merge one camera's files of a shot (``Scan.shot_files(...)[cam.name]``) into an HDR,
     with the camera's channel and response, checking the image size.
@@ -197,29 +226,34 @@ def _load_images(scan: Scan, shot_id: str, cams: list[Camera],
     files = scan.shot_files(shot_id)
     out = {}
     saturated = {} if saturated is None else saturated
-    for cam in cams:
-        if cam.name not in files:
-            continue
+
+    def load(name: str) -> tuple[np.ndarray, np.ndarray]:
+        cam = by_name[name]
         try:
-            hdr = camera_radiance(scan, files[cam.name], cam)
+            hdr = camera_radiance(scan, files[name], cam)
         except (ImageError, HDRError) as e:
             raise ShotError("bad_image", str(e)) from None
         rad = np.ascontiguousarray(hdr.radiance)
-        name = files[cam.name][0][0].name
+        where = files[name][0][0].name
         # one pass: the checks' numbers and the radiance clipped at 0 as float64
         img, n_bad, lo, top, n_neg = _clip_radiance(rad)
         if n_bad:
-            raise ShotError("bad_image", f"{name}: NaN or infinite radiance")
+            raise ShotError("bad_image", f"{where}: NaN or infinite radiance")
         # a level for the dark / negative checks: the 99.9th percentile of a regular
         # subsample (at most ~1e6 pixels; a full sort of a 16 Mpx image takes a second)
         sub = rad.reshape(-1)[:: max(1, rad.size // 1_000_000)].astype(np.float64)
         hi = float(np.percentile(sub, 99.9))
         if hi <= 0 or top <= 0:
-            raise ShotError("dark_image", f"{name}: the image is dark (no light)")
+            raise ShotError("dark_image", f"{where}: the image is dark (no light)")
         if lo < -0.01 * hi or n_neg / rad.size > 0.01:
-            raise ShotError("bad_image", f"{name}: negative radiance")
-        out[cam.name] = img
-        saturated[cam.name] = np.asarray(hdr.saturated, bool)
+            raise ShotError("bad_image", f"{where}: negative radiance")
+        return img, np.asarray(hdr.saturated, bool)
+
+    by_name = {cam.name: cam for cam in cams if cam.name in files}
+    for name, (ok, res) in _per_camera(load, list(by_name)).items():
+        if not ok:
+            raise res  # the first camera's problem, in the cameras' order
+        out[name], saturated[name] = res
     if not out:
         raise ShotError("bad_image", f"shot {shot_id}: no image for any camera")
     return out
@@ -383,13 +417,7 @@ def reconstruct_shot(scan: Scan, shot_id: str, masks: dict[str, np.ndarray],
     try:
         cams, images, saturated = _shot_images(scan, shot_id, settings, tm)
         t = time.perf_counter()
-        found: dict[str, list[Trail2D]] = {}
-        fails = {}
-        for n, img in images.items():
-            try:
-                found[n] = _detect_trails(img, masks[n], settings.max_trails)
-            except TrailError as e:
-                fails[n] = e
+        found, fails = _trails_per_camera(images, masks, settings.max_trails)
         shot = scan.shot(shot_id)
         if not found or (shot.laser is None and len(found) < 2 and fails):
             e = next(iter(fails.values()))
@@ -611,6 +639,23 @@ def _detect_trails(img: np.ndarray, mask: np.ndarray, max_trails: int) -> list[T
         out.append(tr)
     out.sort(key=lambda tr: -levels[id(tr)])
     return out
+
+
+def _trails_per_camera(images: dict[str, np.ndarray], masks: dict[str, np.ndarray],
+                       max_trails: int) -> tuple[dict[str, list[Trail2D]], dict[str, TrailError]]:
+    """:func:`_detect_trails` in every image (threads, :func:`_per_camera`): the trails
+    found per camera and the cameras' TrailErrors; any other error is raised."""
+    found: dict[str, list[Trail2D]] = {}
+    fails: dict[str, TrailError] = {}
+    res = _per_camera(lambda n: _detect_trails(images[n], masks[n], max_trails), list(images))
+    for n, (ok, r) in res.items():
+        if ok:
+            found[n] = r
+        elif isinstance(r, TrailError):
+            fails[n] = r
+        else:
+            raise r
+    return found, fails
 
 
 def _pair_trails(found: dict[str, list[Trail2D]], cams: dict[str, Camera],

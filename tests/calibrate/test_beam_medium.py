@@ -54,6 +54,7 @@ def test_medium_sigma_t_from_simulated_trail(sim_scan):
     assert abs(est.sigma_t / SIM_SIGMA_T - 1) < 0.10  # observed -0.1 %
     assert not est.g_estimated  # both orthographic views: one scattering angle each, separate gains
     assert est.n_slices > 30
+    assert est.info["subpixel_rays"] == [4, 4]  # trails ~2 px wide: 4 x 4 rays per pixel
     # the same from the two-view beam
     est2 = estimate_medium(imgs, cams, beam_from_scan(sim_scan, "p01").line, masks=masks,
                            box=(scan.tank.min, scan.tank.max))
@@ -66,3 +67,13 @@ def test_medium_needs_a_trail(sim_scan):
     dark = {n: np.random.default_rng(0).poisson(50, im.shape) * 1e-9 for n, im in imgs.items()}
     with pytest.raises(CalibrationError, match="no usable trail: front: "):
         estimate_medium(dark, cams, _true_beam(scan), masks=masks)
+
+
+@pytest.mark.parametrize(("fwhm", "most", "want"), [(1.92, 4, 4), (0.5, 4, 4), (2.0, 4, 4),
+                                                    (2.1, 4, 4), (2.7, 4, 3), (3.0, 4, 3),
+                                                    (4.0, 4, 2), (7.9, 4, 2), (8.0, 4, 1),
+                                                    (8.6, 4, 1), (1.0, 2, 2), (0.0, 4, 4)])
+def test_subpixel_rays_are_spaced_at_most_an_eighth_of_the_trail_width(fwhm, most, want):
+    from scatterscan.calibrate.medium import subpixel_rays
+
+    assert subpixel_rays(fwhm, most) == want

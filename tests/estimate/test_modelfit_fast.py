@@ -87,13 +87,38 @@ def test_noise_gain_at_pixels_equals_the_whole_map(seed):
     rows, cols = rng.integers(250, 301, 40), rng.integers(0, 60, 40)
     np.testing.assert_allclose(_noise_gain_at(img, excluded, rows, cols), full[rows, cols],
                                rtol=1e-12, atol=0)
-    # pixels only in tiles with too few valid pixels: the whole image's median
+    # a pixel in a tile with too few valid pixels: the tiles around it
     ex = excluded.copy()
-    ex[64:128, 64:128] = True
+    ex[64:96, 64:96] = True
     ex[70, 70] = False
     full = noise_gain(img, ~ex)
     got = _noise_gain_at(img, ex, np.array([70]), np.array([70]))
     np.testing.assert_allclose(got, full[[70], [70]], rtol=1e-12, atol=0)
+    # ... and when the tiles around have too few as well: the whole image's median
+    ex[0:200, 0:200] = True
+    ex[70, 70] = False
+    full = noise_gain(img, ~ex)
+    got = _noise_gain_at(img, ex, np.array([70]), np.array([70]))
+    np.testing.assert_allclose(got, full[[70], [70]], rtol=1e-12, atol=0)
+
+
+def test_noise_gain_of_a_cut_tile_is_the_median_of_the_tiles_around():
+    """The rule itself: a tile with fewer than 64 measured pixels takes the median of the
+    5 x 5 tiles around it; with those too cut, the image's median."""
+    from scatterscan.estimate.modelfit import _noise_ratio
+
+    img, excluded = _image(1)
+    ex = excluded.copy()
+    ex[64:96, 64:96] = True  # tile (2, 2)
+    ex[70, 70] = False
+    ratio, _ = _noise_ratio(img, ~ex)
+    gain = noise_gain(img, ~ex)
+    assert gain[70, 70] == pytest.approx(np.nanmedian(ratio[0:160, 0:160]) / 0.455, rel=1e-12)
+    assert gain[40, 40] == pytest.approx(np.nanmedian(ratio[32:64, 32:64]) / 0.455, rel=1e-12)
+    ex[0:200, 0:200] = True
+    ex[70, 70] = False
+    ratio, _ = _noise_ratio(img, ~ex)
+    assert noise_gain(img, ~ex)[70, 70] == pytest.approx(np.nanmedian(ratio) / 0.455, rel=1e-12)
 
 
 def test_noise_gain_at_with_almost_nothing_valid_is_zero():

@@ -18,7 +18,9 @@ same kernel the simulator renders with), to the trail's measured profile:
    sum does not depend on the beam's width, which is therefore not fitted.
 3. The model: the same inner pixels, each the mean of ``ss x ss`` sub-pixel view rays
    through ``trail_radiance`` for a unit-power beam (width from the trail's FWHM),
-   summed per slice.
+   summed per slice. The sub-pixel rays are spaced at most ``FWHM / 8`` apart, so a
+   trail wider than 8 px (a full-size DSLR image) takes one ray per pixel: the slice
+   sums integrate a profile that is smooth on the pixel scale.
 4. Weighted least squares (:func:`scipy.optimize.least_squares`) over ``log sigma_t``
    (and ``g``), with one free amplitude per camera (``Phi_A``, the albedo and the
    camera's gain; solved in closed form at every step) or one for all cameras
@@ -257,6 +259,12 @@ def _band_candidates(trail: Trail2D, r_lo: int, r_hi: int, c_lo: int, c_hi: int,
     return np.stack([u, r], axis=-1).astype(np.float64)
 
 
+def subpixel_rays(fwhm_px: float, most: int) -> int:
+    """Sub-pixel rays per axis for a trail ``fwhm_px`` wide: spaced at most FWHM / 8,
+    at least 1 and at most ``most``."""
+    return int(min(most, max(1, np.ceil(8.0 / max(float(fwhm_px), 1e-3)))))
+
+
 def _subpixel_offsets(ss: int) -> NDArray[np.float64]:
     g = (np.arange(ss) + 0.5) / ss - 0.5
     return np.stack(np.meshgrid(g, g, indexing="xy"), axis=-1).reshape(-1, 2)
@@ -266,13 +274,14 @@ class _Model:
     """Per-slice model sums for a medium, through :func:`trail_radiance`."""
 
     def __init__(self, profiles: list[TrailProfile], cameras: Mapping[str, Camera], beam: Line3D,
-                 box: tuple[NDArray[np.float64], NDArray[np.float64]], width_mm: float, ss: int) -> None:
+                 box: tuple[NDArray[np.float64], NDArray[np.float64]], width_mm: float,
+                 ss: list[int]) -> None:
         t_lo = min(float(p.t_mm.min()) for p in profiles) - 50.0
         t_hi = max(float(p.t_mm.max()) for p in profiles) + 50.0
         self.segment = BeamSegment(beam.at(t_lo), beam.direction, t_hi - t_lo, 1.0, width_mm)
-        off = _subpixel_offsets(ss)
         self.rays = []
-        for p in profiles:
+        for p, n_sub in zip(profiles, ss, strict=True):
+            off = _subpixel_offsets(n_sub)
             cam = cameras[p.camera]
             counts = np.array([len(q) for q in p.pixels])
             uv = (np.concatenate(p.pixels)[:, None, :] + off[None]).reshape(-1, 2)
@@ -345,7 +354,8 @@ def estimate_medium(
     end_margin, slice_px
         See :func:`trail_profile`.
     ss : int
-        Sub-pixel rays per axis of the model.
+        Most sub-pixel rays per axis of the model; a view uses
+        ``min(ss, ceil(8 / FWHM))`` (at least 1), FWHM its trail's width in px.
 
     Returns
     -------
@@ -360,6 +370,7 @@ def estimate_medium(
     profiles: list[TrailProfile] = []
     problems = []
     widths = []
+    subs = []  # sub-pixel rays per axis, per profile
     for n, image in images.items():
         if n not in cameras:
             raise CalibrationError(f"no camera named {n!r}")
@@ -381,10 +392,11 @@ def estimate_medium(
         px_per_mm = float(cameras[n].image_length(beam.at(float(np.mean(prof.t_mm))), 1.0))
         s_px = np.sqrt(max((tr.width_px / 2.3548) ** 2 - 1.0 / 12.0, 0.3**2))
         widths.append(s_px / px_per_mm)
+        subs.append(subpixel_rays(tr.width_px, ss))
     if not profiles:
         raise CalibrationError("no usable trail: " + "; ".join(problems))
     width = float(beam_width_mm) if beam_width_mm is not None else float(np.median(widths))
-    model = _Model(profiles, cameras, beam, (lo, hi), width, ss)
+    model = _Model(profiles, cameras, beam, (lo, hi), width, subs)
     groups = [0] * len(profiles) if shared_gain else list(range(len(profiles)))
     S = [p.value for p in profiles]
     Sg = [p.sigma for p in profiles]
@@ -426,7 +438,7 @@ def estimate_medium(
     M = model.sums(Medium(st, albedo, g_val))
     amps = _amplitudes(S, Sg, M, groups)
     info: dict[str, Any] = {"amplitudes": [float(amps[gi]) for gi in groups], "cameras": [p.camera for p in profiles],
-                            "beam_width_mm": width, "shared_gain": shared_gain}
+                            "beam_width_mm": width, "shared_gain": shared_gain, "subpixel_rays": subs}
     if note:
         info["note"] = note
     if problems:

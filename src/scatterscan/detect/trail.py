@@ -341,7 +341,7 @@ def _detect_on_pyramid(img: FloatArray, mask: BoolArray, f: int, *, margin_px: i
     return _orient(fit, mask, coarse.threshold, coarse.noise_sigma, trail_mask_width)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _float32_values(img: NDArray) -> FloatArray:  # pragma: no cover - compiled
     """``img.astype(float32).astype(float64)`` in one pass."""
     out = np.empty(img.shape)
@@ -351,7 +351,7 @@ def _float32_values(img: NDArray) -> FloatArray:  # pragma: no cover - compiled
     return out
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _reduce(img: FloatArray, mask: BoolArray, f: int) -> tuple[FloatArray, BoolArray]:
     """``f x f`` block means of ``img`` and block "any" of ``mask`` (whole blocks only)."""
     h2, w2 = img.shape[0] // f, img.shape[1] // f
@@ -550,7 +550,7 @@ def _local_linear(values: FloatArray, weights: FloatArray, sigma: float) -> Floa
     return _plane_value(m00, m10, m01, m11, m20, m02, b0, b1, b2, eps, offset)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _plane_value(m00: NDArray[np.float32], m10: NDArray[np.float32], m01: NDArray[np.float32],
                  m11: NDArray[np.float32], m20: NDArray[np.float32], m02: NDArray[np.float32],
                  b0: NDArray[np.float32], b1: NDArray[np.float32], b2: NDArray[np.float32],
@@ -587,7 +587,7 @@ def _block_sigma(resid: FloatArray, valid: BoolArray, block: int) -> FloatArray:
     return full[:h, :w]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _tile_mad(resid: FloatArray, valid: BoolArray, block: int,
               min_count: int) -> FloatArray:  # pragma: no cover - compiled
     """``1.4826 MAD`` of each tile's valid (non-NaN) values, row-major over the tiles; NaN
@@ -723,7 +723,7 @@ def _band_pixels(
     return _Band(coords, img[rows, cols], valid[rows, cols], region_a[rows, cols], (w, h))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _row_span(r: int, w: int, p0u: float, p0v: float, n0: float, n1: float,
               reach: float) -> tuple[int, int]:  # pragma: no cover - compiled
     """Columns ``[c0, c1)`` of row ``r`` that may lie within ``reach`` of the line (2 px slack)."""
@@ -737,7 +737,7 @@ def _row_span(r: int, w: int, p0u: float, p0v: float, n0: float, n1: float,
     return c0, c1
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _near_line(h: int, w: int, p0u: float, p0v: float, n0: float, n1: float,
                reach: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover
     """Rows and columns (row-major) of the pixels with ``|(v - p0v) n1 + (u - p0u) n0| <= reach``."""
@@ -1111,7 +1111,7 @@ def _band(
     return out
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _fill_band(out: BoolArray, u0: int, u1: int, v0: int, v1: int, s0: float, s1: float,
                d0: float, d1: float, n0: float, n1: float, half: float,
                length: float) -> None:  # pragma: no cover - compiled

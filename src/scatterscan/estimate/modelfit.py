@@ -143,7 +143,7 @@ class FitResult:
         return self.chi2 / max(self.dof, 1)
 
 
-def noise_gain(image: NDArray, valid: NDArray, block: int = 32) -> NDArray:
+def noise_gain(image: NDArray, valid: NDArray, block: int = 32, reach: int = 2) -> NDArray:
     """Poisson gain map ``a`` (variance = a * mean), measured from the image itself.
 
     The residual of the image against its local mean (normalised Gaussian
@@ -151,8 +151,10 @@ def noise_gain(image: NDArray, valid: NDArray, block: int = 32) -> NDArray:
     Poisson image, ``c`` the kernel's variance factor; ``a`` is the median of
     ``r^2 / (c I)`` divided by the median of a chi-square with one degree of
     freedom (0.455), taken per ``block x block`` tile (an HDR merge of a bracket
-    has a different gain wherever another exposure was used), tiles with too few
-    pixels taking the image's median.
+    has a different gain wherever another exposure was used). A tile with fewer than
+    64 measured pixels (cut by a mask or a trail's band) takes the median of the
+    tiles within ``reach`` tiles of it (a ``2 reach + 1`` square of tiles), and when
+    those too have fewer than 64, the image's median.
 
     Returns
     -------
@@ -172,6 +174,10 @@ def noise_gain(image: NDArray, valid: NDArray, block: int = 32) -> NDArray:
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # tiles without valid pixels
         med = np.nanmedian(np.where(count[..., None] >= 64, tiles, np.nan), axis=-1) / 0.455
+        for i, j in zip(*np.nonzero(count < 64), strict=True):  # the tiles around
+            near = tiles[max(i - reach, 0) : i + reach + 1, max(j - reach, 0) : j + reach + 1]
+            if np.isfinite(near).sum() >= 64:
+                med[i, j] = np.nanmedian(near) / 0.455
     med = np.where(np.isfinite(med), med, overall)
     return np.repeat(np.repeat(med, block, 0), block, 1)[:H, :W]
 
@@ -194,32 +200,39 @@ def _noise_ratio(image: NDArray, valid: NDArray) -> tuple[NDArray, NDArray]:
 
 @nb.njit(cache=True)
 def _tile_medians(ratio: NDArray, tile_r: NDArray, tile_c: NDArray, block: int,
-                  min_count: int) -> NDArray:  # pragma: no cover - compiled
-    """``nanmedian`` of each ``block`` tile ``(tile_r, tile_c)`` of ``ratio``, NaN for a tile
-    with fewer than ``min_count`` finite values."""
+                  min_count: int, reach: int) -> NDArray:  # pragma: no cover - compiled
+    """``nanmedian`` of each ``block`` tile ``(tile_r, tile_c)`` of ``ratio`` (tiles counted
+    from its corner); a tile with fewer than ``min_count`` finite values takes the values
+    of the tiles within ``reach`` tiles of it (clipped to ``ratio``), NaN when those too
+    have fewer."""
     H, W = ratio.shape
     out = np.full(tile_r.size, np.nan)
-    buf = np.empty(block * block)
     for i in range(tile_r.size):
-        n = 0
-        n_finite = 0
-        for r in range(tile_r[i] * block, min((tile_r[i] + 1) * block, H)):
-            for c in range(tile_c[i] * block, min((tile_c[i] + 1) * block, W)):
-                x = ratio[r, c]
-                if not math.isnan(x):
-                    buf[n] = x
-                    n += 1
-                    if math.isfinite(x):
-                        n_finite += 1
-        if n_finite >= min_count:
-            out[i] = np.median(buf[:n])
+        for rad in (0, reach):
+            r_lo, r_hi = max((tile_r[i] - rad) * block, 0), min((tile_r[i] + 1 + rad) * block, H)
+            c_lo, c_hi = max((tile_c[i] - rad) * block, 0), min((tile_c[i] + 1 + rad) * block, W)
+            buf = np.empty(max((r_hi - r_lo) * (c_hi - c_lo), 0))
+            n = 0
+            n_finite = 0
+            for r in range(r_lo, r_hi):
+                for c in range(c_lo, c_hi):
+                    x = ratio[r, c]
+                    if not math.isnan(x):
+                        buf[n] = x
+                        n += 1
+                        if math.isfinite(x):
+                            n_finite += 1
+            if n_finite >= min_count:
+                out[i] = np.median(buf[:n])
+                break
     return out
 
 
 def _noise_gain_at(image: NDArray, excluded: NDArray, rows: NDArray, cols: NDArray,
-                   block: int = 32) -> NDArray:
-    """``noise_gain(image, ~excluded, block)[rows, cols]``, computed only on the tiles of
-    those pixels, the image's median (for tiles with too few pixels) only when needed.
+                   block: int = 32, reach: int = 2) -> NDArray:
+    """``noise_gain(image, ~excluded, block, reach)[rows, cols]``, computed only on the
+    tiles of those pixels and the tiles within ``reach`` of them, the image's median only
+    when needed.
 
     The ratios are those of :func:`noise_gain` up to the rounding of the convolution
     (a Numba kernel instead of OpenCV's: relative differences ~1e-16).
@@ -229,20 +242,22 @@ def _noise_gain_at(image: NDArray, excluded: NDArray, rows: NDArray, cols: NDArr
     if rows.size == 0:
         return np.zeros(0)
     if min(H, W) < 9:
-        return noise_gain(image, ~excluded, block)[rows, cols]
+        return noise_gain(image, ~excluded, block, reach)[rows, cols]
     tr, tc = rows // block, cols // block
-    r0, r1 = int(tr.min()) * block, min((int(tr.max()) + 1) * block, H)
-    c0, c1 = int(tc.min()) * block, min((int(tc.max()) + 1) * block, W)
+    # the pixels' tiles and those within reach of them (for tiles with too few values)
+    t_r0, t_c0 = max(int(tr.min()) - reach, 0), max(int(tc.min()) - reach, 0)
+    r0, r1 = t_r0 * block, min((int(tr.max()) + 1 + reach) * block, H)
+    c0, c1 = t_c0 * block, min((int(tc.max()) + 1 + reach) * block, W)
     img = np.ascontiguousarray(image)
     ex = np.ascontiguousarray(excluded, bool).view(np.uint8)
     k, c = _gain_kernel()
     ratio, n = _ratio_values(img, ex, k, c, r0, r1, c0, c1)
     if n < 50:
-        return noise_gain(image, ~excluded, block)[rows, cols]  # maybe too few in the image
+        return noise_gain(image, ~excluded, block, reach)[rows, cols]  # maybe too few in the image
     nbc = -(-W // block)
-    key = (tr - tr.min()) * nbc + (tc - tc.min())
+    key = (tr - t_r0) * nbc + (tc - t_c0)
     uniq, inv = np.unique(key, return_inverse=True)
-    med = _tile_medians(ratio, uniq // nbc, uniq % nbc, block, 64) / 0.455
+    med = _tile_medians(ratio, uniq // nbc, uniq % nbc, block, 64, reach) / 0.455
     if not np.isfinite(med).all():
         if (r0, r1, c0, c1) != (0, H, 0, W):
             ratio, n = _ratio_values(img, ex, k, c, 0, H, 0, W)
@@ -258,29 +273,26 @@ def _gain_kernel() -> tuple[NDArray, float]:
     return np.ascontiguousarray(k[:, 0], np.float64), float(1.0 - 2.0 * k2[4, 4] + np.sum(k2**2))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, parallel=True)
 def _ratio_values(image: NDArray, excluded: NDArray, k: NDArray, c: float, r0: int, r1: int,
                   c0: int, c1: int) -> tuple[NDArray, int]:  # pragma: no cover - compiled
     """:func:`_noise_ratio`'s values on ``[r0, r1) x [c0, c1)`` (NaN where not measured;
     9 x 9 separable Gaussian over the whole image, reflected at its borders) and how many
     there are; ``excluded`` as uint8 (0 or 1). Every value is computed from its own
-    neighbourhood in one fixed order: the same wherever the region lies."""
+    neighbourhood in one fixed order: the same wherever the region lies (rows in
+    parallel, each with its own buffers)."""
     H, W = image.shape
     w = c1 - c0
     out = np.empty((r1 - r0, w))
-    n = 0
-    pn = np.zeros(w + 8)  # the vertical pass, columns c0 - 4 ... c1 + 3 (reflected)
-    pd = np.zeros(w + 8)
     src = np.empty(w + 8, np.int64)
     for p in range(w + 8):
         col = c0 - 4 + p
         src[p] = -col - 1 if col < 0 else (2 * W - col - 1 if col >= W else col)
     p_lo, p_hi = max(0, 4 - c0), min(w + 8, W - c0 + 4)  # the columns inside the image
-    hn = np.zeros(w)
-    hd = np.zeros(w)
-    for r in range(r0, r1):
-        pn[:] = 0.0
-        pd[:] = 0.0
+    counts = np.zeros(r1 - r0, np.int64)
+    for r in nb.prange(r0, r1):
+        pn = np.zeros(w + 8)  # the vertical pass, columns c0 - 4 ... c1 + 3 (reflected)
+        pd = np.zeros(w + 8)
         for i in range(9):
             rr = r + i - 4
             rr = -rr - 1 if rr < 0 else (2 * H - rr - 1 if rr >= H else rr)
@@ -290,31 +302,29 @@ def _ratio_values(image: NDArray, excluded: NDArray, k: NDArray, c: float, r0: i
                 e = excluded[rr, src[p]]
                 pn[p] += ki * (image[rr, src[p]] if e == 0 else 0.0)
                 pd[p] += ki * (1.0 - e)
-            irow = image[rr, c0 - 4 + p_lo : c0 - 4 + p_hi]
-            erow = excluded[rr, c0 - 4 + p_lo : c0 - 4 + p_hi]
-            vn = pn[p_lo:p_hi]
-            vd = pd[p_lo:p_hi]
             for q in range(p_hi - p_lo):
-                e = erow[q]
-                vn[q] += ki * (irow[q] if e == 0 else 0.0)
-                vd[q] += ki * (1.0 - e)
-        hn[:] = 0.0
-        hd[:] = 0.0
+                e = excluded[rr, c0 - 4 + p_lo + q]
+                pn[p_lo + q] += ki * (image[rr, c0 - 4 + p_lo + q] if e == 0 else 0.0)
+                pd[p_lo + q] += ki * (1.0 - e)
+        hn = np.zeros(w)
+        hd = np.zeros(w)
         for j in range(9):  # the horizontal pass
             kj = k[j]
             for q in range(w):
                 hn[q] += kj * pn[q + j]
                 hd[q] += kj * pd[q + j]
+        m = 0
         for q in range(w):
             den = hd[q]
             mean = hn[q] / max(den, 1e-12)
             if excluded[r, c0 + q] == 0 and den > 0.9 and mean > 0:
                 d = image[r, c0 + q] - mean
                 out[r - r0, q] = d * d / (c * mean)
-                n += 1
+                m += 1
             else:
                 out[r - r0, q] = np.nan
-    return out, n
+        counts[r - r0] = m
+    return out, int(counts.sum())
 
 
 @nb.njit(cache=True)
