@@ -229,3 +229,42 @@ def test_combine_medium_weights_and_gates():
     none = combine_medium([shot(1e-7, 1e-6)])
     assert none["sigma_t"] is None and none["n_rejected"] == 1 and "no shot" in none["note"]
     assert combine_medium([{"status": "no_trail"}]) is None
+
+
+def test_further_trails_of_a_large_image_are_found_on_its_pyramid_level():
+    """A full-size image (searched on a pyramid level): a second trail that ends where
+    the first does (a mirror's reflected beam) is found on the reduced image with the
+    first one's band filled, and refined at full resolution onto its true line."""
+    from scipy import special
+
+    from scatterscan.detect.trail import pyramid_factor
+    from scatterscan.pipeline import _detect_trails
+
+    h, w = 1000, 1700
+    assert pyramid_factor((h, w)) == 3
+    rng = np.random.default_rng(0)
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+    spot = np.array([900.3, 620.7])
+    r = np.hypot(uu - spot[0], vv - spot[1])
+    mask = r <= 60.0
+    img = 0.3 * 60.0 / np.maximum(r, 1.0) + 0.02
+    sig = 4.0 / 2.3548
+    lines = []
+    for angle, peak in ((25.0, 1.0), (160.0, 0.4)):  # travel directions, into the spot
+        a = np.radians(angle)
+        d = np.array([np.cos(a), np.sin(a)])
+        n = np.array([-d[1], d[0]])
+        s = (uu - spot[0]) * n[0] + (vv - spot[1]) * n[1]
+        t = (uu - spot[0]) * d[0] + (vv - spot[1]) * d[1]
+        img = img + peak * np.exp(-0.5 * (s / sig) ** 2) * 0.5 * special.erfc(t)
+        lines.append(d)
+    gain = 1.0 / (0.03**2 * 0.3)
+    img = (rng.poisson(img * gain) / gain).astype(np.float64)
+    found = _detect_trails(img, mask, 2)
+    assert len(found) == 2
+    for tr, d in zip(found, lines, strict=True):  # brightest first
+        cross = tr.direction[0] * d[1] - tr.direction[1] * d[0]
+        assert abs(np.degrees(np.arcsin(min(1.0, abs(cross))))) < 0.1
+        assert abs(tr.distance(spot)) < 0.3
+        assert abs(tr.distance(spot - 400.0 * d)) < 0.5
+        assert tr.trail_mask.shape == (h, w)

@@ -18,7 +18,15 @@ import cv2
 import numpy as np
 
 from .detect.mask import object_mask_from_file, object_mask_from_subtraction
-from .detect.trail import Trail2D, TrailError, _float32_values, detect_trail
+from .detect.trail import (
+    Trail2D,
+    TrailError,
+    _float32_values,
+    detect_trail,
+    pyramid_factor,
+    reduce_image,
+    refine_coarse_trail,
+)
 from .estimate.mirror import mirror_point
 from .estimate.modelfit import FitSettings, FitView, TrailLine, fit_point
 from .estimate.ratio import RatioSettings
@@ -563,8 +571,9 @@ def _trail_level(img: np.ndarray, tr: Trail2D) -> float:
     return float(np.percentile(img[tr.trail_mask], 90)) if tr.trail_mask.any() else 0.0
 
 
-def _inpaint_bands(work: np.ndarray, trails: list[Trail2D]) -> np.ndarray:
-    """``work`` with the trails' bands (dilated 2 px) filled in place from their surroundings.
+def _inpaint_bands(work: np.ndarray, bands: list[np.ndarray]) -> np.ndarray:
+    """``work`` with the ``bands`` (boolean masks, e.g. found trails' ``trail_mask``,
+    dilated 2 px) filled in place from their surroundings.
 
     The fill is a normalised Gaussian convolution of the pixels outside the bands
     (``G * (I w) / G * w``, ``w = 0`` in the bands), with sigma the bands' largest
@@ -576,8 +585,8 @@ def _inpaint_bands(work: np.ndarray, trails: list[Trail2D]) -> np.ndarray:
     the bands are not changed.
     """
     band_full = np.zeros(work.shape, np.uint8)
-    for tr in trails:
-        band_full |= tr.trail_mask.astype(np.uint8)
+    for b in bands:
+        band_full |= np.asarray(b, bool).view(np.uint8)
     if not band_full.any():
         return work
     band_full = cv2.dilate(band_full, np.ones((5, 5), np.uint8))
@@ -604,6 +613,13 @@ def _inpaint_bands(work: np.ndarray, trails: list[Trail2D]) -> np.ndarray:
     return work
 
 
+def _block_any(mask: np.ndarray, f: int, shape: tuple[int, int]) -> np.ndarray:
+    """``mask`` on the pyramid level ``f`` of shape ``shape``: a block is set when any of
+    its pixels is (as :func:`~scatterscan.detect.trail.reduce_image` reduces the mask)."""
+    h, w = shape
+    return mask[: h * f, : w * f].reshape(h, f, w, f).any(axis=(1, 3))
+
+
 def _ghost(tr: Trail2D, o: Trail2D) -> bool:
     """Whether ``tr`` is an edge of the filled band of the found trail ``o``: parallel to
     it and within twice the filled band's half-width (1.5 FWHM + 1 px, dilated 2 px)."""
@@ -616,21 +632,38 @@ def _ghost(tr: Trail2D, o: Trail2D) -> bool:
 def _detect_trails(img: np.ndarray, mask: np.ndarray, max_trails: int) -> list[Trail2D]:
     """The brightest trail, then (up to ``max_trails``) others, e.g. a mirror's reflected beam.
 
-    Each found trail's band is inpainted (OpenCV Telea) before looking for the next;
-    a further trail counts only when it is at least 5 % as bright as the first.
-    Trails come back brightest first.
+    Each found trail's band is filled (:func:`_inpaint_bands`) before looking for the
+    next; a further trail counts only when it is at least 5 % as bright as the first
+    and is not an edge of a filled band (:func:`_ghost`). An image large enough for
+    :func:`~scatterscan.detect.trail.detect_trail`'s pyramid search is reduced once:
+    the further trails are looked for on that level, their bands filled there, and
+    each one found is refined at full resolution with the earlier trails' bands left
+    out. Trails come back brightest first.
     """
     first = detect_trail(img, mask)
     out = [first]
     levels = {id(first): _trail_level(img, first)}
     level0 = levels[id(first)]
-    # the image as float32 values (what OpenCV's inpainting works on), held as float64
-    work = _float32_values(np.ascontiguousarray(img)) if max_trails > 1 else None
+    # a further trail is a thin line like the first: searched at the first scale only
+    bg = max(6.0, 0.015 * float(np.hypot(*img.shape)))
+    f = pyramid_factor(img.shape)
+    if max_trails > 1 and f > 1:
+        work, small_mask = reduce_image(img, mask, f)
+    elif max_trails > 1:
+        # the image as float32 values (what the band fill was first written for)
+        work = _float32_values(np.ascontiguousarray(img))
     for _ in range(max_trails - 1):
-        work = _inpaint_bands(work, out)
-        try:  # at the first scale only: a further trail is a thin line like the first
-            tr = detect_trail(work, mask, background_sigma_px=max(6.0, 0.015 * float(
-                np.hypot(*img.shape))))
+        try:
+            if f > 1:
+                work = _inpaint_bands(work, [_block_any(o.trail_mask, f, work.shape) for o in out])
+                coarse = detect_trail(work, small_mask, background_sigma_px=bg / f, max_side_px=None)
+                exclude = np.zeros(img.shape, bool)
+                for o in out:
+                    exclude |= o.trail_mask
+                tr = refine_coarse_trail(img, mask, coarse, f, exclude=exclude)
+            else:
+                work = _inpaint_bands(work, [o.trail_mask for o in out])
+                tr = detect_trail(work, mask, background_sigma_px=bg)
         except TrailError:
             break
         levels[id(tr)] = _trail_level(img, tr)

@@ -175,7 +175,7 @@ def test_inpaint_on_the_bands_box_equals_the_whole_image(where):
     img, _ = _data(5, (300, 400))
     trails, band = _bands(where, img.shape)
     want = _fill_reference(T._float32_values(img), band)
-    got = _inpaint_bands(T._float32_values(img), trails)
+    got = _inpaint_bands(T._float32_values(img), [t.trail_mask for t in trails])
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=0)
     # outside the dilated bands nothing changes
     np.testing.assert_array_equal(got[band == 0], T._float32_values(img)[band == 0])
@@ -187,11 +187,11 @@ def test_band_fill_is_the_smooth_background():
     trails, band = _bands("inside", bg.shape)
     img = bg.copy()
     img[101:103, 60:250] *= 50.0  # a bright trail inside the first band
-    got = _inpaint_bands(img.copy(), trails)
+    got = _inpaint_bands(img.copy(), [t.trail_mask for t in trails])
     inside = band > 0
     # the trail is gone and the fill follows the ramp (within 0.5 %: the weights are
     # one-sided at the bands' ends, where the ramp biases the mean)
     np.testing.assert_allclose(got[inside], bg[inside], rtol=5e-3)
     # a constant image is filled with the constant
     flat = np.full(bg.shape, 3e-9)
-    np.testing.assert_allclose(_inpaint_bands(flat.copy(), trails), flat, rtol=1e-12)
+    np.testing.assert_allclose(_inpaint_bands(flat.copy(), [t.trail_mask for t in trails]), flat, rtol=1e-12)

@@ -65,7 +65,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage, optimize, special
 
-__all__ = ["Trail2D", "TrailError", "TrailReason", "detect_trail", "line_sigma_px"]
+__all__ = ["Trail2D", "TrailError", "TrailReason", "detect_trail", "line_sigma_px", "pyramid_factor",
+           "reduce_image", "refine_coarse_trail"]
 
 TrailReason = Literal["no_trail", "trail_misses_mask"]
 
@@ -275,8 +276,8 @@ def detect_trail(
         trail's extension never reaches the mask.
     """
     img, mask = _validate(image, object_mask)
-    if max_side_px is not None and max(img.shape) > max_side_px:
-        f = int(np.ceil(max(img.shape) / min(max_side_px, search_side_px)))
+    f = pyramid_factor(img.shape, max_side_px, search_side_px)
+    if f > 1:
         return _detect_on_pyramid(img, mask, f, margin_px=margin_px, k_sigma=k_sigma,
                                   background_sigma_px=background_sigma_px,
                                   min_length_px=min_length_px, max_candidates=max_candidates,
@@ -308,12 +309,26 @@ def detect_trail(
     return _orient(found[0], mask, k, found[1], trail_mask_width)
 
 
+def pyramid_factor(shape: tuple[int, ...], max_side_px: int | None = 1600,
+                   search_side_px: int = 800) -> int:
+    """The reduction ``f`` of :func:`detect_trail`'s pyramid search for an image of
+    ``shape`` (1: searched at full resolution)."""
+    if max_side_px is None or max(shape) <= max_side_px:
+        return 1
+    return int(np.ceil(max(shape) / min(max_side_px, search_side_px)))
+
+
+def reduce_image(image: ArrayLike, mask: ArrayLike, f: int) -> tuple[FloatArray, BoolArray]:
+    """The pyramid level of :func:`detect_trail`: ``f x f`` block means of ``image`` and
+    block "any" of ``mask`` (whole blocks only)."""
+    return _reduce(np.ascontiguousarray(image, np.float64), np.ascontiguousarray(mask, bool), int(f))
+
+
 def _detect_on_pyramid(img: FloatArray, mask: BoolArray, f: int, *, margin_px: int,
                        k_sigma: float | None, background_sigma_px: float | None,
                        min_length_px: float | None, max_candidates: int,
                        trail_mask_width: float, presmooth_px: float) -> Trail2D:
     """Detect on the image reduced ``f`` times, refine at full resolution (see ``max_side_px``)."""
-    h, w = img.shape
     small, small_mask = _reduce(img, mask, f)
     coarse = detect_trail(
         small, small_mask, margin_px=max(1, int(np.ceil(margin_px / f))), k_sigma=k_sigma,
@@ -321,12 +336,34 @@ def _detect_on_pyramid(img: FloatArray, mask: BoolArray, f: int, *, margin_px: i
         min_length_px=None if min_length_px is None else min_length_px / f,
         max_candidates=max_candidates, trail_mask_width=trail_mask_width,
         presmooth_px=presmooth_px, max_side_px=None)
+    return refine_coarse_trail(img, mask, coarse, f, margin_px=margin_px,
+                               min_length_px=min_length_px, trail_mask_width=trail_mask_width)
+
+
+def refine_coarse_trail(image: ArrayLike, mask: ArrayLike, coarse: Trail2D, f: int, *,
+                        margin_px: int = 3, min_length_px: float | None = None,
+                        trail_mask_width: float = 3.0,
+                        exclude: ArrayLike | None = None) -> Trail2D:
+    """A trail found on the pyramid level ``f`` (:func:`reduce_image`) refined at full
+    resolution (step 7 of the module doc in a band around it, with the coarse visible
+    extent as region A's support); ``exclude`` (full resolution): further pixels left
+    out, e.g. the bands of trails found before.
+
+    Raises
+    ------
+    TrailError
+        ``no_trail`` when too few slices are significant at full resolution.
+    """
+    img = np.asarray(image, np.float64)
+    mask = np.asarray(mask, bool)
 
     def full(p: FloatArray) -> FloatArray:  # centre of coarse pixel (c, r) -> full-res coords
         return (np.asarray(p, float) + 0.5) * f - 0.5
 
     line = _Line(full(coarse.point), coarse.direction.copy())
     valid = ~_dilate(mask, margin_px)
+    if exclude is not None:
+        valid &= ~np.asarray(exclude, bool)
     open_d = max(3, int(np.ceil(coarse.width_px * f)))
     band = _band_pixels(img, valid, np.zeros(img.shape, bool), line, 2.0 * open_d + 8.0)
     # region A's support: the coarse visible extent (one coarse pixel of slack each end)

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numba as nb
@@ -82,6 +82,9 @@ class FitSettings:
     #: pixels per camera of the coarse scan (a seeded subset of the fit's pixels; the fine
     #: scan and the parabola use all): it only has to find the minimum's basin
     coarse_pixels: int = 1000
+    #: Gauss-Legendre nodes per ray of the coarse scan (0: ``n_nodes``); the fine scan
+    #: and the parabola use ``n_nodes``
+    coarse_nodes: int = 16
     fine_step_mm: float = 0.25
     fine_halfwidth_mm: float = 3.0
     n_pixels: int = 3000
@@ -516,6 +519,13 @@ class _Problem:
                 setattr(sub, name, v[keep])
         return sub
 
+    def with_settings(self, settings: FitSettings) -> _Problem:
+        """A view of the same pixels with other settings (e.g. fewer nodes)."""
+        out = object.__new__(_Problem)
+        out.__dict__.update(self.__dict__)
+        out.settings = settings
+        return out
+
     gloss: tuple[float, ...] = ()
     #: fixed extra model columns ``(N, k)`` fitted with ``m`` (the halos of a shot's
     #: other beams, :mod:`scatterscan.estimate.multifit`); None: none
@@ -591,24 +601,32 @@ class _Problem:
         rho2 = np.where(r <= k, r * r, 2 * k * r - k * k)
         return x, rho2
 
+    #: a further start of the clamp's active set (:meth:`evaluate`): the direction of the
+    #: other beams' ``m`` in a joint fit of several beams (:mod:`scatterscan.estimate.multifit`)
+    hint: NDArray | None = None
+
     def evaluate(self, t, clamp):
-        """Loss at ``P(t)``, the best of two starts of the clamp's active set: ``clamp``
-        (e.g. the previous candidate's ``m``) and ``-b`` (a surface facing the beam)."""
-        best = self._evaluate(t, -self.beam.direction)
-        if clamp is not None:
-            other = self._evaluate(t, clamp)
+        """Loss at ``P(t)``, the best of the starts of the clamp's active set: ``-b`` (a
+        surface facing the beam), ``clamp`` (e.g. the previous candidate's ``m``) and
+        :attr:`hint` when set. The other starts run first; the start from ``-b`` stops
+        once its ``m`` reaches the direction one of them settled on (the same active set:
+        its further passes would repeat that start's)."""
+        done = [self._evaluate(t, start) for start in (clamp, self.hint) if start is not None]
+        best = self._evaluate(t, -self.beam.direction, [d[1] for d in done])
+        for other in done:
             if other[0] < best[0]:
                 best = other
         return best
 
-    def _evaluate(self, t, clamp):
+    def _evaluate(self, t, clamp, stop_at=()):
         """Loss at ``P(t)``: the clamp ``m . omega > 0`` is an active set, re-solved
         (at most ``clamp_passes`` times) until the direction of ``m`` is stable."""
-        return self.evaluate_point(self.beam.at(t), clamp)
+        return self.evaluate_point(self.beam.at(t), clamp, stop_at=stop_at)
 
-    def evaluate_point(self, P, clamp, passes=None):
+    def evaluate_point(self, P, clamp, passes=None, stop_at=()):
         """Loss at the 3D point ``P`` (on the beam or off it), as :meth:`_evaluate`
-        (``passes``: at most that many active-set passes, default ``clamp_passes``)."""
+        (``passes``: at most that many active-set passes, default ``clamp_passes``;
+        ``stop_at``: directions of ``m`` at which to stop, see :meth:`evaluate`)."""
         best = None
         for _ in range(self.settings.clamp_passes if passes is None else passes):
             G = self.basis(P, clamp)
@@ -624,6 +642,9 @@ class _Problem:
                     np.dot(m, clamp) >= 0.999 * nm * np.linalg.norm(clamp):
                 break
             if nm == 0:
+                break
+            if any(np.dot(m, q) >= 0.999 * nm * np.linalg.norm(q) for q in stop_at
+                   if np.linalg.norm(q) > 0):
                 break
             clamp = m
         if self.gloss and np.linalg.norm(best[1]) > 0:
@@ -808,6 +829,8 @@ def _search(prob, beam, t0, t1, settings) -> FitResult:
     # the coarse scan on a subset of the pixels, its losses scaled to the full set's count
     # (per camera) so that the reported curve and the per-camera minima are comparable
     coarse = prob.subset(settings.coarse_pixels) if settings.coarse_pixels > 0 else prob
+    if 0 < settings.coarse_nodes < settings.n_nodes:
+        coarse = coarse.with_settings(replace(settings, n_nodes=settings.coarse_nodes))
     cams_all = np.unique(prob.cam)
     scale = np.array([np.sum(prob.cam == c) / max(np.sum(coarse.cam == c), 1) for c in cams_all])
     for i, t in enumerate(grid):

@@ -18,6 +18,14 @@ and every trail's band). The ``t``'s are found by coordinate descent:
    only within ``max(4 coarse steps, 3 x the last round's largest move)`` of it;
 3. step 2 repeated until no ``t`` moves more than ``tol_mm`` (at most ``rounds`` times).
 
+The clamp ``m . omega > 0`` of a beam's halo is an active set found by re-solving from a
+start (:meth:`~scatterscan.estimate.modelfit._Problem.evaluate`). In steps 2-3 a further
+start is the mean direction of the other beams' ``m``: beams on one surface share its
+normal, and from ``-b`` and the previous candidate alone the superposed halos can settle
+on a wrong active set whose loss is lower than the truth's with its own (4 beams on the
+white plate: points 2-9 mm off, the joint loss at the true points 40 % below theirs
+once their clamps start from the normal).
+
 Each beam's :class:`~scatterscan.estimate.modelfit.FitResult` comes from its last
 search (its 1-sigma from that search's chi-square curve, the other beams held fixed).
 Glossy lobes are not part of the joint model.
@@ -131,22 +139,31 @@ def fit_points(views: list[FitView], beams: list[Line3D], t_ranges: list[tuple[f
 
 
 def _descent(prob: _Problem, beams: list[Line3D], ranges: list[tuple[float, float]],
-             settings: FitSettings, rounds: int, tol_mm: float) -> tuple[list[FitResult], dict]:
-    """The coordinate descent of :func:`fit_points` on the merged problem ``prob``."""
+             settings: FitSettings, rounds: int, tol_mm: float,
+             start: list[FitResult] | None = None) -> tuple[list[FitResult], dict]:
+    """The coordinate descent of :func:`fit_points` on the merged problem ``prob``
+    (``start``: each beam's independent fit, when already known)."""
 
     def search(b: int, others: list[FitResult | None], lo: float, hi: float) -> FitResult:
         cols = [prob.basis(r.point, r.m) for k, r in enumerate(others)
                 if k != b and r is not None and np.linalg.norm(r.m) > 0]
         prob.extra = np.concatenate(cols, axis=1) if cols else None
+        # the others' m as a further start of this beam's clamp: beams on one surface share
+        # its normal, and from -b alone the active sets of superposed halos can settle on a
+        # wrong minimum (4 beams on the white plate: 2-9 mm off, the truth's loss 40 % lower)
+        dirs = [r.m / np.linalg.norm(r.m) for k, r in enumerate(others)
+                if k != b and r is not None and np.linalg.norm(r.m) > 0]
+        prob.hint = np.mean(dirs, axis=0) if dirs else None
         prob.beam = beams[b]
         res = _search(prob, beams[b], lo, hi, settings)
         if prob.extra is not None:
             res.dof -= prob.extra.shape[1]
         return res
 
-    results: list[FitResult | None] = [None] * len(beams)
+    results: list[FitResult | None] = [None] * len(beams) if start is None else list(start)
     for b, (t0, t1) in enumerate(ranges):
-        results[b] = search(b, [None] * len(beams), t0, t1)
+        if start is None:
+            results[b] = search(b, [None] * len(beams), t0, t1)
     independent = [float(r.t) for r in results]  # type: ignore[union-attr]
     moves: list[float] = []
     for _ in range(rounds if len(beams) > 1 else 0):
@@ -166,6 +183,7 @@ def _descent(prob: _Problem, beams: list[Line3D], ranges: list[tuple[float, floa
         if moved <= tol_mm:
             break
     prob.extra = None
+    prob.hint = None
     return ([r for r in results if r is not None],
             {"rounds": len(moves), "moves_mm": moves, "independent_t_mm": independent})
 
@@ -174,8 +192,8 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
                      t_ranges: list[tuple[float, float]], assignments: list[list[int]],
                      medium: Medium, box: tuple[NDArray, NDArray],
                      surfaces: Surfaces | None = None,
-                     settings: FitSettings | None = None, joint_top: int = 3
-                     ) -> tuple[int, list[float]]:
+                     settings: FitSettings | None = None, joint_top: int = 3,
+                     screen_pixels: int = 400) -> tuple[int, list[float]]:
     """Which set of candidate beams explains the images best (matching trails by the model).
 
     Every candidate line (a pair of trails of two cameras) is fitted alone (a coarser
@@ -186,7 +204,11 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
     best then get a quick joint fit (the coordinate descent of :func:`fit_points` with
     the coarser search, at most 3 rounds) and are scored again by the joint loss at
     its points; the lowest of these wins. (Alone, a line's minimum is pulled toward the
-    other beams' halos, which can make a wrong pairing look better.)
+    other beams' halos, which can make a wrong pairing look better.) With more
+    assignments than ``joint_top`` (4 beams: 24), that first ranking does not find the
+    right one (on a 4-beam white-plate shot it ranked it 22nd of 24), so every assignment
+    instead gets a short joint fit on a seeded subset of ``screen_pixels`` pixels per
+    camera (:func:`_screen`) and the ``joint_top`` best by that loss go on.
 
     Returns
     -------
@@ -228,6 +250,8 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
         return float(r2.sum())
 
     first = [joint_loss([cols[i] for i in a]) for a in assignments]
+    if len(assignments) > joint_top and screen_pixels > 0:
+        first = _screen(prob.subset(screen_pixels), lines, t_ranges, assignments, quick)
     # 2. the best few: a (quick) joint fit each, on the same pixels, scored the same way
     # (alone, a line's minimum is pulled by the other beams' halos, which can favour a
     # wrong pairing)
@@ -241,3 +265,22 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
         losses[k] = joint_loss([prob.basis(r.point, r.m) for r in res if np.linalg.norm(r.m) > 0])
     ranked = [losses[k] if k in top else float("inf") for k in range(len(assignments))]
     return int(np.argmin(ranked)), losses
+
+
+def _screen(sub: _Problem, lines: list[Line3D], t_ranges: list[tuple[float, float]],
+            assignments: list[list[int]], settings: FitSettings) -> list[float]:
+    """Every assignment's joint loss after a short joint fit (2 rounds of the coordinate
+    descent from the lines' own fits) on the pixel subset ``sub``: what ranks the
+    assignments when there are more than a few (the lines' minima alone do not)."""
+    ranges = [(float(t0), float(max(t1, t0 + 1.0))) for t0, t1 in t_ranges]
+    alone = []
+    for line, (t0, t1) in zip(lines, ranges, strict=True):
+        sub.beam = line
+        alone.append(_search(sub, line, t0, t1, settings))
+    out = []
+    for a in assignments:
+        res, _ = _descent(sub, [lines[i] for i in a], [ranges[i] for i in a], settings, rounds=2,
+                          tol_mm=settings.fine_step_mm, start=[alone[i] for i in a])
+        G = [sub.basis(r.point, r.m) for r in res if np.linalg.norm(r.m) > 0]
+        out.append(float(sub.solve(np.concatenate(G, axis=1))[1].sum()) if G else float("inf"))
+    return out
