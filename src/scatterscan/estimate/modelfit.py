@@ -201,41 +201,11 @@ def _noise_ratio(image: NDArray, valid: NDArray) -> tuple[NDArray, NDArray]:
     return ratio, good
 
 
-@nb.njit(cache=True)
-def _tile_medians(ratio: NDArray, tile_r: NDArray, tile_c: NDArray, block: int,
-                  min_count: int, reach: int) -> NDArray:  # pragma: no cover - compiled
-    """``nanmedian`` of each ``block`` tile ``(tile_r, tile_c)`` of ``ratio`` (tiles counted
-    from its corner); a tile with fewer than ``min_count`` finite values takes the values
-    of the tiles within ``reach`` tiles of it (clipped to ``ratio``), NaN when those too
-    have fewer."""
-    H, W = ratio.shape
-    out = np.full(tile_r.size, np.nan)
-    for i in range(tile_r.size):
-        for rad in (0, reach):
-            r_lo, r_hi = max((tile_r[i] - rad) * block, 0), min((tile_r[i] + 1 + rad) * block, H)
-            c_lo, c_hi = max((tile_c[i] - rad) * block, 0), min((tile_c[i] + 1 + rad) * block, W)
-            buf = np.empty(max((r_hi - r_lo) * (c_hi - c_lo), 0))
-            n = 0
-            n_finite = 0
-            for r in range(r_lo, r_hi):
-                for c in range(c_lo, c_hi):
-                    x = ratio[r, c]
-                    if not math.isnan(x):
-                        buf[n] = x
-                        n += 1
-                        if math.isfinite(x):
-                            n_finite += 1
-            if n_finite >= min_count:
-                out[i] = np.median(buf[:n])
-                break
-    return out
-
-
 def _noise_gain_at(image: NDArray, excluded: NDArray, rows: NDArray, cols: NDArray,
                    block: int = 32, reach: int = 2) -> NDArray:
     """``noise_gain(image, ~excluded, block, reach)[rows, cols]``, computed only on the
-    tiles of those pixels and the tiles within ``reach`` of them, the image's median only
-    when needed.
+    tiles of those pixels (and, for those with too few values, the tiles within ``reach``
+    of them), the image's median only when needed.
 
     The ratios are those of :func:`noise_gain` up to the rounding of the convolution
     (a Numba kernel instead of OpenCV's: relative differences ~1e-16).
@@ -247,24 +217,23 @@ def _noise_gain_at(image: NDArray, excluded: NDArray, rows: NDArray, cols: NDArr
     if min(H, W) < 9:
         return noise_gain(image, ~excluded, block, reach)[rows, cols]
     tr, tc = rows // block, cols // block
-    # the pixels' tiles and those within reach of them (for tiles with too few values)
-    t_r0, t_c0 = max(int(tr.min()) - reach, 0), max(int(tc.min()) - reach, 0)
-    r0, r1 = t_r0 * block, min((int(tr.max()) + 1 + reach) * block, H)
-    c0, c1 = t_c0 * block, min((int(tc.max()) + 1 + reach) * block, W)
+    nbc = -(-W // block)
+    uniq, inv = np.unique(tr * nbc + tc, return_inverse=True)
+    ur, uc = uniq // nbc, uniq % nbc
     img = np.ascontiguousarray(image)
     ex = np.ascontiguousarray(excluded, bool).view(np.uint8)
     k, c = _gain_kernel()
-    ratio, n = _ratio_values(img, ex, k, c, r0, r1, c0, c1)
-    if n < 50:
+    # the pixels' tiles only; a tile with too few values: the tiles within reach of it
+    med, n = _tile_ratio_medians(img, ex, k, c, ur, uc, block, 0, 64)
+    if int(n.sum()) < 50:
         return noise_gain(image, ~excluded, block, reach)[rows, cols]  # maybe too few in the image
-    nbc = -(-W // block)
-    key = (tr - t_r0) * nbc + (tc - t_c0)
-    uniq, inv = np.unique(key, return_inverse=True)
-    med = _tile_medians(ratio, uniq // nbc, uniq % nbc, block, 64, reach) / 0.455
+    cut = np.flatnonzero(~np.isfinite(med))
+    if cut.size:
+        med[cut] = _tile_ratio_medians(img, ex, k, c, ur[cut], uc[cut], block, reach, 64)[0]
+    med = med / 0.455
     if not np.isfinite(med).all():
-        if (r0, r1, c0, c1) != (0, H, 0, W):
-            ratio, n = _ratio_values(img, ex, k, c, 0, H, 0, W)
-        overall = _median_nonneg(ratio.reshape(-1), n) / 0.455
+        ratio, n_all = _ratio_values(img, ex, k, c, 0, H, 0, W)
+        overall = _median_nonneg(ratio.reshape(-1), n_all) / 0.455
         med = np.where(np.isfinite(med), med, overall)
     return med[inv.reshape(-1)]
 
@@ -276,58 +245,108 @@ def _gain_kernel() -> tuple[NDArray, float]:
     return np.ascontiguousarray(k[:, 0], np.float64), float(1.0 - 2.0 * k2[4, 4] + np.sum(k2**2))
 
 
-@nb.njit(cache=True, parallel=True)
-def _ratio_values(image: NDArray, excluded: NDArray, k: NDArray, c: float, r0: int, r1: int,
-                  c0: int, c1: int) -> tuple[NDArray, int]:  # pragma: no cover - compiled
-    """:func:`_noise_ratio`'s values on ``[r0, r1) x [c0, c1)`` (NaN where not measured;
-    9 x 9 separable Gaussian over the whole image, reflected at its borders) and how many
-    there are; ``excluded`` as uint8 (0 or 1). Every value is computed from its own
-    neighbourhood in one fixed order: the same wherever the region lies (rows in
-    parallel, each with its own buffers)."""
+@nb.njit(cache=True)
+def _ratio_row(image: NDArray, excluded: NDArray, k: NDArray, c: float, r: int, c0: int,
+               c1: int, out: NDArray, src: NDArray, pn: NDArray, pd: NDArray, hn: NDArray,
+               hd: NDArray) -> int:  # pragma: no cover - compiled
+    """:func:`_noise_ratio`'s values of row ``r`` on columns ``[c0, c1)`` into ``out``
+    (NaN where not measured; 9 x 9 separable Gaussian over the whole image, reflected at
+    its borders) and how many there are; ``excluded`` as uint8 (0 or 1). Every value is
+    computed from its own neighbourhood in one fixed order: the same wherever the
+    segment lies. ``src`` (int), ``pn``, ``pd`` (at least ``c1 - c0 + 8`` long), ``hn``,
+    ``hd`` (at least ``c1 - c0``): work buffers."""
     H, W = image.shape
     w = c1 - c0
-    out = np.empty((r1 - r0, w))
-    src = np.empty(w + 8, np.int64)
     for p in range(w + 8):
         col = c0 - 4 + p
         src[p] = -col - 1 if col < 0 else (2 * W - col - 1 if col >= W else col)
     p_lo, p_hi = max(0, 4 - c0), min(w + 8, W - c0 + 4)  # the columns inside the image
-    counts = np.zeros(r1 - r0, np.int64)
-    for r in nb.prange(r0, r1):
-        pn = np.zeros(w + 8)  # the vertical pass, columns c0 - 4 ... c1 + 3 (reflected)
-        pd = np.zeros(w + 8)
-        for i in range(9):
-            rr = r + i - 4
-            rr = -rr - 1 if rr < 0 else (2 * H - rr - 1 if rr >= H else rr)
-            ki = k[i]
-            for q in range(p_lo + (w + 8 - p_hi)):  # the reflected columns
-                p = q if q < p_lo else p_hi + q - p_lo
-                e = excluded[rr, src[p]]
-                pn[p] += ki * (image[rr, src[p]] if e == 0 else 0.0)
-                pd[p] += ki * (1.0 - e)
-            for q in range(p_hi - p_lo):
-                e = excluded[rr, c0 - 4 + p_lo + q]
-                pn[p_lo + q] += ki * (image[rr, c0 - 4 + p_lo + q] if e == 0 else 0.0)
-                pd[p_lo + q] += ki * (1.0 - e)
-        hn = np.zeros(w)
-        hd = np.zeros(w)
-        for j in range(9):  # the horizontal pass
-            kj = k[j]
-            for q in range(w):
-                hn[q] += kj * pn[q + j]
-                hd[q] += kj * pd[q + j]
-        m = 0
+    pn[: w + 8] = 0.0  # the vertical pass, columns c0 - 4 ... c1 + 3 (reflected)
+    pd[: w + 8] = 0.0
+    for i in range(9):
+        rr = r + i - 4
+        rr = -rr - 1 if rr < 0 else (2 * H - rr - 1 if rr >= H else rr)
+        ki = k[i]
+        for q in range(p_lo + (w + 8 - p_hi)):  # the reflected columns
+            p = q if q < p_lo else p_hi + q - p_lo
+            e = excluded[rr, src[p]]
+            pn[p] += ki * (image[rr, src[p]] if e == 0 else 0.0)
+            pd[p] += ki * (1.0 - e)
+        for q in range(p_hi - p_lo):
+            e = excluded[rr, c0 - 4 + p_lo + q]
+            pn[p_lo + q] += ki * (image[rr, c0 - 4 + p_lo + q] if e == 0 else 0.0)
+            pd[p_lo + q] += ki * (1.0 - e)
+    hn[:w] = 0.0
+    hd[:w] = 0.0
+    for j in range(9):  # the horizontal pass
+        kj = k[j]
         for q in range(w):
-            den = hd[q]
-            mean = hn[q] / max(den, 1e-12)
-            if excluded[r, c0 + q] == 0 and den > 0.9 and mean > 0:
-                d = image[r, c0 + q] - mean
-                out[r - r0, q] = d * d / (c * mean)
-                m += 1
-            else:
-                out[r - r0, q] = np.nan
-        counts[r - r0] = m
+            hn[q] += kj * pn[q + j]
+            hd[q] += kj * pd[q + j]
+    m = 0
+    for q in range(w):
+        den = hd[q]
+        mean = hn[q] / max(den, 1e-12)
+        if excluded[r, c0 + q] == 0 and den > 0.9 and mean > 0:
+            d = image[r, c0 + q] - mean
+            out[q] = d * d / (c * mean)
+            m += 1
+        else:
+            out[q] = np.nan
+    return m
+
+
+@nb.njit(cache=True, parallel=True)
+def _ratio_values(image: NDArray, excluded: NDArray, k: NDArray, c: float, r0: int, r1: int,
+                  c0: int, c1: int) -> tuple[NDArray, int]:  # pragma: no cover - compiled
+    """:func:`_ratio_row` on ``[r0, r1) x [c0, c1)`` (rows in parallel) and how many
+    values there are."""
+    out = np.empty((r1 - r0, c1 - c0))
+    counts = np.zeros(r1 - r0, np.int64)
+    w = c1 - c0
+    for r in nb.prange(r0, r1):
+        counts[r - r0] = _ratio_row(image, excluded, k, c, r, c0, c1, out[r - r0],
+                                    np.empty(w + 8, np.int64), np.empty(w + 8),
+                                    np.empty(w + 8), np.empty(w), np.empty(w))
     return out, int(counts.sum())
+
+
+@nb.njit(cache=True, parallel=True)
+def _tile_ratio_medians(image: NDArray, excluded: NDArray, k: NDArray, c: float,
+                        tile_r: NDArray, tile_c: NDArray, block: int, rad: int,
+                        min_count: int) -> tuple[NDArray, NDArray]:  # pragma: no cover
+    """For each tile ``(tile_r, tile_c)``: the median of the ratios (:func:`_ratio_row`)
+    over the tiles within ``rad`` of it (clipped to the image; NaN with fewer than
+    ``min_count`` finite values, as ``nanmedian`` else) and how many finite values there
+    are. Tiles in parallel."""
+    H, W = image.shape
+    n = tile_r.size
+    out = np.full(n, np.nan)
+    counts = np.zeros(n, np.int64)
+    for i in nb.prange(n):
+        r_lo, r_hi = max((tile_r[i] - rad) * block, 0), min((tile_r[i] + 1 + rad) * block, H)
+        c_lo, c_hi = max((tile_c[i] - rad) * block, 0), min((tile_c[i] + 1 + rad) * block, W)
+        w = max(c_hi - c_lo, 0)
+        buf = np.empty(max(r_hi - r_lo, 0) * w)
+        row = np.empty(w)
+        src = np.empty(w + 8, np.int64)
+        pn, pd = np.empty(w + 8), np.empty(w + 8)
+        hn, hd = np.empty(w), np.empty(w)
+        m = 0
+        n_finite = 0
+        for r in range(r_lo, r_hi):
+            _ratio_row(image, excluded, k, c, r, c_lo, c_hi, row, src, pn, pd, hn, hd)
+            for q in range(w):
+                x = row[q]
+                if not math.isnan(x):
+                    buf[m] = x
+                    m += 1
+                    if math.isfinite(x):
+                        n_finite += 1
+        counts[i] = n_finite
+        if n_finite >= min_count:
+            out[i] = np.median(buf[:m])
+    return out, counts
 
 
 @nb.njit(cache=True)
