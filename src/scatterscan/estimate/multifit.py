@@ -233,25 +233,17 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
     prob = _merge(probs)
     quick = replace(settings, coarse_step_mm=2 * settings.coarse_step_mm, fine_step_mm=1.0,
                     fine_halfwidth_mm=settings.coarse_step_mm)
-    # 1. every candidate line alone: a first ranking (each line's halo at its own minimum)
-    cols = []
-    fits = []
-    for line, (t0, t1) in zip(lines, t_ranges, strict=True):
-        prob.beam = line
-        res = _search(prob, line, float(t0), float(max(t1, t0 + 1.0)), quick)
-        fits.append(res)
-        cols.append(prob.basis(res.point, res.m) if np.linalg.norm(res.m) > 0 else None)
-
-    def joint_loss(columns):
-        G = [c for c in columns if c is not None]
-        if not G:
-            return float("inf")
-        _, r2 = prob.solve(np.concatenate(G, axis=1))
-        return float(r2.sum())
-
-    first = [joint_loss([cols[i] for i in a]) for a in assignments]
+    ranges = [(float(t0), float(max(t1, t0 + 1.0))) for t0, t1 in t_ranges]
     if len(assignments) > joint_top and screen_pixels > 0:
-        first = _screen(prob.subset(screen_pixels), lines, t_ranges, assignments, quick)
+        first = _screen(prob.subset(screen_pixels), lines, ranges, assignments, quick)
+    else:
+        # 1. every candidate line alone: a first ranking (each line's halo at its own minimum)
+        cols = []
+        for line, (t0, t1) in zip(lines, ranges, strict=True):
+            prob.beam = line
+            res = _search(prob, line, t0, t1, quick)
+            cols.append(prob.basis(res.point, res.m) if np.linalg.norm(res.m) > 0 else None)
+        first = [_joint_loss(prob, [cols[i] for i in a]) for a in assignments]
     # 2. the best few: a (quick) joint fit each, on the same pixels, scored the same way
     # (alone, a line's minimum is pulled by the other beams' halos, which can favour a
     # wrong pairing)
@@ -259,20 +251,33 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
     top = list(np.argsort(first)[:joint_top]) if len(assignments) > 1 else []
     for k in top:
         a = assignments[k]
-        res, _ = _descent(prob, [lines[i] for i in a],
-                          [(float(t_ranges[i][0]), float(max(t_ranges[i][1], t_ranges[i][0] + 1.0)))
-                           for i in a], quick, rounds=3, tol_mm=quick.fine_step_mm)
-        losses[k] = joint_loss([prob.basis(r.point, r.m) for r in res if np.linalg.norm(r.m) > 0])
+        res, _ = _descent(prob, [lines[i] for i in a], [ranges[i] for i in a], quick, rounds=3,
+                          tol_mm=quick.fine_step_mm)
+        losses[k] = _fit_loss(prob, res)
     ranked = [losses[k] if k in top else float("inf") for k in range(len(assignments))]
     return int(np.argmin(ranked)), losses
 
 
-def _screen(sub: _Problem, lines: list[Line3D], t_ranges: list[tuple[float, float]],
+def _joint_loss(prob: _Problem, columns: list[NDArray | None]) -> float:
+    """The loss of the joint linear model with these halos' columns (None: a halo
+    without light, left out)."""
+    G = [c for c in columns if c is not None]
+    if not G:
+        return float("inf")
+    return float(prob.solve(np.concatenate(G, axis=1))[1].sum())
+
+
+def _fit_loss(prob: _Problem, results: list[FitResult]) -> float:
+    """:func:`_joint_loss` with the halos of fitted points."""
+    return _joint_loss(prob, [prob.basis(r.point, r.m) if np.linalg.norm(r.m) > 0 else None
+                              for r in results])
+
+
+def _screen(sub: _Problem, lines: list[Line3D], ranges: list[tuple[float, float]],
             assignments: list[list[int]], settings: FitSettings) -> list[float]:
     """Every assignment's joint loss after a short joint fit (2 rounds of the coordinate
     descent from the lines' own fits) on the pixel subset ``sub``: what ranks the
     assignments when there are more than a few (the lines' minima alone do not)."""
-    ranges = [(float(t0), float(max(t1, t0 + 1.0))) for t0, t1 in t_ranges]
     alone = []
     for line, (t0, t1) in zip(lines, ranges, strict=True):
         sub.beam = line
@@ -281,6 +286,5 @@ def _screen(sub: _Problem, lines: list[Line3D], t_ranges: list[tuple[float, floa
     for a in assignments:
         res, _ = _descent(sub, [lines[i] for i in a], [ranges[i] for i in a], settings, rounds=2,
                           tol_mm=settings.fine_step_mm, start=[alone[i] for i in a])
-        G = [sub.basis(r.point, r.m) for r in res if np.linalg.norm(r.m) > 0]
-        out.append(float(sub.solve(np.concatenate(G, axis=1))[1].sum()) if G else float("inf"))
+        out.append(_fit_loss(sub, res))
     return out
