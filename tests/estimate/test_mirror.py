@@ -131,3 +131,25 @@ def test_inconsistent_views_are_rejected():
     assert mp is None or mp.mode == "ray-plane"
 
 # End to end on the built-in spoon and CD-R: tests/test_accuracy.py::test_mirror_like_targets
+
+
+def test_reach_grows_with_the_image():
+    """The crossing may lie ``reach_px`` beyond the trails' ends at 1024 x 768, and as
+    many more pixels as the image's diagonal is larger (a full-size frame: 4.6x)."""
+    from scatterscan.estimate.mirror import pixel_scale
+
+    assert pixel_scale((768, 1024)) == 1.0 and pixel_scale((300, 400)) == 1.0
+    assert pixel_scale((3280, 4948)) == np.hypot(3280, 4948) / 1280.0
+    for shape, x, gaps in (((768, 1024), (700.0, 600.0), {300.0: True, 600.0: False}),
+                           ((3280, 4948), (2500.0, 2700.0), {600.0: True, 1800.0: True,
+                                                             2000.0: False})):
+        x = np.asarray(x)
+        mask = np.zeros(shape, bool)
+        mask[int(x[1]) - 50 : int(x[1]) + 50, int(x[0]) - 50 : int(x[0]) + 50] = True
+        for gap, ok in gaps.items():  # trails from the left and from the top, ending gap px short
+            a = _trail(x - (gap + 200) * np.array([1.0, 0.0]), x - gap * np.array([1.0, 0.0]))
+            b = _trail(x - (gap + 200) * np.array([0.0, 1.0]), x - gap * np.array([0.0, 1.0]))
+            got = trail_crossing(a, b, mask)
+            assert (got is not None) == ok, (shape, gap)
+            if ok:
+                np.testing.assert_allclose(got[0], x, atol=1e-9)

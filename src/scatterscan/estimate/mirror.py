@@ -15,6 +15,11 @@ Rule (``docs/estimator-mirror.md``):
 2. Two cameras with a crossing: the point closest to both view rays (the midpoint of
    their common perpendicular); accepted when it reprojects within
    ``max_reprojection_px`` of both crossings.
+
+The pixel tolerances hold for an image of up to 1024 x 768 (a 1280 px diagonal) and
+grow with the diagonal of a larger one (:func:`pixel_scale`): a full-size DSLR frame
+(4948 x 3280) sees the same object 4.6 times larger, and its hidden point lies as many
+more pixels beyond the trails' ends.
 3. One camera with a crossing: its view ray meets the plane back-projected from a
    trail of the other camera (every trail's line holds the point); the plane the ray
    meets most steeply is used (at least ``min_angle_deg``), and the point must
@@ -41,7 +46,7 @@ from ..detect.trail import Trail2D
 from ..geometry.camera import Camera
 from ..geometry.lines import backproject_line, closest_points, intersect_planes, ray_line_closest
 
-__all__ = ["MirrorSettings", "MirrorPoint", "trail_crossing", "mirror_point"]
+__all__ = ["MirrorSettings", "MirrorPoint", "pixel_scale", "trail_crossing", "mirror_point"]
 
 
 @dataclass(frozen=True)
@@ -49,9 +54,16 @@ class MirrorSettings:
     """Acceptance rules of the mirror estimate (module docstring)."""
 
     min_angle_deg: float = 10.0
+    #: pixel tolerances at a 1280 px image diagonal (scaled above, :func:`pixel_scale`)
     reach_px: float = 400.0
     end_tol_px: float = 3.0
     max_reprojection_px: float = 2.0
+
+
+def pixel_scale(shape: tuple[int, ...]) -> float:
+    """How much :class:`MirrorSettings`' pixel tolerances grow for an image of ``shape``
+    ``(H, W)``: its diagonal over 1280 px (1024 x 768), at least 1."""
+    return max(1.0, float(np.hypot(shape[0], shape[1])) / 1280.0)
 
 
 @dataclass
@@ -78,9 +90,9 @@ def _cross2(a: NDArray, b: NDArray) -> float:
     return float(a[0] * b[1] - a[1] * b[0])
 
 
-def _beyond_end(tr: Trail2D, x: NDArray, settings: MirrorSettings) -> bool:
+def _beyond_end(tr: Trail2D, x: NDArray, settings: MirrorSettings, scale: float) -> bool:
     s = float((x - tr.end) @ tr.direction)
-    return -settings.end_tol_px <= s <= settings.reach_px
+    return -settings.end_tol_px * scale <= s <= settings.reach_px * scale
 
 
 def _in_mask(mask: NDArray, x: NDArray) -> bool:
@@ -107,7 +119,9 @@ def trail_crossing(a: Trail2D, b: Trail2D, mask: NDArray[np.bool_],
     r = b.point - a.point
     p = _cross2(r, b.direction) / s
     x = a.point + p * a.direction
-    if not (_beyond_end(a, x, settings) and _beyond_end(b, x, settings) and _in_mask(mask, x)):
+    scale = pixel_scale(mask.shape)
+    if not (_beyond_end(a, x, settings, scale) and _beyond_end(b, x, settings, scale)
+            and _in_mask(mask, x)):
         return None
     sig = float(np.hypot(a.line_sigma_px(x), b.line_sigma_px(x)) / abs(s))
     return x, sig
@@ -201,7 +215,8 @@ def mirror_point(found: dict[str, list[Trail2D]], cams: dict[str, Camera],
                 P = 0.5 * (Pa + Pb)
                 rep = {a: float(np.linalg.norm(cams[a].project(P) - xa)),
                        b: float(np.linalg.norm(cams[b].project(P) - xb))}
-                if max(rep.values()) > settings.max_reprojection_px:
+                scale = min(pixel_scale((c.height, c.width)) for c in (cams[a], cams[b]))
+                if max(rep.values()) > settings.max_reprojection_px * scale:
                     continue
                 # each camera's crossing error, in mm at the point, combined across the
                 # two (nearly independent) view directions
@@ -231,7 +246,7 @@ def mirror_point(found: dict[str, list[Trail2D]], cams: dict[str, Camera],
                     P = oa + (pl.offset - oa @ pl.normal) / den * da
                     xb = cams[b].project(P)
                     if not (np.isfinite(xb).all() and _in_mask(masks[b], xb)
-                            and _beyond_end(tr, xb, settings)):
+                            and _beyond_end(tr, xb, settings, pixel_scale(masks[b].shape))):
                         continue
                     # the crossing's error along the ray's slant through the plane
                     sig = sa / float(cams[a].image_length(P, 1.0)) / abs(den)
