@@ -205,11 +205,13 @@ def test_single_float_image_shortcut_equals_the_general_sum() -> None:
     assert z[0, 0] != -1.0
 
 
-@pytest.mark.parametrize("bad", [None, np.nan, np.inf])
-def test_clip_radiance_equals_numpy(bad) -> None:
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("bad", [None, np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("shift", [0.0, 20.0, -20.0])
+def test_clip_radiance_equals_numpy(bad, dtype, shift) -> None:
     from scatterscan.hdr import _clip_radiance
 
-    rad = np.random.default_rng(1).normal(1.0, 2.0, (23, 31)).astype(np.float32)
+    rad = (np.random.default_rng(1).normal(1.0, 2.0, (23, 31)) + shift).astype(dtype)
     rad[3, 4] = -0.0
     if bad is not None:
         rad[5, 6] = bad
@@ -219,5 +221,5 @@ def test_clip_radiance_equals_numpy(bad) -> None:
     if bad is None:
         np.testing.assert_array_equal(out, np.maximum(img, 0.0))
         assert np.signbit(out[3, 4]) == np.signbit(np.maximum(img, 0.0)[3, 4])
-        assert (lo, hi) == (float(img.min()), float(img.max()))
-        assert n_neg / img.size == np.mean(img < 0)
+        assert (lo, hi) == (min(float(img.min()), 0.0), max(float(img.max()), 0.0))
+        assert n_neg == int((img < 0).sum())

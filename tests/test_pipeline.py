@@ -268,3 +268,22 @@ def test_further_trails_of_a_large_image_are_found_on_its_pyramid_level():
         assert abs(tr.distance(spot)) < 0.3
         assert abs(tr.distance(spot - 400.0 * d)) < 0.5
         assert tr.trail_mask.shape == (h, w)
+        assert tr.trail_mask[tr.mask_slices].sum() == tr.trail_mask.sum() > 0  # the box holds it
+
+
+@pytest.mark.parametrize("margin", [0, 2, 5])
+def test_excluded_is_the_dilated_mask_with_the_trail_band(margin):
+    import cv2
+
+    from scatterscan.pipeline import _excluded
+
+    rng = np.random.default_rng(margin)
+    mask = rng.random((120, 160)) > 0.97
+    k = 2 * margin + 1
+    ref = mask if margin == 0 else cv2.dilate(
+        mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))).astype(bool)
+    got = _excluded({"a": mask}, {}, "a", margin)
+    assert got.dtype == bool and not np.shares_memory(got, mask)
+    np.testing.assert_array_equal(got, ref)
+    got[:] = True  # a copy: the mask is unchanged
+    assert mask.mean() < 0.05

@@ -107,6 +107,7 @@ def merge_bracket(
     *,
     low: float | None = None,
     high: float = 0.98,
+    copy: bool = True,
 ) -> HDR:
     """Merge an exposure bracket into radiance.
 
@@ -125,6 +126,9 @@ def merge_bracket(
         Values ``<= low`` are under-exposed (default :func:`default_low`).
     high : float
         Values ``>= high * max_value`` are saturated.
+    copy : bool
+        False: a single float32 exposure of 1 s is returned as the radiance itself, not
+        a copy (for a caller that owns the array, e.g. :func:`merge_files`).
 
     Returns
     -------
@@ -138,7 +142,8 @@ def merge_bracket(
     shape = arrays[0].shape
     if max_value is None:
         if len(arrays) == 1 and t[0] == 1.0 and arrays[0].dtype == np.float32:
-            rad = arrays[0].copy()  # z / 1 in float64, rounded to float32: z itself
+            # z / 1 in float64, rounded to float32: z itself
+            rad = arrays[0].copy() if copy else arrays[0]
         else:
             total = np.zeros(shape)
             for z in arrays:
@@ -241,16 +246,57 @@ def merge_files(
             f"{where}: {first.bit_depth}-bit camera output needs an exposure bracket "
             "(or response = 'linear')"
         )
+    # the arrays were read here: a single float exposure needs no copy
     return merge_bracket(
-        [im.data for im in imgs], [float(x) for x in times], first.linear, first.max_value
+        [im.data for im in imgs], [float(x) for x in times], first.linear, first.max_value,
+        copy=False,
     )
 
 
+def _clip_radiance(rad: np.ndarray) -> tuple[np.ndarray, int, float, float, int]:
+    """``max(rad, 0)`` as float64, and of ``rad``: the count of non-finite values,
+    ``min(rad.min(), 0)``, ``max(rad.max(), 0)`` and the count of negative values (the
+    last three meaningful only when all are finite). One pass."""
+    rad = np.ascontiguousarray(rad)
+    if rad.dtype == np.float32:  # the HDR's radiance: branch-free on the bit patterns
+        out, bad, neg_mag, pos_mag, neg = _clip_float32(rad, rad.view(np.uint32))
+        mags = np.array([neg_mag, pos_mag], np.uint32).view(np.float32).astype(np.float64)
+        return out, int(bad), -float(mags[0]), float(mags[1]), int(neg)
+    out, bad, lo, hi, neg = _clip_any(rad)
+    return out, int(bad), min(float(lo), 0.0), max(float(hi), 0.0), int(neg)
+
+
 @nb.njit(cache=True, nogil=True)
-def _clip_radiance(rad: np.ndarray) -> tuple[np.ndarray, int, float, float, int]:  # pragma: no cover
-    """``max(rad, 0)`` as float64, and of ``rad``: the count of non-finite values, the
-    minimum, the maximum and the count of negative values (the last three meaningful
-    only when all are finite)."""
+def _clip_float32(rad: np.ndarray, bits: np.ndarray):  # pragma: no cover - compiled
+    """:func:`_clip_radiance` of float32 values (``bits``: their uint32 view): the
+    counts, and the largest magnitude of the negative and of the positive values as
+    float32 bit patterns (for non-negative floats the bits order as the values)."""
+    h, w = rad.shape
+    out = np.empty((h, w))
+    bad, neg, lo, top = 0, 0, 0, 0
+    for r in range(h):
+        row, orow, brow = rad[r], out[r], bits[r]
+        nb_, nn, rt, rl = 0, 0, 0, 0
+        for c in range(w):
+            u = brow[c]
+            mag = u & 0x7FFFFFFF
+            sign = u >> 31
+            nb_ += mag >= 0x7F800000  # inf or NaN
+            nn += sign & (mag != 0)  # negative (not -0)
+            rt = max(rt, mag * (1 - sign))
+            rl = max(rl, mag * sign)
+            x = np.float64(row[c])
+            orow[c] = x if x > 0.0 else 0.0  # as np.maximum(x, 0.0): +0 for -0
+        bad += nb_
+        neg += nn
+        top = max(top, rt)
+        lo = max(lo, rl)
+    return out, bad, lo, top, neg
+
+
+@nb.njit(cache=True, nogil=True)
+def _clip_any(rad: np.ndarray):  # pragma: no cover - compiled
+    """:func:`_clip_radiance` of any real dtype (minimum and maximum not clipped)."""
     h, w = rad.shape
     out = np.empty((h, w))
     bad = np.zeros(h, np.int64)
@@ -270,4 +316,4 @@ def _clip_radiance(rad: np.ndarray) -> tuple[np.ndarray, int, float, float, int]
             mx = max(mx, x)
             out[r, c] = x if x > 0.0 else 0.0  # as np.maximum(x, 0.0): +0 for -0
         bad[r], neg[r], lo[r], hi[r] = nb_, nn, mn, mx
-    return out, int(bad.sum()), float(lo.min()), float(hi.max()), int(neg.sum())
+    return out, bad.sum(), lo.min(), hi.max(), neg.sum()

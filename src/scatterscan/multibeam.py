@@ -158,7 +158,7 @@ def reconstruct_multibeam(scan: Scan, shot_id: str, masks: dict[str, np.ndarray]
         for n in images:
             ex = _excluded(masks, {}, n, settings.mask_margin_px)
             for tr in found.get(n, []):
-                ex |= tr.trail_mask
+                ex[tr.mask_slices] |= tr.trail_mask[tr.mask_slices]
             views.append(FitView(cams[n], images[n], ex))
         first = {n: v[0] for n, v in found.items()}
         _, screens, _ = _screens(images, masks, first, cams, box, mask_info, saturated)

@@ -22,6 +22,7 @@ from .detect.trail import (
     Trail2D,
     TrailError,
     _float32_values,
+    block_any,
     detect_trail,
     pyramid_factor,
     reduce_image,
@@ -45,6 +46,7 @@ from .imageio import ImageError
 from .physics.medium import Medium
 from .results import PointRow
 from .scan import Scan, ScanError
+from .threads import per_camera, per_camera_or_raise
 
 __all__ = ["ShotError", "ReconstructSettings", "ScanResult", "reconstruct_scan", "combine_medium",
            "reconstruct_shot", "camera_masks", "camera_radiance", "DEFAULT_TANK"]
@@ -145,15 +147,14 @@ def camera_masks(scan: Scan) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
     """
     from .imageio import read_image
 
-    masks, info = {}, {}
-    for cam in scan.cameras():
+    def one(cam: Camera) -> tuple[np.ndarray, dict]:
         spec = scan.camera_spec(cam.name)
         shape = (cam.height, cam.width)
         mfile = scan.camera_file(cam.name, "mask")
         try:
             if mfile is not None:
                 m = object_mask_from_file(mfile)
-                info[cam.name] = {"source": "file", "file": str(spec.mask)}
+                inf = {"source": "file", "file": str(spec.mask)}
             else:
                 bg = scan.camera_file(cam.name, "background")
                 fg = scan.camera_file(cam.name, "foreground")
@@ -162,8 +163,8 @@ def camera_masks(scan: Scan) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
                                     "`foreground`")
                 b = read_image(bg, spec.channel, shape=shape).data
                 f = read_image(fg, spec.channel, shape=shape).data
-                m, inf = object_mask_from_subtraction(b, f)
-                info[cam.name] = {"source": "subtraction", **{k: _plain(v) for k, v in inf.items()}}
+                m, sub = object_mask_from_subtraction(b, f)
+                inf = {"source": "subtraction", **{k: _plain(v) for k, v in sub.items()}}
         except ImageError as e:
             raise ScanError(str(e)) from None
         except ValueError as e:
@@ -173,8 +174,15 @@ def camera_masks(scan: Scan) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
         if m.shape != shape:
             raise ScanError(f"cameras.{cam.name}: mask is {m.shape[1]}x{m.shape[0]}, "
                             f"the camera is {cam.width}x{cam.height}")
-        masks[cam.name] = m
-        info[cam.name]["fraction"] = float(m.mean())
+        inf["fraction"] = float(m.mean())
+        return m, inf
+
+    # the cameras in threads (file decoding and the subtraction release the GIL); an
+    # error is the first camera's, in the cameras' order
+    cams = {cam.name: cam for cam in scan.cameras()}
+    done = per_camera_or_raise(lambda n: one(cams[n]), list(cams))
+    masks = {n: m for n, (m, _) in done.items()}
+    info = {n: inf for n, (_, inf) in done.items()}
     return masks, info
 
 
@@ -184,35 +192,6 @@ def _plain(v):
     if isinstance(v, np.ndarray):
         return v.tolist()
     return v
-
-
-def _camera_threads(n: int) -> int:
-    """Threads for ``n`` cameras' independent work (images, trails): one per camera, at
-    most Numba's thread count (the cores this process may use: 1 in a batch worker of
-    one thread, so nothing is oversubscribed)."""
-    import numba
-
-    return max(1, min(n, numba.get_num_threads()))
-
-
-def _per_camera(fn: Callable[[str], Any], names: list[str]) -> dict[str, tuple[bool, Any]]:
-    """``fn(name)`` for every camera, in threads when cores allow (the image kernels
-    release the GIL): ``name -> (True, result)`` or ``(False, exception)``, in the order
-    of ``names``. The results do not depend on the threads (each camera's work is its own)."""
-
-    def call(n: str) -> tuple[bool, Any]:
-        try:
-            return True, fn(n)
-        except Exception as e:  # noqa: BLE001 - handed back to the caller, in order
-            return False, e
-
-    k = _camera_threads(len(names))
-    if k == 1:
-        return {n: call(n) for n in names}
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(max_workers=k) as pool:
-        return dict(zip(names, pool.map(call, names), strict=True))
 
 
 def camera_radiance(scan: Scan, files, cam: Camera):
@@ -258,7 +237,7 @@ def _load_images(scan: Scan, shot_id: str, cams: list[Camera],
         return img, np.asarray(hdr.saturated, bool)
 
     by_name = {cam.name: cam for cam in cams if cam.name in files}
-    for name, (ok, res) in _per_camera(load, list(by_name)).items():
+    for name, (ok, res) in per_camera(load, list(by_name)).items():
         if not ok:
             raise res  # the first camera's problem, in the cameras' order
         out[name], saturated[name] = res
@@ -568,7 +547,9 @@ def _trail_info(tr: Trail2D) -> dict:
 
 
 def _trail_level(img: np.ndarray, tr: Trail2D) -> float:
-    return float(np.percentile(img[tr.trail_mask], 90)) if tr.trail_mask.any() else 0.0
+    box = tr.mask_slices  # the trail's pixels, in the whole image's (row-major) order
+    vals = img[box][tr.trail_mask[box]]
+    return float(np.percentile(vals, 90)) if vals.size else 0.0
 
 
 def _inpaint_bands(work: np.ndarray, bands: list[np.ndarray]) -> np.ndarray:
@@ -613,13 +594,6 @@ def _inpaint_bands(work: np.ndarray, bands: list[np.ndarray]) -> np.ndarray:
     return work
 
 
-def _block_any(mask: np.ndarray, f: int, shape: tuple[int, int]) -> np.ndarray:
-    """``mask`` on the pyramid level ``f`` of shape ``shape``: a block is set when any of
-    its pixels is (as :func:`~scatterscan.detect.trail.reduce_image` reduces the mask)."""
-    h, w = shape
-    return mask[: h * f, : w * f].reshape(h, f, w, f).any(axis=(1, 3))
-
-
 def _ghost(tr: Trail2D, o: Trail2D) -> bool:
     """Whether ``tr`` is an edge of the filled band of the found trail ``o``: parallel to
     it and within twice the filled band's half-width (1.5 FWHM + 1 px, dilated 2 px)."""
@@ -640,26 +614,29 @@ def _detect_trails(img: np.ndarray, mask: np.ndarray, max_trails: int) -> list[T
     each one found is refined at full resolution with the earlier trails' bands left
     out. Trails come back brightest first.
     """
-    first = detect_trail(img, mask)
+    f = pyramid_factor(img.shape)
+    if max_trails > 1 and f > 1:
+        work, small_mask = reduce_image(img, mask, f)
+        first = detect_trail(img, mask, pyramid=(work, small_mask))
+    else:
+        first = detect_trail(img, mask)
     out = [first]
     levels = {id(first): _trail_level(img, first)}
     level0 = levels[id(first)]
     # a further trail is a thin line like the first: searched at the first scale only
     bg = max(6.0, 0.015 * float(np.hypot(*img.shape)))
-    f = pyramid_factor(img.shape)
-    if max_trails > 1 and f > 1:
-        work, small_mask = reduce_image(img, mask, f)
-    elif max_trails > 1:
+    if max_trails > 1 and f == 1:
         # the image as float32 values (what the band fill was first written for)
         work = _float32_values(np.ascontiguousarray(img))
     for _ in range(max_trails - 1):
         try:
             if f > 1:
-                work = _inpaint_bands(work, [_block_any(o.trail_mask, f, work.shape) for o in out])
+                work = _inpaint_bands(work, [block_any(o.trail_mask, f, work.shape, o.mask_box)
+                                             for o in out])
                 coarse = detect_trail(work, small_mask, background_sigma_px=bg / f, max_side_px=None)
                 exclude = np.zeros(img.shape, bool)
                 for o in out:
-                    exclude |= o.trail_mask
+                    exclude[o.mask_slices] |= o.trail_mask[o.mask_slices]
                 tr = refine_coarse_trail(img, mask, coarse, f, exclude=exclude)
             else:
                 work = _inpaint_bands(work, [o.trail_mask for o in out])
@@ -676,11 +653,11 @@ def _detect_trails(img: np.ndarray, mask: np.ndarray, max_trails: int) -> list[T
 
 def _trails_per_camera(images: dict[str, np.ndarray], masks: dict[str, np.ndarray],
                        max_trails: int) -> tuple[dict[str, list[Trail2D]], dict[str, TrailError]]:
-    """:func:`_detect_trails` in every image (threads, :func:`_per_camera`): the trails
+    """:func:`_detect_trails` in every image (threads, :func:`~scatterscan.threads.per_camera`): the trails
     found per camera and the cameras' TrailErrors; any other error is raised."""
     found: dict[str, list[Trail2D]] = {}
     fails: dict[str, TrailError] = {}
-    res = _per_camera(lambda n: _detect_trails(images[n], masks[n], max_trails), list(images))
+    res = per_camera(lambda n: _detect_trails(images[n], masks[n], max_trails), list(images))
     for n, (ok, r) in res.items():
         if ok:
             found[n] = r
@@ -728,27 +705,38 @@ def _pair_trails(found: dict[str, list[Trail2D]], cams: dict[str, Camera],
 
 
 def _excluded(masks, trails, n, margin):
-    m = masks[n].astype(np.uint8)
-    if margin > 0:
+    m = np.ascontiguousarray(masks[n], bool)
+    if margin > 0:  # on the masks' bytes (0 or 1; a dilation keeps them so)
         k = 2 * margin + 1
-        m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
-    ex = m.astype(bool)
+        ex = cv2.dilate(m.view(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+        ex = ex.view(bool)
+    else:
+        ex = m.copy()
     if n in trails:
-        ex |= trails[n].trail_mask
+        box = trails[n].mask_slices
+        ex[box] |= trails[n].trail_mask[box]
     return ex
 
 
-def _screens(images, masks, trails, cams, box, mask_info, saturated=None):
-    """Whether each camera's spot is hidden, and the screens that hide it (from the masks)."""
-    from .estimate.screens import screens_from_masks, spot_hidden
+def _spot_hidden(images, masks, trails, saturated, n) -> bool:
+    """Whether camera ``n``'s spot is hidden: not where the mask holds pixels saturated
+    in every exposure, or far brighter than the trail."""
+    from .estimate.screens import spot_hidden
+
+    if n in saturated and bool(np.any(saturated[n] & masks[n])):
+        return False
+    return spot_hidden(images[n], masks[n], trails[n].trail_mask) if n in trails else True
+
+
+def _screens(images, masks, trails, cams, box, mask_info, saturated=None, hidden=None):
+    """Whether each camera's spot is hidden (``hidden``, when given, in the order of
+    ``images``), and the screens that hide it (from the masks)."""
+    from .estimate.screens import screens_from_masks
 
     names = list(images)
     saturated = saturated or {}
-    # the spot is seen where the mask holds pixels saturated in every exposure, or far
-    # brighter than the trail
-    hidden = [not (n in saturated and bool(np.any(saturated[n] & masks[n])))
-              and (spot_hidden(images[n], masks[n], trails[n].trail_mask) if n in trails else True)
-              for n in names]
+    if hidden is None:
+        hidden = [_spot_hidden(images, masks, trails, saturated, n) for n in names]
     screens, screen_info = None, []
     if any(hidden) and len(names) >= 2:
         screens, screen_info = screens_from_masks(
@@ -760,14 +748,18 @@ def _screens(images, masks, trails, cams, box, mask_info, saturated=None):
 def _estimate_fit(images, masks, trails, others, cams, beam, t_range, medium, box, settings,
                   mask_info, saturated=None):
     names = list(images)
-    views = []
-    for n in names:
+
+    def prepare(n: str) -> tuple[FitView, bool]:  # per camera, in threads
         ex = _excluded(masks, trails, n, settings.mask_margin_px)
         for tr in others.get(n, []):
-            ex |= tr.trail_mask
-        views.append(FitView(cams[n], images[n], ex))
+            ex[tr.mask_slices] |= tr.trail_mask[tr.mask_slices]
+        return FitView(cams[n], images[n], ex), _spot_hidden(images, masks, trails,
+                                                             saturated or {}, n)
+
+    prepared = per_camera_or_raise(prepare, names)
+    views = [prepared[n][0] for n in names]
     hidden, screens, screen_info = _screens(images, masks, trails, cams, box, mask_info,
-                                            saturated)
+                                            saturated, [prepared[n][1] for n in names])
     try:
         lines = [TrailLine(cams[n], tr) for n, tr in trails.items()]
         res = fit_point(views, beam, t_range, medium, box, surfaces=screens, settings=settings.fit,

@@ -195,3 +195,110 @@ def test_band_fill_is_the_smooth_background():
     # a constant image is filled with the constant
     flat = np.full(bg.shape, 3e-9)
     np.testing.assert_allclose(_inpaint_bands(flat.copy(), [t.trail_mask for t in trails]), flat, rtol=1e-12)
+
+
+def _measure_slices_reference(band, line, core, outer):
+    """The NumPy version of ``_measure_slices`` (bincounts; the projections written out,
+    as the kernel computes them)."""
+    rel = band.coords - line.p0
+    s = rel[:, 0] * line.n[0] + rel[:, 1] * line.n[1]
+    t = rel[:, 0] * line.d[0] + rel[:, 1] * line.d[1]
+    m = np.abs(s) <= outer
+    s, t, v, good, in_a = s[m], t[m], band.values[m], band.ok[m], band.in_a[m]
+    t0 = np.floor(t.min()) if t.size else 0.0
+    idx = (t - t0).astype(np.int64)
+    nb = int(idx.max()) + 1 if idx.size else 0
+    ones = np.ones_like(s)
+
+    def total(x, sel):
+        return np.bincount(idx[sel], weights=x[sel], minlength=nb)
+
+    wing = good & (np.abs(s) > core)
+    res, fitted = T._slice_background(idx, nb, s, v, wing)
+    noise = np.sqrt(total(res * res, wing) / np.maximum(total(ones, wing) - 2.0, 1.0))
+    is_core = np.abs(s) <= core
+    cm = is_core & good
+    n_core, signal = total(ones, cm), total(res, cm)
+    centroid = total(res * s, cm) / np.where(signal != 0, signal, 1.0)
+    centres = t0 + np.arange(nb) + 0.5
+    t_mean = np.where(n_core > 0, total(t, cm) / np.maximum(n_core, 1.0), centres)
+    complete = ((total(ones, is_core & ~good) == 0) & fitted
+                & (total(ones, wing & (s < 0)) >= 2) & (total(ones, wing & (s > 0)) >= 2)
+                & (n_core >= 2) & T._core_inside(line, centres, core, band.size))
+    noise = T._smooth_noise(noise, complete)
+    snr = signal / np.maximum(noise * np.sqrt(np.maximum(n_core, 1.0)), 1e-300)
+    usable = complete & (signal > 0) & (np.abs(centroid) <= core)
+    spread = total((s - centroid[idx]) ** 2, cm)
+    var = noise**2 * spread / np.where(signal > 0, signal, np.inf) ** 2
+    in_core_a = total(in_a.astype(np.float64), cm) > 0
+    return T._Slices(t_mean, centroid, snr, var, usable, in_core_a)
+
+
+@pytest.mark.parametrize("theta", [0.0, 0.4, np.pi / 2, 2.2])
+def test_measure_slices_equals_the_bincount_version(theta):
+    img, valid = _data(int(10 * theta) + 3)
+    p0 = np.array([150.2, 101.7])
+    d = np.array([np.cos(theta), np.sin(theta)])
+    n = np.array([-d[1], d[0]])
+    uu, vv = np.meshgrid(np.arange(img.shape[1]), np.arange(img.shape[0]))
+    across = (uu - p0[0]) * n[0] + (vv - p0[1]) * n[1]
+    img = img + 4000.0 * np.exp(-0.5 * (across / 1.3) ** 2)  # a trail on the noise
+    line = T._Line(p0 + 0.3 * n, d)
+    band = T._band_pixels(img, valid, valid & (img > 300), line, 14.0)
+    for core, outer in ((3.0, 7.5), (1.2, 4.0), (6.0, 30.0)):
+        got = T._measure_slices(band, line, core, outer)
+        ref = _measure_slices_reference(band, line, core, outer)
+        for name in ("t", "offset", "snr", "var", "usable", "in_a"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(ref, name), err_msg=name)
+        assert got.usable.sum() > 20  # the comparison covers usable slices
+
+
+def test_measure_slices_of_an_empty_band():
+    band = T._Band(np.zeros((0, 2)), np.zeros(0), np.zeros(0, bool), np.zeros(0, bool), (10, 10))
+    got = T._measure_slices(band, T._Line(np.zeros(2), np.array([1.0, 0.0])), 2.0, 5.0)
+    assert got.t.size == 0 and got.usable.size == 0
+
+
+@pytest.mark.parametrize("f", [2, 3, 7])
+def test_block_any_is_the_reduced_mask(f):
+    _, valid = _data(f + 20)
+    mask = ~valid
+    h2, w2 = mask.shape[0] // f, mask.shape[1] // f
+    ref = mask[: h2 * f, : w2 * f].reshape(h2, f, w2, f).any(axis=(1, 3))
+    np.testing.assert_array_equal(T.block_any(mask, f, (h2, w2)), ref)
+    np.testing.assert_array_equal(T.block_any(mask, f, (h2, w2)), T.reduce_image(valid, mask, f)[1])
+
+
+@pytest.mark.parametrize("margin", [0, 1, 3, 6])
+def test_band_outside_equals_the_whole_image_dilation(margin):
+    img, valid = _data(margin + 30)
+    mask = np.zeros(img.shape, bool)
+    mask[60:120, 150:230] = True
+    mask[0:5, :] = True  # at the border
+    exclude = np.zeros(img.shape, bool)
+    exclude[100:110, :] = True
+    line = T._Line(np.array([180.0, 3.0]), np.array([0.2, 0.98]) / np.hypot(0.2, 0.98))
+    got = T._band_outside(img, mask, margin, exclude, line, 12.0)
+    full_valid = ~T._dilate(mask, margin) & ~exclude
+    ref = T._band_pixels(img, full_valid, np.zeros(img.shape, bool), line, 12.0)
+    for name in ("coords", "values", "ok", "in_a"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(ref, name))
+    assert (~got.ok).sum() > 100 and got.ok.sum() > 100
+
+
+@pytest.mark.parametrize("theta", [0.0, 0.7, np.pi / 2, 2.5])
+def test_band_box_holds_the_band(theta):
+    shape = (203, 311)
+    d = np.array([np.cos(theta), np.sin(theta)])
+    n = np.array([-d[1], d[0]])
+    start = np.array([20.25, 180.5])
+    band, (r0, r1, c0, c1) = T._band_and_box(shape, start, start + 150.0 * d, d, n, 4.3)
+    np.testing.assert_array_equal(band, T._band(shape, start, start + 150.0 * d, d, n, 4.3))
+    assert band[r0:r1, c0:c1].sum() == band.sum() > 100
+    for f in (2, 3):
+        h2, w2 = shape[0] // f, shape[1] // f
+        np.testing.assert_array_equal(T.block_any(band, f, (h2, w2), (r0, r1, c0, c1)),
+                                      T.block_any(band, f, (h2, w2)))
+    empty, box = T._band_and_box(shape, np.array([-50.0, -50.0]), np.array([-40.0, -50.0]),
+                                 np.array([1.0, 0.0]), np.array([0.0, 1.0]), 2.0)
+    assert not empty.any() and box == (0, 0, 0, 0)

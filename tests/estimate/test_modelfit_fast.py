@@ -61,7 +61,9 @@ def _image(seed, shape=(301, 437)):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("seg", [((100.0, 80.0), (160.5, 200.2)), ((3.0, 2.5), (3.0, 2.5)),
                                  ((430.0, 10.0), (300.0, 290.0)),
-                                 ((100.0, 80.0), (100.0, 80.0))])  # pixels at exactly 70 px
+                                 ((100.0, 80.0), (100.0, 80.0)),  # pixels at exactly 70 px
+                                 ((100.0, 150.0), (300.0, 150.0)), ((200.0, 20.0), (200.0, 280.0)),
+                                 ((-50.0, -40.0), (-10.0, 500.0))])  # level, upright, outside
 def test_select_pixels_equals_the_whole_box_version(seed, seg):
     img, excluded = _image(seed)
     img[5, 7] = np.nan
@@ -184,3 +186,43 @@ def test_problem_subset_keeps_each_cameras_pixels_consistent():
     np.testing.assert_array_equal(sub.onehot, prob.onehot[idx])
     assert np.all(np.diff(idx[sub.cam == 0]) > 0)  # in order
     assert prob.subset(100) is prob
+
+
+def _solve_problem(n, seed, ncam=2):
+    from scatterscan.estimate.modelfit import _Problem
+
+    rng = np.random.default_rng(seed)
+    prob = object.__new__(_Problem)
+    prob.settings = FitSettings()
+    G = rng.random((n, 3)) * np.array([1.0, 0.3, 2.0])
+    cam = rng.integers(0, ncam, n)
+    prob.onehot = (cam[:, None] == np.arange(ncam)[None, :]).astype(np.float64)
+    y = G @ np.array([3.0, -1.0, 2.0]) + prob.onehot @ (0.2 + np.arange(ncam))
+    prob.gain = np.full(n, 0.02)
+    y = y + rng.normal(size=n) * np.sqrt(prob.gain * np.maximum(y, 0.0) + 1e-4)
+    y[:5] += 50.0  # outliers (Huber weights)
+    prob.y = y
+    prob.y_floor = 0.1 * float(np.median(np.maximum(y, 0.0)))
+    prob.v0 = (1e-6 * float(np.max(np.abs(y)))) ** 2 + 1e-300
+    return prob, G
+
+
+@pytest.mark.parametrize("n,seed", [(50, 0), (2000, 1), (6000, 2)])
+def test_irls_kernel_equals_the_numpy_solve(n, seed):
+    prob, G = _solve_problem(n, seed)
+    x, r2 = prob.solve(G)
+    x_ref, r2_ref = prob.solve_numpy(G)
+    np.testing.assert_allclose(x, x_ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(r2, r2_ref, rtol=1e-9, atol=1e-12)
+    assert (r2 > 9.0).sum() >= 5  # the outliers are in the Huber tail
+    if n >= 2000:
+        np.testing.assert_allclose(x[:3], [3.0, -1.0, 2.0], atol=0.2)
+
+
+def test_irls_singular_normal_matrix_falls_back_to_least_squares():
+    prob, G = _solve_problem(300, 3)
+    G[:, 2] = G[:, 0]  # two equal columns: the normal matrix is singular
+    x, r2 = prob.solve(G)
+    x_ref, r2_ref = prob.solve_numpy(G)
+    np.testing.assert_allclose(x, x_ref, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(r2, r2_ref, rtol=1e-9, atol=1e-12)

@@ -49,6 +49,7 @@ from ..geometry.lines import Line3D, ray_line_closest
 from ..geometry.primitives import box_intervals
 from ..physics.medium import Medium
 from ..physics.trail import BeamSegment, trail_radiance
+from ..threads import per_camera
 from .errors import CalibrationError
 
 __all__ = ["MediumEstimate", "TrailProfile", "estimate_medium", "trail_profile"]
@@ -195,41 +196,43 @@ def trail_profile(image: ArrayLike, camera: Camera, beam: Line3D, trail: Trail2D
         keep &= ~m[uv[:, 1].astype(np.int64) - R0, uv[:, 0].astype(np.int64) - C0]
     uv, delta, along = uv[keep], delta[keep], along[keep]
     vals = img[uv[:, 1].astype(np.int64), uv[:, 0].astype(np.int64)]
-    X, _ = ray_line_closest(beam, camera, uv)
-    t_pix = beam.param(X)
     edges = np.arange(a0, a1 + 1e-9, slice_px)
+    n_sl = len(edges) - 1
     bins = np.digitize(along, edges) - 1
-    # each slice's pixels, in their (row-major) order
-    order = np.argsort(bins, kind="stable")
-    starts = np.searchsorted(bins[order], np.arange(len(edges)), side="left")
-    ts, vs, ss, pix, cs = [], [], [], [], []
-    for k in range(len(edges) - 1):
-        idx = order[starts[k] : starts[k + 1]]
-        d_k, v_k = delta[idx], vals[idx]
-        inner = np.abs(d_k) <= w_in
-        outer = ~inner
-        n_in = int(inner.sum())
-        if n_in < 2 or int((outer & (d_k > 0)).sum()) < 3 or int((outer & (d_k < 0)).sum()) < 3:
-            continue
-        A = np.stack([np.ones(int(outer.sum())), d_k[outer]], axis=-1)
-        coef, *_ = np.linalg.lstsq(A, v_k[outer], rcond=None)
-        res = v_k[outer] - A @ coef
-        n_out = int(outer.sum())
-        noise = float(np.sqrt(np.sum(res**2) / max(n_out - 2, 1)))
-        excess = float(np.sum(v_k[inner] - (coef[0] + coef[1] * d_k[inner])))
-        ts.append(float(np.mean(t_pix[idx][inner])))
-        vs.append(excess)
-        ss.append(noise * np.sqrt(n_in + n_in**2 / n_out))
-        uv_in = uv[idx][inner]
-        pix.append(uv_in)
-        cs.append(np.mean(uv_in, axis=0))
-    if len(ts) < 5:
+    inside = (bins >= 0) & (bins < n_sl)
+    inner = inside & (np.abs(delta) <= w_in)
+    outer = inside & ~inner
+
+    def total(x, sel):  # per slice, over its pixels in (row-major) order
+        return np.bincount(bins[sel], weights=np.broadcast_to(x, sel.shape)[sel], minlength=n_sl)
+
+    n_in, n_out = total(1.0, inner), total(1.0, outer)
+    usable = (n_in >= 2) & (total(1.0, outer & (delta > 0)) >= 3) & (total(1.0, outer & (delta < 0)) >= 3)
+    # each slice's background: the straight line v = c0 + c1 delta through its outer pixels
+    s1, s2 = total(delta, outer), total(delta * delta, outer)
+    f0, f1 = total(vals, outer), total(delta * vals, outer)
+    det = np.where(usable, n_out * s2 - s1 * s1, 1.0)
+    c0, c1 = (s2 * f0 - s1 * f1) / det, (n_out * f1 - s1 * f0) / det
+    b = np.clip(bins, 0, n_sl - 1)  # (n_sl >= 5: the trail is long enough)
+    res = vals - (c0[b] + c1[b] * delta)
+    noise = np.sqrt(total(res * res, outer) / np.maximum(n_out - 2.0, 1.0))
+    excess = total(res, inner)
+    k_used = np.flatnonzero(usable)
+    if k_used.size < 5:
         raise CalibrationError(f"{camera.name}: fewer than 5 usable slices along the trail")
-    _, d = camera.rays(np.array(cs))  # the view ray through each slice's centre
-    cs = list(-d @ beam.direction)
-    sig = np.asarray(ss)
+    # the inner pixels of the usable slices: their beam parameter, centre and list
+    used = inner & usable[b]
+    X, _ = ray_line_closest(beam, camera, uv[used])
+    cnt = n_in[k_used]
+    ts = np.bincount(bins[used], weights=beam.param(X), minlength=n_sl)[k_used] / cnt
+    vs = excess[k_used]
+    ss = noise[k_used] * np.sqrt(cnt + cnt**2 / n_out[k_used])
+    order = np.argsort(bins[used], kind="stable")
+    pix = np.split(uv[used][order], np.cumsum(cnt.astype(np.int64))[:-1])
+    cs = np.array([np.mean(q, axis=0) for q in pix])
+    _, d = camera.rays(cs)  # the view ray through each slice's centre
     floor = 1e-3 * float(np.median(np.abs(vs))) + 1e-300
-    return TrailProfile(camera.name, np.asarray(ts), np.asarray(vs), np.maximum(sig, floor), pix, np.asarray(cs))
+    return TrailProfile(camera.name, ts, vs, np.maximum(ss, floor), pix, -d @ beam.direction)
 
 
 def _band_candidates(trail: Trail2D, r_lo: int, r_hi: int, c_lo: int, c_hi: int, w_out: float,
@@ -371,23 +374,31 @@ def estimate_medium(
     problems = []
     widths = []
     subs = []  # sub-pixel rays per axis, per profile
-    for n, image in images.items():
+    for n in images:
         if n not in cameras:
             raise CalibrationError(f"no camera named {n!r}")
-        img = np.asarray(image, dtype=np.float64)
+
+    def view(n: str) -> tuple[TrailProfile, Trail2D]:
+        img = np.asarray(images[n], dtype=np.float64)
         m = None if masks is None or n not in masks else np.asarray(masks[n], bool)
         tr = None if trails is None else trails.get(n)
-        try:
-            if tr is None:
-                if m is None:
-                    from .beam import spot_mask
+        if tr is None:
+            if m is None:
+                from .beam import spot_mask
 
-                    m = spot_mask(img)
-                tr = detect_trail(img, m)
-            prof = trail_profile(img, cameras[n], beam, tr, mask=m, end_margin=end_margin, slice_px=slice_px)
-        except (TrailError, CalibrationError) as e:
-            problems.append(f"{n}: {e}")
+                m = spot_mask(img)
+            tr = detect_trail(img, m)
+        return trail_profile(img, cameras[n], beam, tr, mask=m, end_margin=end_margin,
+                             slice_px=slice_px), tr
+
+    # the views' profiles in threads (one per camera, :mod:`scatterscan.threads`)
+    for n, (ok, res) in per_camera(view, list(images)).items():
+        if not ok:
+            if not isinstance(res, TrailError | CalibrationError):
+                raise res
+            problems.append(f"{n}: {res}")
             continue
+        prof, tr = res
         profiles.append(prof)
         px_per_mm = float(cameras[n].image_length(beam.at(float(np.mean(prof.t_mm))), 1.0))
         s_px = np.sqrt(max((tr.width_px / 2.3548) ** 2 - 1.0 / 12.0, 0.3**2))

@@ -65,8 +65,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage, optimize, special
 
-__all__ = ["Trail2D", "TrailError", "TrailReason", "detect_trail", "line_sigma_px", "pyramid_factor",
-           "reduce_image", "refine_coarse_trail"]
+__all__ = ["Trail2D", "TrailError", "TrailReason", "block_any", "detect_trail", "line_sigma_px",
+           "pyramid_factor", "reduce_image", "refine_coarse_trail"]
 
 TrailReason = Literal["no_trail", "trail_misses_mask"]
 
@@ -140,6 +140,9 @@ class Trail2D:
         RMS perpendicular distance of the fitted ridge samples to the line (px).
     n_samples : int
         Number of 1 px slices in the fit.
+    mask_box : (int, int, int, int) or None
+        Rows ``r0:r1`` and columns ``c0:c1`` (half-open) that hold every pixel of
+        ``trail_mask``; None: not known (the whole image).
     """
 
     point: FloatArray
@@ -155,6 +158,16 @@ class Trail2D:
     hough_votes: int
     residual_rms_px: float
     n_samples: int
+    mask_box: tuple[int, int, int, int] | None = None
+
+    @property
+    def mask_slices(self) -> tuple[slice, slice]:
+        """``(rows, cols)`` slices of the image that hold every pixel of ``trail_mask``
+        (:attr:`mask_box`, or the whole image)."""
+        if self.mask_box is None:
+            return slice(None), slice(None)
+        r0, r1, c0, c1 = self.mask_box
+        return slice(r0, r1), slice(c0, c1)
 
     @property
     def length_px(self) -> float:
@@ -224,6 +237,7 @@ def detect_trail(
     presmooth_px: float = 1.0,
     max_side_px: int | None = 1600,
     search_side_px: int = 800,
+    pyramid: tuple[ArrayLike, ArrayLike] | None = None,
 ) -> Trail2D:
     """Find the laser trail in a radiance image (paper Sec. V.A; method in the module doc).
 
@@ -262,6 +276,11 @@ def detect_trail(
         coarse visible extent as region A's support). None: always at full resolution.
     search_side_px : int, optional
         Largest side of the pyramid level searched (see ``max_side_px``).
+    pyramid : (image, mask), optional
+        That pyramid level, when the caller already has it:
+        ``reduce_image(image, object_mask, pyramid_factor(image.shape, max_side_px,
+        search_side_px))`` (not checked; ignored when the image is searched at full
+        resolution).
 
     Returns
     -------
@@ -278,7 +297,7 @@ def detect_trail(
     img, mask = _validate(image, object_mask)
     f = pyramid_factor(img.shape, max_side_px, search_side_px)
     if f > 1:
-        return _detect_on_pyramid(img, mask, f, margin_px=margin_px, k_sigma=k_sigma,
+        return _detect_on_pyramid(img, mask, f, pyramid, margin_px=margin_px, k_sigma=k_sigma,
                                   background_sigma_px=background_sigma_px,
                                   min_length_px=min_length_px, max_candidates=max_candidates,
                                   trail_mask_width=trail_mask_width, presmooth_px=presmooth_px)
@@ -324,12 +343,14 @@ def reduce_image(image: ArrayLike, mask: ArrayLike, f: int) -> tuple[FloatArray,
     return _reduce(np.ascontiguousarray(image, np.float64), np.ascontiguousarray(mask, bool), int(f))
 
 
-def _detect_on_pyramid(img: FloatArray, mask: BoolArray, f: int, *, margin_px: int,
+def _detect_on_pyramid(img: FloatArray, mask: BoolArray, f: int,
+                       pyramid: tuple[ArrayLike, ArrayLike] | None, *, margin_px: int,
                        k_sigma: float | None, background_sigma_px: float | None,
                        min_length_px: float | None, max_candidates: int,
                        trail_mask_width: float, presmooth_px: float) -> Trail2D:
-    """Detect on the image reduced ``f`` times, refine at full resolution (see ``max_side_px``)."""
-    small, small_mask = _reduce(img, mask, f)
+    """Detect on the image reduced ``f`` times (``pyramid``, or reduced here), refine at
+    full resolution (see ``max_side_px``)."""
+    small, small_mask = _reduce(img, mask, f) if pyramid is None else pyramid
     coarse = detect_trail(
         small, small_mask, margin_px=max(1, int(np.ceil(margin_px / f))), k_sigma=k_sigma,
         background_sigma_px=None if background_sigma_px is None else background_sigma_px / f,
@@ -361,11 +382,8 @@ def refine_coarse_trail(image: ArrayLike, mask: ArrayLike, coarse: Trail2D, f: i
         return (np.asarray(p, float) + 0.5) * f - 0.5
 
     line = _Line(full(coarse.point), coarse.direction.copy())
-    valid = ~_dilate(mask, margin_px)
-    if exclude is not None:
-        valid &= ~np.asarray(exclude, bool)
     open_d = max(3, int(np.ceil(coarse.width_px * f)))
-    band = _band_pixels(img, valid, np.zeros(img.shape, bool), line, 2.0 * open_d + 8.0)
+    band = _band_outside(img, mask, margin_px, exclude, line, 2.0 * open_d + 8.0)
     # region A's support: the coarse visible extent (one coarse pixel of slack each end)
     t_band = (band.coords - line.p0) @ line.d
     ta, tb = sorted(((full(coarse.start) - line.p0) @ line.d, (full(coarse.end) - line.p0) @ line.d))
@@ -376,6 +394,29 @@ def refine_coarse_trail(image: ArrayLike, mask: ArrayLike, coarse: Trail2D, f: i
         raise TrailError("no_trail", f"the trail found at 1/{f} resolution does not refine at "
                          f"full resolution ({fit.n_used} significant slices)")
     return _orient(fit, mask, coarse.threshold, coarse.noise_sigma, trail_mask_width)
+
+
+def block_any(mask: ArrayLike, f: int, shape: tuple[int, int],
+              box: tuple[int, int, int, int] | None = None) -> BoolArray:
+    """``mask`` (full resolution) on the pyramid level ``f`` of ``shape``: a block is set
+    when any of its pixels is, as :func:`reduce_image` reduces the mask (whole blocks).
+    ``box``: rows ``r0:r1``, columns ``c0:c1`` that hold every set pixel (only they are
+    read), e.g. :attr:`Trail2D.mask_box`."""
+    h, w = int(shape[0]), int(shape[1])
+    m = np.asarray(mask, bool)
+    r0, r1, c0, c1 = (0, m.shape[0], 0, m.shape[1]) if box is None else box
+    return _block_any(m, int(f), h, w, int(r0), int(r1), int(c0), int(c1))
+
+
+@nb.njit(cache=True, nogil=True)
+def _block_any(mask: BoolArray, f: int, h: int, w: int, r0: int, r1: int, c0: int,
+               c1: int) -> BoolArray:  # pragma: no cover - compiled
+    out = np.zeros((h, w), np.bool_)
+    for r in range(max(r0, 0), min(r1, h * f)):
+        for c in range(max(c0, 0), min(c1, w * f)):
+            if mask[r, c]:
+                out[r // f, c // f] = True
+    return out
 
 
 @nb.njit(cache=True, nogil=True)
@@ -760,6 +801,27 @@ def _band_pixels(
     return _Band(coords, img[rows, cols], valid[rows, cols], region_a[rows, cols], (w, h))
 
 
+def _band_outside(img: FloatArray, mask: BoolArray, margin_px: int, exclude: ArrayLike | None,
+                  line: _Line, reach: float) -> _Band:
+    """:func:`_band_pixels` with the valid pixels those outside ``mask`` dilated by
+    ``margin_px`` and outside ``exclude``, and no region A; the mask is dilated only
+    on the band's bounding box (with ``margin_px + 1`` px around it, so the values are
+    those of the whole image's dilation)."""
+    h, w = img.shape
+    rows, cols = _near_line(h, w, float(line.p0[0]), float(line.p0[1]), float(line.n[0]),
+                            float(line.n[1]), float(reach))
+    coords = np.stack([cols, rows], axis=-1).astype(np.float64)
+    ok = np.ones(rows.size, bool)
+    if rows.size:
+        pad = max(int(margin_px), 0) + 1
+        r0, r1 = max(int(rows.min()) - pad, 0), min(int(rows.max()) + 1 + pad, h)
+        c0, c1 = max(int(cols.min()) - pad, 0), min(int(cols.max()) + 1 + pad, w)
+        ok = ~_dilate(np.ascontiguousarray(mask[r0:r1, c0:c1]), margin_px)[rows - r0, cols - c0]
+        if exclude is not None:
+            ok &= ~np.asarray(exclude, bool)[rows, cols]
+    return _Band(coords, img[rows, cols], ok, np.zeros(rows.size, bool), (w, h))
+
+
 @nb.njit(cache=True, nogil=True)
 def _row_span(r: int, w: int, p0u: float, p0v: float, n0: float, n1: float,
               reach: float) -> tuple[int, int]:  # pragma: no cover - compiled
@@ -855,45 +917,131 @@ def _measure_slices(band: _Band, line: _Line, core: float, outer: float) -> _Sli
     The background of a slice is a straight line ``a + b s`` fitted to its outer pixels
     (``core < |s| <= outer``); the signal is the sum of the inner pixels' excess over it;
     the noise is the outer pixels' scatter about the fit (a running median over
-    neighbouring slices); the offset is the excess-weighted mean of ``s``.
+    neighbouring slices); the offset is the excess-weighted mean of ``s``. The per-pixel
+    sums are one Numba kernel (:func:`_slice_sums`, the band's pixels in order, as
+    ``np.bincount`` adds them).
     """
-    rel = band.coords - line.p0
-    s, t = rel @ line.n, rel @ line.d
-    m = np.abs(s) <= outer
-    s, t, v, good, in_a = s[m], t[m], band.values[m], band.ok[m], band.in_a[m]
-    t0 = np.floor(t.min()) if t.size else 0.0
-    idx = (t - t0).astype(np.int64)
-    nb = int(idx.max()) + 1 if idx.size else 0
-    ones = np.ones_like(s)
-
-    def total(x: FloatArray, sel: BoolArray) -> FloatArray:
-        return np.bincount(idx[sel], weights=x[sel], minlength=nb)
-
-    wing = good & (np.abs(s) > core)
-    res, fitted = _slice_background(idx, nb, s, v, wing)
-    noise = np.sqrt(total(res * res, wing) / np.maximum(total(ones, wing) - 2.0, 1.0))
-
-    is_core = np.abs(s) <= core
-    cm = is_core & good
-    n_core, signal = total(ones, cm), total(res, cm)
-    centroid = total(res * s, cm) / np.where(signal != 0, signal, 1.0)
-    centres = t0 + np.arange(nb) + 0.5
-    t_mean = np.where(n_core > 0, total(t, cm) / np.maximum(n_core, 1.0), centres)
+    p0, d, n = line.p0, line.d, line.n
+    sums = _slice_sums(band.coords, band.values, band.ok, band.in_a, float(p0[0]), float(p0[1]),
+                       float(d[0]), float(d[1]), float(n[0]), float(n[1]), float(core),
+                       float(outer))
+    t0, fitted, noise, n_core, signal, centroid, t_sum, counts, spread, in_core_a = sums
+    nb_ = signal.size
+    centres = t0 + np.arange(nb_) + 0.5
+    t_mean = np.where(n_core > 0, t_sum / np.maximum(n_core, 1.0), centres)
     complete = (
-        (total(ones, is_core & ~good) == 0)
+        (counts[0] == 0)
         & fitted
-        & (total(ones, wing & (s < 0)) >= 2)
-        & (total(ones, wing & (s > 0)) >= 2)
+        & (counts[1] >= 2)
+        & (counts[2] >= 2)
         & (n_core >= 2)
         & _core_inside(line, centres, core, band.size)
     )
     noise = _smooth_noise(noise, complete)
     snr = signal / np.maximum(noise * np.sqrt(np.maximum(n_core, 1.0)), 1e-300)
     usable = complete & (signal > 0) & (np.abs(centroid) <= core)
-    spread = total((s - centroid[idx]) ** 2, cm)
     var = noise**2 * spread / np.where(signal > 0, signal, np.inf) ** 2
-    in_core_a = total(in_a.astype(np.float64), cm) > 0
     return _Slices(t_mean, centroid, snr, var, usable, in_core_a)
+
+
+@nb.njit(cache=True, nogil=True)
+def _slice_sums(coords: FloatArray, values: FloatArray, ok: BoolArray, in_a: BoolArray,
+                p0u: float, p0v: float, d0: float, d1: float, n0: float, n1: float, core: float,
+                outer: float):  # pragma: no cover - compiled
+    """The per-slice sums of :func:`_measure_slices` over the band's pixels within ``outer``
+    of the line (slices of 1 px along it from ``t0 = floor(min t)``): ``t0``, whether the
+    slice's wing line is fitted, the wing noise (before smoothing), the core's pixel
+    count, signal, centroid and sum of ``t``, the counts of core pixels not ok / wing
+    pixels with ``s < 0`` / ``s > 0`` (rows of ``counts``), the centroid spread and
+    whether the core holds a region-A pixel. Sums run over the pixels in order."""
+    N = coords.shape[0]
+    s = np.empty(N)
+    t = np.empty(N)
+    m = 0
+    t_min = np.inf
+    for i in range(N):  # the pixels within outer, in order
+        r0 = coords[i, 0] - p0u
+        r1 = coords[i, 1] - p0v
+        si = r0 * n0 + r1 * n1
+        if abs(si) <= outer:
+            ti = r0 * d0 + r1 * d1
+            s[i] = si
+            t[i] = ti
+            m += 1
+            if ti < t_min:
+                t_min = ti
+        else:
+            s[i] = np.nan
+    t0 = np.floor(t_min) if m > 0 else 0.0
+    idx = np.full(N, -1, np.int64)
+    nbins = 0
+    for i in range(N):
+        if not np.isnan(s[i]):
+            idx[i] = np.int64(t[i] - t0)
+            if idx[i] + 1 > nbins:
+                nbins = idx[i] + 1
+    z = np.zeros(nbins)
+    w0, w1, w2, f0, f1 = z.copy(), z.copy(), z.copy(), z.copy(), z.copy()
+    counts = np.zeros((3, nbins))
+    for i in range(N):  # the wing's straight line per slice
+        k = idx[i]
+        if k < 0:
+            continue
+        si = s[i]
+        if abs(si) > core:
+            if ok[i]:
+                v = values[i]
+                w0[k] += 1.0
+                w1[k] += si
+                w2[k] += si * si
+                f0[k] += v
+                f1[k] += si * v
+                if si < 0:
+                    counts[1, k] += 1.0
+                if si > 0:
+                    counts[2, k] += 1.0
+        elif not ok[i]:
+            counts[0, k] += 1.0
+    a = np.empty(nbins)
+    b = np.empty(nbins)
+    fitted = np.empty(nbins, np.bool_)
+    for k in range(nbins):
+        det = w0[k] * w2[k] - w1[k] * w1[k]
+        fitted[k] = det > 1e-9 * max(w0[k] * w2[k], 1.0)
+        safe = det if fitted[k] else 1.0
+        a[k] = (w2[k] * f0[k] - w1[k] * f1[k]) / safe
+        b[k] = (w0[k] * f1[k] - w1[k] * f0[k]) / safe
+    rr = z.copy()
+    n_core, signal, c1, t_sum = z.copy(), z.copy(), z.copy(), z.copy()
+    in_core_a = np.zeros(nbins, np.bool_)
+    for i in range(N):
+        k = idx[i]
+        if k < 0 or not ok[i]:
+            continue
+        si = s[i]
+        res = values[i] - a[k] - b[k] * si
+        if abs(si) > core:
+            rr[k] += res * res
+        else:
+            n_core[k] += 1.0
+            signal[k] += res
+            c1[k] += res * si
+            t_sum[k] += t[i]
+            if in_a[i]:
+                in_core_a[k] = True
+    noise = np.empty(nbins)
+    centroid = np.empty(nbins)
+    for k in range(nbins):
+        noise[k] = np.sqrt(rr[k] / max(w0[k] - 2.0, 1.0))
+        centroid[k] = c1[k] / (signal[k] if signal[k] != 0 else 1.0)
+    spread = z.copy()
+    for i in range(N):
+        k = idx[i]
+        if k < 0 or not ok[i] or abs(s[i]) > core:
+            continue
+        q = s[i] - centroid[k]
+        spread[k] += q * q
+    return t0, fitted, noise, n_core, signal, centroid, t_sum, counts, spread, in_core_a
 
 
 def _slice_background(
@@ -1085,7 +1233,7 @@ def _orient(fit: _Fit, mask: BoolArray, k: float, noise: float, band_fwhm: float
     assert hit is not None
     normal = np.array([-d[1], d[0]])
     half = 0.5 * band_fwhm * fit.width + 1.0
-    band = _band(mask.shape, start, hit[1], d, normal, half)
+    band, box = _band_and_box(mask.shape, start, hit[1], d, normal, half)
     return Trail2D(
         point=line.p0.copy(),
         direction=d.copy(),
@@ -1100,6 +1248,7 @@ def _orient(fit: _Fit, mask: BoolArray, k: float, noise: float, band_fwhm: float
         hough_votes=fit.votes,
         residual_rms_px=fit.rms,
         n_samples=fit.n_fit,
+        mask_box=box,
     )
 
 
@@ -1132,6 +1281,18 @@ def _band(
     half: float,
 ) -> BoolArray:
     """Pixels within ``half`` of the segment ``start -> stop`` (with ``half`` overhang)."""
+    return _band_and_box(shape, start, stop, d, n, half)[0]
+
+
+def _band_and_box(
+    shape: tuple[int, ...],
+    start: FloatArray,
+    stop: FloatArray,
+    d: FloatArray,
+    n: FloatArray,
+    half: float,
+) -> tuple[BoolArray, tuple[int, int, int, int]]:
+    """:func:`_band` and the rows ``r0:r1``, columns ``c0:c1`` (half-open) that hold it."""
     h, w = shape
     out = np.zeros((h, w), dtype=bool)
     # only the bounding box of the segment's neighbourhood (full-size images)
@@ -1141,11 +1302,11 @@ def _band(
     u1, v1 = np.ceil(ends.max(axis=0) + r).astype(int)
     u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, w - 1), min(v1, h - 1)
     if u1 < u0 or v1 < v0:
-        return out
+        return out, (0, 0, 0, 0)
     length = float((stop - start) @ d)
     _fill_band(out, u0, u1, v0, v1, float(start[0]), float(start[1]), float(d[0]), float(d[1]),
                float(n[0]), float(n[1]), float(half), length)
-    return out
+    return out, (int(v0), int(v1) + 1, int(u0), int(u1) + 1)
 
 
 @nb.njit(cache=True, nogil=True)

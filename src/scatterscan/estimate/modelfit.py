@@ -43,6 +43,7 @@ from ..geometry.lines import Line3D
 from ..geometry.primitives import Surfaces, box_intervals, empty_surfaces
 from ..physics.halo import Lobe, halo_basis, halo_radiance
 from ..physics.medium import Medium
+from ..threads import per_camera_or_raise
 
 __all__ = ["FitView", "FitSettings", "FitResult", "TrailLine", "fit_point", "noise_gain",
            "SIGMA_CALIBRATION"]
@@ -84,12 +85,12 @@ class FitSettings:
     coarse_pixels: int = 1000
     #: Gauss-Legendre nodes per ray of the coarse scan (0: ``n_nodes``); the fine scan
     #: and the parabola use ``n_nodes``
-    coarse_nodes: int = 16
+    coarse_nodes: int = 8
     fine_step_mm: float = 0.25
     fine_halfwidth_mm: float = 3.0
     n_pixels: int = 3000
     radius_mm: float = 90.0
-    n_nodes: int = 32
+    n_nodes: int = 12
     rel_floor: float = 0.03
     huber: float = 3.0
     irls: int = 3
@@ -402,7 +403,7 @@ def _within(pu: float, pv: float, a0: float, a1: float, ab0: float, ab1: float, 
     return math.hypot(dx, dy) <= r_px
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _near_segment(a0: float, a1: float, ab0: float, ab1: float, L2: float, r_px: float,
                   u0: int, u1: int, v0: int, v1: int, excluded: NDArray,
                   image: NDArray) -> NDArray:  # pragma: no cover - compiled
@@ -411,12 +412,15 @@ def _near_segment(a0: float, a1: float, ab0: float, ab1: float, L2: float, r_px:
     H, W = image.shape
     nr = v1 - v0 + 1
     r2_lo, r2_hi = r_px * r_px * (1.0 - 1e-9), r_px * r_px * (1.0 + 1e-9)
+    spans = np.empty((nr, 2), np.int64)
+    for i in range(nr):
+        spans[i, 0], spans[i, 1] = _stadium_span(float(v0 + i), a0, a1, ab0, ab1, L2, r_px, u0, u1)
     counts = np.zeros(nr + 1, np.int64)
     for i in range(nr):
         v = v0 + i
         pv = float(v)
         n = 0
-        for u in range(u0, u1 + 1):
+        for u in range(spans[i, 0], spans[i, 1] + 1):
             pu = float(u)
             if _within(pu, pv, a0, a1, ab0, ab1, L2, r_px, r2_lo, r2_hi) and \
                     not excluded[v, u] and math.isfinite(image[v, u]):
@@ -428,7 +432,7 @@ def _near_segment(a0: float, a1: float, ab0: float, ab1: float, L2: float, r_px:
         v = v0 + i
         pv = float(v)
         k = offs[i]
-        for u in range(u0, u1 + 1):
+        for u in range(spans[i, 0], spans[i, 1] + 1):
             pu = float(u)
             if _within(pu, pv, a0, a1, ab0, ab1, L2, r_px, r2_lo, r2_hi) and \
                     not excluded[v, u] and math.isfinite(image[v, u]):
@@ -437,12 +441,55 @@ def _near_segment(a0: float, a1: float, ab0: float, ab1: float, L2: float, r_px:
     return out
 
 
+@nb.njit(cache=True, inline="always")
+def _stadium_span(pv: float, a0: float, a1: float, ab0: float, ab1: float, L2: float,
+                  r_px: float, u0: int, u1: int) -> tuple[int, int]:  # pragma: no cover
+    """Columns ``[c0, c1]`` (within ``[u0, u1]``) of row ``pv`` that may lie within ``r_px``
+    of the segment ``a + s ab``: the row's chord of the two end discs and of the band
+    between them (the region is convex, so their union is one interval), 2 px wider
+    (the exact test is :func:`_within`). ``c0 > c1``: none."""
+    lo, hi = np.inf, -np.inf
+    for e0, e1 in ((a0, a1), (a0 + ab0, a1 + ab1)):  # the end discs
+        dv = pv - e1
+        if abs(dv) <= r_px:
+            h = math.sqrt(max(r_px * r_px - dv * dv, 0.0))
+            lo, hi = min(lo, e0 - h), max(hi, e0 + h)
+    L = math.sqrt(L2)
+    # the band: 0 <= (p - a) . ab <= L2 and |(p - a) x ab| <= r L, each linear in u
+    b_lo, b_hi = -np.inf, np.inf
+    for cu, rest, c_min, c_max in ((ab0, (pv - a1) * ab1, 0.0, L2),
+                                   (-ab1, (pv - a1) * ab0, -r_px * L, r_px * L)):
+        # c_min <= cu (u - a0) + rest <= c_max
+        if abs(cu) < 1e-12:
+            if rest < c_min - 1e-9 * max(abs(c_min), 1.0) or rest > c_max + 1e-9 * max(abs(c_max), 1.0):
+                b_lo, b_hi = np.inf, -np.inf
+            continue
+        x1, x2 = (c_min - rest) / cu + a0, (c_max - rest) / cu + a0
+        b_lo, b_hi = max(b_lo, min(x1, x2)), min(b_hi, max(x1, x2))
+    b_lo, b_hi = max(b_lo, float(u0)), min(b_hi, float(u1))  # (unbounded: a level constraint)
+    if b_lo <= b_hi:
+        lo, hi = min(lo, b_lo), max(hi, b_hi)
+    if not lo <= hi:
+        return u0, u0 - 1
+    c0 = max(u0, int(math.floor(lo)) - 2)
+    c1 = min(u1, int(math.ceil(hi)) + 2)
+    return c0, c1
+
+
 def _select_pixels(view: FitView, seg: NDArray, radius_mm: float, n: int,
                    rng: np.random.Generator) -> NDArray:
+    """At most ``n`` pixels ``(u, v)`` drawn (without replacement, ``rng``) from those of
+    :func:`_candidate_pixels`, in row-major order."""
+    return _draw_pixels(_candidate_pixels(view, seg, radius_mm), view.image.shape[1], n, rng)
+
+
+def _candidate_pixels(view: FitView, seg: NDArray, radius_mm: float) -> NDArray:
+    """Row-major indices of the pixels within the image of ``radius_mm`` of the segment
+    ``seg`` (at its mean point), not excluded, finite."""
     cam = view.camera
     uv = cam.project(seg)
     if not np.isfinite(uv).all():
-        return np.zeros((0, 2))
+        return np.zeros(0, np.int64)
     r_px = float(cam.image_length(seg.mean(axis=0), radius_mm))
     H, W = view.image.shape
     a, b = uv
@@ -452,15 +499,62 @@ def _select_pixels(view: FitView, seg: NDArray, radius_mm: float, n: int,
     u1 = int(min(np.ceil(max(a[0], b[0]) + r_px + 1), W - 1))
     v1 = int(min(np.ceil(max(a[1], b[1]) + r_px + 1), H - 1))
     if u1 < u0 or v1 < v0:
-        return np.zeros((0, 2))
+        return np.zeros(0, np.int64)
     ab = b - a
     L2 = max(float(ab @ ab), 1e-12)
-    full = _near_segment(float(a[0]), float(a[1]), float(ab[0]), float(ab[1]), L2, r_px,
+    return _near_segment(float(a[0]), float(a[1]), float(ab[0]), float(ab[1]), L2, r_px,
                          int(u0), u1, int(v0), v1, np.ascontiguousarray(view.excluded, bool),
                          np.ascontiguousarray(view.image))
+
+
+def _draw_pixels(full: NDArray, W: int, n: int, rng: np.random.Generator) -> NDArray:
+    """At most ``n`` of the row-major indices ``full`` (a seeded draw, in order) as ``(u, v)``."""
     if full.size > n:
         full = np.sort(rng.choice(full, size=n, replace=False))
     return np.stack([full % W, full // W], -1).astype(np.float64)
+
+
+@nb.njit(cache=True)
+def _irls(A: NDArray, y: NDArray, gain: NDArray, y_floor: float, rel: float, v0: float,
+          huber: float, passes: int) -> tuple[NDArray, NDArray]:  # pragma: no cover - compiled
+    """:meth:`_Problem.solve`: ``passes`` weighted solves of ``A x ~ y`` with the variance
+    ``gain (p + y_floor) + (rel p)^2 + v0`` of the prediction ``p = max(A x, 0)`` (of
+    ``max(y, 0)`` at first) and Huber weights (``huber`` sigmas); the solution and each
+    pixel's ``2 rho(r)``. Raises LinAlgError for a singular normal matrix."""
+    N, p = A.shape
+    var = np.empty(N)
+    hub = np.ones(N)
+    r = np.zeros(N)
+    for i in range(N):
+        q = max(y[i], 0.0)
+        var[i] = gain[i] * (q + y_floor) + (rel * q) ** 2 + v0
+    x = np.zeros(p)
+    for _ in range(passes):
+        M = np.zeros((p, p))
+        b = np.zeros(p)
+        for i in range(N):
+            wi = hub[i] / var[i]
+            for j in range(p):
+                aj = A[i, j] * wi
+                b[j] += aj * y[i]
+                for k in range(j + 1):
+                    M[j, k] += aj * A[i, k]
+        for j in range(p):
+            for k in range(j + 1, p):
+                M[j, k] = M[k, j]
+        x = np.linalg.solve(M, b)
+        for i in range(N):
+            pred = 0.0
+            for j in range(p):
+                pred += A[i, j] * x[j]
+            q = max(pred, 0.0)
+            var[i] = gain[i] * (q + y_floor) + (rel * q) ** 2 + v0
+            r[i] = abs(y[i] - pred) / np.sqrt(var[i])
+            hub[i] = 1.0 if r[i] <= huber else huber / max(r[i], 1e-300)
+    rho2 = np.empty(N)
+    for i in range(N):  # Huber loss, scaled so that it equals chi2 for inliers
+        rho2[i] = r[i] * r[i] if r[i] <= huber else 2.0 * huber * r[i] - huber * huber
+    return x, rho2
 
 
 class _Problem:
@@ -476,8 +570,11 @@ class _Problem:
         self.names = []
         self.n_pixels = {}
         self.gains = {}
+        # each camera's candidate pixels in threads, the draws in the cameras' order
+        cands = per_camera_or_raise(lambda i: _candidate_pixels(views[i], seg, settings.radius_mm),
+                                    list(range(len(views))))
         for ci, v in enumerate(views):
-            uv = _select_pixels(v, seg, settings.radius_mm, settings.n_pixels, rng)
+            uv = _draw_pixels(cands[ci], v.image.shape[1], settings.n_pixels, rng)
             if uv.shape[0] == 0:
                 self.n_pixels[v.camera.name] = 0
                 continue
@@ -599,7 +696,21 @@ class _Problem:
         return self.gain * (p + self.y_floor) + (self.settings.rel_floor * p) ** 2 + self.v0
 
     def solve(self, G):
-        """Robust weighted least squares for ``(m, c)``; returns the solution and ``2 rho(r)``."""
+        """Robust weighted least squares for ``(m, c)``; returns the solution and ``2 rho(r)``.
+
+        IRLS with Huber weights (``settings.irls`` re-weightings) in one Numba kernel
+        (:func:`_irls`); a singular normal matrix falls back to :meth:`solve_numpy`,
+        which solves that pass by least squares."""
+        A = np.ascontiguousarray(np.concatenate([G, self.onehot], axis=1))
+        try:
+            return _irls(A, self.y, self.gain, float(self.y_floor), float(self.settings.rel_floor),
+                         float(self.v0), float(self.settings.huber), int(self.settings.irls) + 1)
+        except np.linalg.LinAlgError:
+            return self.solve_numpy(G)
+
+    def solve_numpy(self, G):
+        """:meth:`solve` in NumPy (the same numbers to rounding), with a least-squares
+        solve of a pass whose normal matrix is singular."""
         A = np.concatenate([G, self.onehot], axis=1)
         var = self.var(np.maximum(self.y, 0.0))
         hub = np.ones_like(self.y)

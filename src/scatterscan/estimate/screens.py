@@ -17,6 +17,7 @@ the height field (slower: every triangle is a blocker).
 from __future__ import annotations
 
 import cv2
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -291,9 +292,38 @@ def spot_hidden(image: NDArray, mask: NDArray, trail_mask: NDArray, ratio: float
     A directly visible spot is ~1e5 times brighter than the trail; a hidden one
     leaves the mask no brighter than the halo.
     """
-    band = trail_mask & ~mask
-    if not band.any():
+    image = np.ascontiguousarray(image, np.float64)
+    band, inside, any_mask = _band_and_mask_max(image, np.ascontiguousarray(mask, bool),
+                                                np.ascontiguousarray(trail_mask, bool))
+    if band.size == 0:
         return True
-    trail_level = float(np.percentile(image[band], 99))
-    inside = float(np.max(image[mask])) if mask.any() else 0.0
+    trail_level = float(np.percentile(band, 99))
+    inside = float(inside) if any_mask else 0.0
     return not inside > ratio * max(trail_level, 1e-300)
+
+
+@nb.njit(cache=True, nogil=True)
+def _band_and_mask_max(image: NDArray, mask: NDArray, trail_mask: NDArray):  # pragma: no cover
+    """One pass: ``image[trail_mask & ~mask]`` (row-major), ``image[mask].max()`` and
+    whether the mask holds a pixel."""
+    h, w = image.shape
+    n = 0
+    for r in range(h):
+        for c in range(w):
+            if trail_mask[r, c] and not mask[r, c]:
+                n += 1
+    band = np.empty(n)
+    k = 0
+    mx = -np.inf
+    seen = False
+    for r in range(h):
+        for c in range(w):
+            if mask[r, c]:
+                x = image[r, c]
+                if np.isnan(x) or (not np.isnan(mx) and (not seen or x > mx)):
+                    mx = x  # as np.max: NaN wins
+                seen = True
+            elif trail_mask[r, c]:
+                band[k] = image[r, c]
+                k += 1
+    return band, mx, seen
