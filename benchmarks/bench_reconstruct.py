@@ -74,7 +74,7 @@ def main() -> None:
             lines.append(f"| {w}x{h} | {model} | {t_read:.2f} s | {tm.get('images', 0):.2f} s | "
                          f"{tm.get('trail', 0):.2f} s | {tm.get('beam', 0):.3f} s | "
                          f"{tm.get('medium', 0):.2f} s | {tm.get('estimate', 0):.2f} s | "
-                         f"{total:.2f} s | {total / t_read:.0f}x |")
+                         f"{total:.2f} s | {total / t_read:.1f}x |")
             print(lines[-1], flush=True)
     text = "\n".join(lines) + "\n"
     if args.profile:
