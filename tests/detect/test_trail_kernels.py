@@ -53,7 +53,12 @@ def test_band_mask_equals_the_mgrid_version(theta):
     n = np.array([-d[1], d[0]])
     start = np.array([20.25, 180.5])
     stop = start + 150.0 * d
-    got = T._band(shape, start, stop, d, n, 4.3)
+    got, (r0, r1, c0, c1) = T._band_and_box(shape, start, stop, d, n, 4.3)
+    assert got[r0:r1, c0:c1].sum() == got.sum() > 100  # the box holds the band
+    for f in (2, 3):
+        h2, w2 = shape[0] // f, shape[1] // f
+        np.testing.assert_array_equal(T.block_any(got, f, (h2, w2), (r0, r1, c0, c1)),
+                                      T.block_any(got, f, (h2, w2)))
     h, w = shape
     vv, uu = np.mgrid[0:h, 0:w]
     rel_u, rel_v = uu - start[0], vv - start[1]
@@ -286,19 +291,7 @@ def test_band_outside_equals_the_whole_image_dilation(margin):
     assert (~got.ok).sum() > 100 and got.ok.sum() > 100
 
 
-@pytest.mark.parametrize("theta", [0.0, 0.7, np.pi / 2, 2.5])
-def test_band_box_holds_the_band(theta):
-    shape = (203, 311)
-    d = np.array([np.cos(theta), np.sin(theta)])
-    n = np.array([-d[1], d[0]])
-    start = np.array([20.25, 180.5])
-    band, (r0, r1, c0, c1) = T._band_and_box(shape, start, start + 150.0 * d, d, n, 4.3)
-    np.testing.assert_array_equal(band, T._band(shape, start, start + 150.0 * d, d, n, 4.3))
-    assert band[r0:r1, c0:c1].sum() == band.sum() > 100
-    for f in (2, 3):
-        h2, w2 = shape[0] // f, shape[1] // f
-        np.testing.assert_array_equal(T.block_any(band, f, (h2, w2), (r0, r1, c0, c1)),
-                                      T.block_any(band, f, (h2, w2)))
-    empty, box = T._band_and_box(shape, np.array([-50.0, -50.0]), np.array([-40.0, -50.0]),
+def test_band_box_of_a_band_outside_the_image():
+    empty, box = T._band_and_box((203, 311), np.array([-50.0, -50.0]), np.array([-40.0, -50.0]),
                                  np.array([1.0, 0.0]), np.array([0.0, 1.0]), 2.0)
     assert not empty.any() and box == (0, 0, 0, 0)

@@ -1272,18 +1272,6 @@ def _first_hit(
     return float(r[hits[0]]), pts[hits[0]]
 
 
-def _band(
-    shape: tuple[int, ...],
-    start: FloatArray,
-    stop: FloatArray,
-    d: FloatArray,
-    n: FloatArray,
-    half: float,
-) -> BoolArray:
-    """Pixels within ``half`` of the segment ``start -> stop`` (with ``half`` overhang)."""
-    return _band_and_box(shape, start, stop, d, n, half)[0]
-
-
 def _band_and_box(
     shape: tuple[int, ...],
     start: FloatArray,
@@ -1292,7 +1280,8 @@ def _band_and_box(
     n: FloatArray,
     half: float,
 ) -> tuple[BoolArray, tuple[int, int, int, int]]:
-    """:func:`_band` and the rows ``r0:r1``, columns ``c0:c1`` (half-open) that hold it."""
+    """Pixels within ``half`` of the segment ``start -> stop`` (with ``half`` overhang),
+    and the rows ``r0:r1``, columns ``c0:c1`` (half-open) that hold them."""
     h, w = shape
     out = np.zeros((h, w), dtype=bool)
     # only the bounding box of the segment's neighbourhood (full-size images)

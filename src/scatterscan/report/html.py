@@ -248,7 +248,7 @@ def _trail_band(info: dict[str, Any], mask: np.ndarray, width_fwhm: float = 3.0)
     ``trail_mask_width`` of 3 FWHMs, plus 1 px each side): from the trail's start to the
     first mask pixel on its extension. None when the stored trail lacks a field.
     """
-    from ..detect.trail import _band, _first_hit
+    from ..detect.trail import _band_and_box, _first_hit
 
     try:
         start = np.asarray(info["start"], float)
@@ -260,7 +260,7 @@ def _trail_band(info: dict[str, Any], mask: np.ndarray, width_fwhm: float = 3.0)
     hit = _first_hit(mask, end, d)
     stop = end if hit is None else hit[1]
     normal = np.array([-d[1], d[0]])
-    return _band(mask.shape, start, stop, d, normal, 0.5 * width_fwhm * width + 1.0)
+    return _band_and_box(mask.shape, start, stop, d, normal, 0.5 * width_fwhm * width + 1.0)[0]
 
 
 def _beam_line(s: dict[str, Any]):
