@@ -123,6 +123,7 @@ def reconstruct_multibeam(scan: Scan, shot_id: str, masks: dict[str, np.ndarray]
         ShotError,
         _beam,
         _excluded,
+        _or_band,
         _screens,
         _shot_images,
         _t_range,
@@ -158,7 +159,7 @@ def reconstruct_multibeam(scan: Scan, shot_id: str, masks: dict[str, np.ndarray]
         for n in images:
             ex = _excluded(masks, {}, n, settings.mask_margin_px)
             for tr in found.get(n, []):
-                ex[tr.mask_slices] |= tr.trail_mask[tr.mask_slices]
+                _or_band(ex, tr)
             views.append(FitView(cams[n], images[n], ex))
         first = {n: v[0] for n, v in found.items()}
         _, screens, _ = _screens(images, masks, first, cams, box, mask_info, saturated)

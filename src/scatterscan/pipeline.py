@@ -636,7 +636,7 @@ def _detect_trails(img: np.ndarray, mask: np.ndarray, max_trails: int) -> list[T
                 coarse = detect_trail(work, small_mask, background_sigma_px=bg / f, max_side_px=None)
                 exclude = np.zeros(img.shape, bool)
                 for o in out:
-                    exclude[o.mask_slices] |= o.trail_mask[o.mask_slices]
+                    _or_band(exclude, o)
                 tr = refine_coarse_trail(img, mask, coarse, f, exclude=exclude)
             else:
                 work = _inpaint_bands(work, [o.trail_mask for o in out])
@@ -704,6 +704,12 @@ def _pair_trails(found: dict[str, list[Trail2D]], cams: dict[str, Camera],
     return out
 
 
+def _or_band(out: np.ndarray, tr: Trail2D) -> None:
+    """``out |= tr.trail_mask`` in place, on the band's box only (:attr:`Trail2D.mask_slices`)."""
+    box = tr.mask_slices
+    out[box] |= tr.trail_mask[box]
+
+
 def _excluded(masks, trails, n, margin):
     m = np.ascontiguousarray(masks[n], bool)
     if margin > 0:  # on the masks' bytes (0 or 1; a dilation keeps them so)
@@ -713,8 +719,7 @@ def _excluded(masks, trails, n, margin):
     else:
         ex = m.copy()
     if n in trails:
-        box = trails[n].mask_slices
-        ex[box] |= trails[n].trail_mask[box]
+        _or_band(ex, trails[n])
     return ex
 
 
@@ -752,7 +757,7 @@ def _estimate_fit(images, masks, trails, others, cams, beam, t_range, medium, bo
     def prepare(n: str) -> tuple[FitView, bool]:  # per camera, in threads
         ex = _excluded(masks, trails, n, settings.mask_margin_px)
         for tr in others.get(n, []):
-            ex[tr.mask_slices] |= tr.trail_mask[tr.mask_slices]
+            _or_band(ex, tr)
         return FitView(cams[n], images[n], ex), _spot_hidden(images, masks, trails,
                                                              saturated or {}, n)
 
