@@ -205,13 +205,12 @@ def test_single_float_image_shortcut_equals_the_general_sum() -> None:
     assert z[0, 0] != -1.0
 
 
-@pytest.mark.parametrize("dtype", [np.float32, np.float64])
 @pytest.mark.parametrize("bad", [None, np.nan, np.inf, -np.inf])
 @pytest.mark.parametrize("shift", [0.0, 20.0, -20.0])
-def test_clip_radiance_equals_numpy(bad, dtype, shift) -> None:
+def test_clip_radiance_equals_numpy(bad, shift) -> None:
     from scatterscan.hdr import _clip_radiance
 
-    rad = (np.random.default_rng(1).normal(1.0, 2.0, (23, 31)) + shift).astype(dtype)
+    rad = (np.random.default_rng(1).normal(1.0, 2.0, (23, 31)) + shift).astype(np.float32)
     rad[3, 4] = -0.0
     if bad is not None:
         rad[5, 6] = bad
@@ -223,3 +222,10 @@ def test_clip_radiance_equals_numpy(bad, dtype, shift) -> None:
         assert np.signbit(out[3, 4]) == np.signbit(np.maximum(img, 0.0)[3, 4])
         assert (lo, hi) == (min(float(img.min()), 0.0), max(float(img.max()), 0.0))
         assert n_neg == int((img < 0).sum())
+
+
+def test_clip_radiance_takes_the_hdr_float32_only() -> None:
+    from scatterscan.hdr import _clip_radiance
+
+    with pytest.raises(TypeError, match="float32"):
+        _clip_radiance(np.ones((3, 4)))

@@ -254,16 +254,22 @@ def merge_files(
 
 
 def _clip_radiance(rad: np.ndarray) -> tuple[np.ndarray, int, float, float, int]:
-    """``max(rad, 0)`` as float64, and of ``rad``: the count of non-finite values,
-    ``min(rad.min(), 0)``, ``max(rad.max(), 0)`` and the count of negative values (the
-    last three meaningful only when all are finite). One pass."""
+    """``max(rad, 0)`` as float64, and of the float32 radiance ``rad`` (an
+    :class:`HDR`'s): the count of non-finite values, ``min(rad.min(), 0)``,
+    ``max(rad.max(), 0)`` and the count of negative values (the last three meaningful
+    only when all are finite). One branch-free pass on the bit patterns.
+
+    Raises
+    ------
+    TypeError
+        ``rad`` is not float32.
+    """
     rad = np.ascontiguousarray(rad)
-    if rad.dtype == np.float32:  # the HDR's radiance: branch-free on the bit patterns
-        out, bad, neg_mag, pos_mag, neg = _clip_float32(rad, rad.view(np.uint32))
-        mags = np.array([neg_mag, pos_mag], np.uint32).view(np.float32).astype(np.float64)
-        return out, int(bad), -float(mags[0]), float(mags[1]), int(neg)
-    out, bad, lo, hi, neg = _clip_any(rad)
-    return out, int(bad), min(float(lo), 0.0), max(float(hi), 0.0), int(neg)
+    if rad.dtype != np.float32:
+        raise TypeError(f"radiance must be float32 (an HDR's), got {rad.dtype}")
+    out, bad, neg_mag, pos_mag, neg = _clip_float32(rad, rad.view(np.uint32))
+    mags = np.array([neg_mag, pos_mag], np.uint32).view(np.float32).astype(np.float64)
+    return out, int(bad), -float(mags[0]), float(mags[1]), int(neg)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -293,27 +299,3 @@ def _clip_float32(rad: np.ndarray, bits: np.ndarray):  # pragma: no cover - comp
         lo = max(lo, rl)
     return out, bad, lo, top, neg
 
-
-@nb.njit(cache=True, nogil=True)
-def _clip_any(rad: np.ndarray):  # pragma: no cover - compiled
-    """:func:`_clip_radiance` of any real dtype (minimum and maximum not clipped)."""
-    h, w = rad.shape
-    out = np.empty((h, w))
-    bad = np.zeros(h, np.int64)
-    neg = np.zeros(h, np.int64)
-    lo = np.full(h, np.inf)
-    hi = np.full(h, -np.inf)
-    for r in range(h):
-        nb_, nn = 0, 0
-        mn, mx = np.inf, -np.inf
-        for c in range(w):
-            x = np.float64(rad[r, c])
-            if not np.isfinite(x):
-                nb_ += 1
-            if x < 0.0:
-                nn += 1
-            mn = min(mn, x)
-            mx = max(mx, x)
-            out[r, c] = x if x > 0.0 else 0.0  # as np.maximum(x, 0.0): +0 for -0
-        bad[r], neg[r], lo[r], hi[r] = nb_, nn, mn, mx
-    return out, bad.sum(), lo.min(), hi.max(), neg.sum()
