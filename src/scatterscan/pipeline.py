@@ -237,9 +237,8 @@ def _load_images(scan: Scan, shot_id: str, cams: list[Camera],
         return img, np.asarray(hdr.saturated, bool)
 
     by_name = {cam.name: cam for cam in cams if cam.name in files}
-    for name, (ok, res) in per_camera(load, list(by_name)).items():
-        if not ok:
-            raise res  # the first camera's problem, in the cameras' order
+    # the first camera's problem is raised, in the cameras' order
+    for name, res in per_camera_or_raise(load, list(by_name)).items():
         out[name], saturated[name] = res
     if not out:
         raise ShotError("bad_image", f"shot {shot_id}: no image for any camera")

@@ -794,11 +794,19 @@ def _band_pixels(
     img: FloatArray, valid: BoolArray, region_a: BoolArray, line: _Line, reach: float
 ) -> _Band:
     """The pixels within ``reach`` of ``line`` (row-major order)."""
+    rows, cols, coords = _line_pixels(img.shape, line, reach)
     h, w = img.shape
+    return _Band(coords, img[rows, cols], valid[rows, cols], region_a[rows, cols], (w, h))
+
+
+def _line_pixels(shape: tuple[int, ...], line: _Line,
+                 reach: float) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray]:
+    """Rows, columns and centres ``(u, v)`` of the pixels within ``reach`` of ``line``
+    (row-major order)."""
+    h, w = shape[0], shape[1]
     rows, cols = _near_line(h, w, float(line.p0[0]), float(line.p0[1]), float(line.n[0]),
                             float(line.n[1]), float(reach))
-    coords = np.stack([cols, rows], axis=-1).astype(np.float64)
-    return _Band(coords, img[rows, cols], valid[rows, cols], region_a[rows, cols], (w, h))
+    return rows, cols, np.stack([cols, rows], axis=-1).astype(np.float64)
 
 
 def _band_outside(img: FloatArray, mask: BoolArray, margin_px: int, exclude: ArrayLike | None,
@@ -808,9 +816,7 @@ def _band_outside(img: FloatArray, mask: BoolArray, margin_px: int, exclude: Arr
     on the band's bounding box (with ``margin_px + 1`` px around it, so the values are
     those of the whole image's dilation)."""
     h, w = img.shape
-    rows, cols = _near_line(h, w, float(line.p0[0]), float(line.p0[1]), float(line.n[0]),
-                            float(line.n[1]), float(reach))
-    coords = np.stack([cols, rows], axis=-1).astype(np.float64)
+    rows, cols, coords = _line_pixels(img.shape, line, reach)
     ok = np.ones(rows.size, bool)
     if rows.size:
         pad = max(int(margin_px), 0) + 1
