@@ -390,6 +390,11 @@ def test_rays_leaving_the_image_and_excluded_directions() -> None:
     assert one.details[0].k.size == 0 and one.details[0].pivot == -1 and not one.details[0].used
 
 
+def _scratch(n: int) -> tuple[np.ndarray, ...]:
+    """The scratch buffers of ``_best_pivot``: buf, low, inv_k."""
+    return np.empty(n), np.empty(n), np.empty(n)
+
+
 def test_ties_resolve_to_the_first_pivot_and_the_first_candidate() -> None:
     h, w = 16, 16
     zero = np.zeros((h, w))
@@ -402,12 +407,12 @@ def test_ties_resolve_to_the_first_pivot_and_the_first_candidate() -> None:
     assert all(ray.pivot == 0 for ray in res.details)
     # an exact 1/k ray: every pivot predicts the others exactly (up to rounding)
     k = np.arange(1.0, 40.0)
-    err, piv = ratio_mod._best_pivot(k, 3.0 / k, k.size, np.empty(k.size), np.empty(k.size), np.empty(k.size))
+    err, piv = ratio_mod._best_pivot(k, 3.0 / k, k.size, *_scratch(k.size))
     assert (err, piv) == reference_best_pivot(k, 3.0 / k)
     # equal samples: many equal terms in every median
     vals = np.repeat([1.0, 2.0, 1.0, 4.0], 10)
     k = np.arange(1.0, 41.0)
-    got = ratio_mod._best_pivot(k, vals, k.size, np.empty(k.size), np.empty(k.size), np.empty(k.size))
+    got = ratio_mod._best_pivot(k, vals, k.size, *_scratch(k.size))
     assert got == reference_best_pivot(k, vals)
 
 
@@ -422,7 +427,7 @@ def test_best_pivot_equals_brute_force(n: int, seed: int, levels: int) -> None:
     rng = np.random.default_rng(seed)
     k = np.sort(rng.uniform(0.5, 200.0, n))
     vals = rng.uniform(0.0, 1.0, n) if levels == 0 else rng.integers(0, levels, n).astype(np.float64) / k
-    got = ratio_mod._best_pivot(k, vals, n, np.empty(n), np.empty(n), np.empty(n))
+    got = ratio_mod._best_pivot(k, vals, n, *_scratch(n))
     assert got == reference_best_pivot(k, vals)
     # the median behind it, for a threshold at or above the lower middle term, and none
     cnt = n - 1
@@ -434,22 +439,88 @@ def test_best_pivot_equals_brute_force(n: int, seed: int, levels: int) -> None:
         assert ratio_mod._median_below(terms.copy(), cnt, thr, n_le, np.empty(cnt)) == np.median(terms)
 
 
-def test_ray_samples_match_the_reference_ray() -> None:
+def _structured_exclusion(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
+    """A mask like a scan's: a large disc and a bar (the object, the trail), a few specks."""
+    h, w = shape
+    vv, uu = np.mgrid[0:h, 0:w]
+    excl = (uu - 0.55 * w) ** 2 + (vv - 0.45 * h) ** 2 < (0.22 * min(h, w)) ** 2
+    excl |= np.abs((vv - 0.2 * h) - 0.3 * (uu - 0.1 * w)) < 3.0
+    excl |= rng.random(shape) < 0.0005
+    return excl
+
+
+@pytest.mark.parametrize("shape, structured, n_cand", [((25, 33), False, 20), ((190, 301), True, 60),
+                                                     ((64, 48), True, 30)])
+def test_ray_samples_match_the_reference_ray(shape, structured: bool, n_cand: int) -> None:
+    """The kernel's samples (with its skips of whole runs far from the mask's edges, on the
+    larger images) against the reference ray, which tests every sample."""
     rng = np.random.default_rng(11)
-    img = rng.uniform(0.0, 5.0, (25, 33))
-    excl = rng.random(img.shape) < 0.15
-    codes = ratio_mod._corner_codes(excl)
+    img = rng.uniform(0.0, 5.0, shape)
+    excl = _structured_exclusion(rng, shape) if structured else rng.random(shape) < 0.15
+    codes, radii = ratio_mod._exclusion_maps(excl)
+    np.testing.assert_array_equal(codes, ratio_mod._corner_codes(excl))
+    if structured and min(shape) > 100:  # runs are skipped both ways
+        assert (radii[..., 0] >= 1.0).any() and (radii[..., 1] >= 1.0).any()
     cfg = RatioSettings(n_directions=13, max_samples=9)
     dirs = np.stack([np.cos(cfg.angles_rad), np.sin(cfg.angles_rad)], axis=-1)
-    cand = rng.uniform(-2.0, 35.0, (20, 2))
+    cand = rng.uniform(-2.0, max(shape) + 2.0, (n_cand, 2))
     steps = ratio_mod._ray_steps(img.shape, cand, dirs, cfg)
-    k, vals = np.empty(64), np.empty(64)
+    k, vals = np.empty(max(shape) * 2), np.empty(max(shape) * 2)
     for c, pc in enumerate(cand):
         for d in range(dirs.shape[0]):
-            n = ratio_mod._ray_samples(img, codes, pc[0], pc[1], dirs[d, 0], dirs[d, 1], steps[c, d], 1.0, 9, k, vals)
+            n = ratio_mod._ray_samples(img, codes, radii, pc[0], pc[1], dirs[d, 0], dirs[d, 1], steps[c, d],
+                                       1.0, 9, k, vals)
             k_ref, v_ref = reference_ray(img, excl, pc, dirs[d], cfg)
             np.testing.assert_array_equal(k[:n], k_ref)
             np.testing.assert_array_equal(vals[:n], v_ref)
+
+
+@pytest.mark.parametrize("spacing", [1.0, 0.37, 2.5])
+def test_ray_valid_equals_a_test_of_every_sample(spacing: float) -> None:
+    """All valid samples (no thinning), any spacing: the skipping walk against testing
+    each sample with :func:`_bilinear`'s exclusion rule."""
+    rng = np.random.default_rng(5)
+    shape = (211, 263)
+    excl = _structured_exclusion(rng, shape)
+    codes, radii = ratio_mod._exclusion_maps(excl)
+    img = np.zeros(shape)
+    angles = rng.uniform(0.0, 2 * np.pi, 40)
+    cand = rng.uniform(-5.0, 270.0, (40, 2))
+    k = np.empty(2000)
+    for pc, a in zip(cand, angles, strict=True):
+        du, dv = np.cos(a), np.sin(a)
+        steps = int(600 / spacing)
+        n = ratio_mod._ray_valid(codes, radii, shape[0], shape[1], pc[0], pc[1], du, dv, steps, spacing, 0, k)
+        r = np.arange(1, steps + 1) * spacing
+        _, ok = ratio_mod._bilinear(img, codes, pc[0] + r * du, pc[1] + r * dv)
+        np.testing.assert_array_equal(k[:n], r[ok])
+
+
+def test_exclusion_maps_radii_are_safe() -> None:
+    """Every pixel within a block's valid-run radius (+ 2 sqrt 2) of the block's pixels is
+    inside the image and not excluded; within the invalid-run radius, excluded or outside."""
+    rng = np.random.default_rng(8)
+    shape = (150, 181)
+    excl = _structured_exclusion(rng, shape)
+    _, radii = ratio_mod._exclusion_maps(excl)
+    b = ratio_mod._BLOCK
+    pad = np.ones((shape[0] + 2 * 200, shape[1] + 2 * 200), bool)  # outside counts as excluded
+    pad[200:-200, 200:-200] = excl
+    inside = np.zeros_like(pad)
+    inside[200:-200, 200:-200] = True
+    ys, xs = np.nonzero(pad)
+    ys_ok, xs_ok = np.nonzero(inside & ~pad)
+    for bi in range(radii.shape[0] - 2):
+        for bj in range(radii.shape[1] - 2):
+            for c, (py, px) in enumerate(((ys, xs), (ys_ok, xs_ok))):
+                reach = radii[bi + 1, bj + 1, c] + 2 * np.sqrt(2)
+                if reach <= 0:
+                    continue
+                # the block's pixel nearest to each offending pixel
+                cy = np.clip(py - 200, bi * b, min(shape[0], (bi + 1) * b) - 1)
+                cx = np.clip(px - 200, bj * b, min(shape[1], (bj + 1) * b) - 1)
+                d = np.hypot(py - 200 - cy, px - 200 - cx)
+                assert d.min() > reach, (bi, bj, c)
 
 
 # ------------------------------------------------ the Mitsuba sample (no accuracy claim)

@@ -46,7 +46,9 @@ Implementation
 --------------
 The hot path is one Numba kernel (:func:`_score_kernel`, ``parallel=True``) over the
 ``K x N`` (candidate, direction) rows: per row it walks the ray (the exclusion test per
-sample, then bilinear values for the kept samples only, :func:`_ray_samples`), thins it to
+sample, skipped over runs of samples that are certainly valid or certainly invalid, far
+from the mask's edges, :func:`_exclusion_maps`; then bilinear values for the kept samples
+only, :func:`_ray_samples`), thins it to
 ``max_samples`` and runs the pivot step (:func:`_best_pivot`): for each pivot the ``n - 1``
 errors go into a preallocated buffer, and their exact median (equal to ``np.median``) is
 found by an ``O(n)`` selection (:func:`_select`). The pivot at 2/3 of the ray is evaluated
@@ -325,12 +327,12 @@ def paper_scores(
     angles = cfg.angles_rad
     dirs = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
     steps = _ray_steps(img.shape, cand, dirs, cfg)
-    codes = _corner_codes(excl)
+    codes, radii = _exclusion_maps(excl)
     errors = np.empty((k_cand, n_dir))
     pivots = np.empty((k_cand, n_dir), np.int64)
     max_samples = 0 if cfg.max_samples is None else int(cfg.max_samples)
-    qs = _denominators(codes, cand, dirs, steps, cfg, geometry)
-    _score_kernel(img, codes, cand, dirs, steps, float(cfg.spacing_px), int(cfg.min_samples), max_samples,
+    qs = _denominators(codes, radii, cand, dirs, steps, cfg, geometry)
+    _score_kernel(img, codes, radii, cand, dirs, steps, float(cfg.spacing_px), int(cfg.min_samples), max_samples,
                   4 * nb.get_num_threads(), qs, errors, pivots)
     used = np.isfinite(errors)
     n_used = used.sum(axis=1).astype(np.int64)
@@ -340,7 +342,7 @@ def paper_scores(
     details: tuple[RayDetail, ...] = ()
     if best >= 0:
         q_best = qs[best] if qs.shape[0] else None
-        details = _details(img, codes, cand[best], dirs, angles, steps[best], errors[best], pivots[best], cfg,
+        details = _details(img, codes, radii, cand[best], dirs, angles, steps[best], errors[best], pivots[best], cfg,
                            q_best)
     return RatioResult(scores, n_used, errors, best, details, cfg)
 
@@ -364,6 +366,7 @@ def _uses_denominators(cfg: RatioSettings, geometry: FalloffGeometry | None) -> 
 
 def _denominators(
     codes: NDArray[np.uint8],
+    radii: NDArray[np.float32],
     cand: FloatArray,
     dirs: FloatArray,
     steps: IntArray,
@@ -380,7 +383,7 @@ def _denominators(
         return np.zeros((0, 0, 0))
     assert geometry is not None
     max_samples = 0 if cfg.max_samples is None else int(cfg.max_samples)
-    k, n = _used_distances(codes, cand, dirs, steps, float(cfg.spacing_px), max_samples)
+    k, n = _used_distances(codes, radii, cand, dirs, steps, float(cfg.spacing_px), max_samples)
     q = np.full(k.shape, np.nan)
     width = k.shape[2]
     live = np.arange(width)[None, None, :] < n[:, :, None]  # skipped rows too: their RayDetail shows q
@@ -425,10 +428,113 @@ def _corner_codes(excl: BoolArray) -> NDArray[np.uint8]:
     Bit 0: ``(y, x)``, bit 1: ``(y, x+1)``, bit 2: ``(y+1, x)``, bit 3: ``(y+1, x+1)``.
     The last row and column (no cell) are 0.
     """
-    e = excl.astype(np.uint8)
-    code = np.zeros(excl.shape, np.uint8)
-    code[:-1, :-1] = e[:-1, :-1] | (e[:-1, 1:] << 1) | (e[1:, :-1] << 2) | (e[1:, 1:] << 3)
-    return code
+    return _exclusion_maps(excl)[0]
+
+
+#: Side (px) of the blocks of :func:`_exclusion_maps`' run radii.
+_BLOCK = 16
+#: Margin (px) taken off a run radius: the ``2 sqrt(2)`` of the argument in
+#: :func:`_exclusion_maps`, plus rounding.
+_RUN_MARGIN = 3.0
+
+
+def _exclusion_maps(excl: BoolArray) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+    """:func:`_corner_codes` of ``excl`` and the run radii that let a ray skip its tests.
+
+    ``radii[I, J, 0]`` (``radii[I, J, 1]``) is, for the pixels of block ``(I - 1, J - 1)``
+    of ``_BLOCK x _BLOCK`` pixels (a frame of blocks outside the image), how far (px) a
+    ray may go from a sample whose floor pixel lies in that block with all its samples
+    certainly valid (certainly invalid). Why it is certain: let ``b`` be the chessboard
+    distance (in blocks) from the block to the nearest block that holds an excluded pixel
+    or a pixel outside the image (for ``[..., 1]``: a pixel inside the image that is not
+    excluded). Every such pixel is then at least ``(b - 1) _BLOCK + 1`` px from the floor
+    pixel ``c`` of the sample ``p`` (Chebyshev, hence also Euclidean). A later sample
+    ``p'`` on the ray with ``|p' - p| = t`` has its bilinear support within ``sqrt(2)`` of
+    ``p'``, and ``|p - c| < sqrt(2)``: all its support lies within ``t + 2 sqrt(2)`` of
+    ``c``. So with ``t <= (b - 1) _BLOCK + 1 - _RUN_MARGIN`` (the radius stored) no support
+    pixel is excluded or outside (the sample is valid), or (``[..., 1]``) every support
+    pixel inside the image is excluded (the sample is invalid). A radius below the
+    spacing allows no skip. The skips change no sample's validity: only the work.
+    """
+    e = np.ascontiguousarray(excl, dtype=np.bool_)
+    h, w = e.shape
+    hb, wb = -(-h // _BLOCK), -(-w // _BLOCK)
+    codes = np.empty((h, w), np.uint8)
+    has = np.zeros((hb + 2, wb + 2, 2), np.bool_)
+    _exclusion_kernel(e, codes, has)
+    return codes, _run_radii(has)
+
+
+@nb.njit(parallel=True, cache=True)
+def _exclusion_kernel(e: BoolArray, codes: NDArray[np.uint8], has: BoolArray) -> None:
+    """Fill ``codes`` (:func:`_corner_codes`) and ``has[I, J, 0 | 1]``: block ``(I - 1, J - 1)``
+    holds an excluded or outside pixel | an inside pixel that is not excluded."""
+    h, w = e.shape
+    hb = has.shape[0] - 2
+    wb = has.shape[1] - 2
+    for bi in nb.prange(hb):
+        for y in range(bi * _BLOCK, min(h, (bi + 1) * _BLOCK)):
+            for x in range(w):
+                if y < h - 1 and x < w - 1:
+                    codes[y, x] = (e[y, x] | (e[y, x + 1] << 1) | (e[y + 1, x] << 2)
+                                   | (e[y + 1, x + 1] << 3))
+                else:
+                    codes[y, x] = 0
+                J = x // _BLOCK + 1
+                if e[y, x]:
+                    has[bi + 1, J, 0] = True
+                else:
+                    has[bi + 1, J, 1] = True
+    for I in range(hb + 2):  # the frame, and edge blocks that reach past the image
+        for J in range(wb + 2):
+            if I == 0 or J == 0 or I == hb + 1 or J == wb + 1 \
+                    or (I == hb and h % _BLOCK) or (J == wb and w % _BLOCK):
+                has[I, J, 0] = True
+
+
+@nb.njit(cache=True)
+def _chessboard(src: BoolArray) -> NDArray[np.int64]:
+    """Exact chessboard distance of every cell to the nearest ``src`` cell (two-pass
+    chamfer with a 3 x 3 mask; a large number when there is none)."""
+    n, m = src.shape
+    big = n + m + 2
+    d = np.empty((n, m), np.int64)
+    for i in range(n):
+        for j in range(m):
+            d[i, j] = 0 if src[i, j] else big
+    for i in range(n):
+        for j in range(m):
+            v = d[i, j]
+            if j > 0:
+                v = min(v, d[i, j - 1] + 1)
+            if i > 0:
+                v = min(v, d[i - 1, j] + 1)
+                if j > 0:
+                    v = min(v, d[i - 1, j - 1] + 1)
+                if j < m - 1:
+                    v = min(v, d[i - 1, j + 1] + 1)
+            d[i, j] = v
+    for i in range(n - 1, -1, -1):
+        for j in range(m - 1, -1, -1):
+            v = d[i, j]
+            if j < m - 1:
+                v = min(v, d[i, j + 1] + 1)
+            if i < n - 1:
+                v = min(v, d[i + 1, j] + 1)
+                if j > 0:
+                    v = min(v, d[i + 1, j - 1] + 1)
+                if j < m - 1:
+                    v = min(v, d[i + 1, j + 1] + 1)
+            d[i, j] = v
+    return d
+
+
+def _run_radii(has: BoolArray) -> NDArray[np.float32]:
+    radii = np.empty(has.shape, np.float32)
+    for c in range(2):
+        b = _chessboard(np.ascontiguousarray(has[..., c]))
+        radii[..., c] = (b - 1) * _BLOCK + 1 - _RUN_MARGIN
+    return radii
 
 
 def _bilinear(
@@ -514,6 +620,7 @@ def _ray_steps(shape: tuple[int, ...], cand: FloatArray, dirs: FloatArray, cfg: 
 def _ray_samples(
     img: FloatArray,
     codes: NDArray[np.uint8],
+    radii: NDArray[np.float32],
     ou: float,
     ov: float,
     du: float,
@@ -534,7 +641,7 @@ def _ray_samples(
     those are interpolated. ``k`` must hold ``steps`` elements, ``vals`` ``min(steps, M)``.
     """
     h, w = img.shape
-    n = _ray_valid(codes, h, w, ou, ov, du, dv, steps, spacing, max_samples, k)
+    n = _ray_valid(codes, radii, h, w, ou, ov, du, dv, steps, spacing, max_samples, k)
     for q in range(n):  # pass 2: the intensities of the samples kept (same k, same u, v)
         u = ou + k[q] * du
         v = ov + k[q] * dv
@@ -553,6 +660,7 @@ def _ray_samples(
 @nb.njit(cache=True, error_model="numpy")
 def _ray_valid(
     codes: NDArray[np.uint8],
+    radii: NDArray[np.float32],
     h: int,
     w: int,
     ou: float,
@@ -564,17 +672,40 @@ def _ray_valid(
     max_samples: int,
     k: FloatArray,
 ) -> int:
-    """Pass 1 of :func:`_ray_samples`: the distances ``k[:n]`` of the used samples, and ``n``."""
+    """Pass 1 of :func:`_ray_samples`: the distances ``k[:n]`` of the used samples, and ``n``.
+
+    Far from the mask's edges the per-sample test is skipped: from a sample whose block
+    (:func:`_exclusion_maps`) allows it, the samples up to the block's run radius are
+    taken as valid (or passed over as invalid) without looking at them; elsewhere each
+    sample is tested. Either way the valid samples are the same.
+    """
     n = 0
-    for s in range(1, steps + 1):  # which samples are valid
+    s = 1
+    while s <= steps:  # which samples are valid
         r = float(s) * spacing
         u = ou + r * du
         v = ov + r * dv
         if not (u >= 0.0 and u <= w - 1 and v >= 0.0 and v <= h - 1):
+            s += 1
             continue
         x0 = min(int(u), w - 2)  # u >= 0: truncation is floor
         y0 = min(int(v), h - 2)
+        bi = y0 // _BLOCK + 1
+        bj = x0 // _BLOCK + 1
+        run = radii[bi, bj, 0]
+        if run >= spacing:  # s and the next int(run / spacing) samples are valid
+            last = min(steps, s + int(run / spacing))
+            for t in range(s, last + 1):
+                k[n] = float(t) * spacing
+                n += 1
+            s = last + 1
+            continue
+        run = radii[bi, bj, 1]
+        if run >= spacing:  # ... are invalid
+            s += int(run / spacing) + 1
+            continue
         c = codes[y0, x0]
+        s += 1
         if c != 0:
             fx = u - x0
             fy = v - y0
@@ -598,7 +729,8 @@ def _ray_valid(
 
 @nb.njit(cache=True, error_model="numpy")
 def _used_distances(
-    codes: NDArray[np.uint8], cand: FloatArray, dirs: FloatArray, steps: IntArray, spacing: float, max_samples: int
+    codes: NDArray[np.uint8], radii: NDArray[np.float32], cand: FloatArray, dirs: FloatArray, steps: IntArray,
+    spacing: float, max_samples: int
 ) -> tuple[FloatArray, IntArray]:
     """The distances ``k`` (K, N, W) of every row's used samples (:func:`_ray_valid`) and their number (K, N)."""
     h, w = codes.shape
@@ -612,8 +744,8 @@ def _used_distances(
     n = np.zeros((k_cand, n_dir), np.int64)
     for c in range(k_cand):
         for d in range(n_dir):
-            n[c, d] = _ray_valid(codes, h, w, cand[c, 0], cand[c, 1], dirs[d, 0], dirs[d, 1], steps[c, d], spacing,
-                                 max_samples, kk[c, d])
+            n[c, d] = _ray_valid(codes, radii, h, w, cand[c, 0], cand[c, 1], dirs[d, 0], dirs[d, 1], steps[c, d],
+                                 spacing, max_samples, kk[c, d])
     keep = 1
     for c in range(k_cand):
         for d in range(n_dir):
@@ -828,6 +960,7 @@ def _best_pivot(
 def _score_kernel(
     img: FloatArray,
     codes: NDArray[np.uint8],
+    radii: NDArray[np.float32],
     cand: FloatArray,
     dirs: FloatArray,
     steps: IntArray,
@@ -866,7 +999,7 @@ def _score_kernel(
         for row in range(blk, n_rows, n_blocks):
             c = row // n_dir
             d = row - c * n_dir
-            n = _ray_samples(img, codes, cand[c, 0], cand[c, 1], dirs[d, 0], dirs[d, 1], steps[c, d], spacing,
+            n = _ray_samples(img, codes, radii, cand[c, 0], cand[c, 1], dirs[d, 0], dirs[d, 1], steps[c, d], spacing,
                              max_samples, k, vals)
             if use_q and n >= min_samples:
                 n = _compact(qs[c, d], k, vals, n)
@@ -883,6 +1016,7 @@ def _score_kernel(
 def _candidate_samples(
     img: FloatArray,
     codes: NDArray[np.uint8],
+    radii: NDArray[np.float32],
     pc: FloatArray,
     dirs: FloatArray,
     steps: IntArray,
@@ -898,7 +1032,7 @@ def _candidate_samples(
     vals = np.zeros((n_dir, width))
     n = np.zeros(n_dir, np.int64)
     for d in range(n_dir):
-        n[d] = _ray_samples(img, codes, pc[0], pc[1], dirs[d, 0], dirs[d, 1], steps[d], spacing, max_samples,
+        n[d] = _ray_samples(img, codes, radii, pc[0], pc[1], dirs[d, 0], dirs[d, 1], steps[d], spacing, max_samples,
                             k[d], vals[d])
     return k, vals, n
 
@@ -906,6 +1040,7 @@ def _candidate_samples(
 def _details(
     img: FloatArray,
     codes: NDArray[np.uint8],
+    radii: NDArray[np.float32],
     pc: FloatArray,
     dirs: FloatArray,
     angles: FloatArray,
@@ -921,7 +1056,7 @@ def _details(
     samples with a non-finite ``q`` are left out, as in the score.
     """
     max_samples = 0 if cfg.max_samples is None else int(cfg.max_samples)
-    k, vals, n = _candidate_samples(img, codes, pc, dirs, steps, float(cfg.spacing_px), max_samples)
+    k, vals, n = _candidate_samples(img, codes, radii, pc, dirs, steps, float(cfg.spacing_px), max_samples)
     out = []
     for d in range(dirs.shape[0]):
         kd, vd = k[d, : n[d]].copy(), vals[d, : n[d]].copy()
