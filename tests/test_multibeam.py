@@ -163,6 +163,38 @@ def test_two_unknown_beams_joint_fit(two_beams):
     assert err_indep > 5 * ev["max_3d_mm"]
 
 
+@pytest.mark.slow
+def test_screen_ranks_the_assignments_end_to_end(two_beams, monkeypatch):
+    """The screen (a short joint fit of every pairing on a pixel subset, used when there
+    are more pairings than ``joint_top``: 4 beams) forced onto the 2-beam shot with
+    ``joint_top=1``: only the pairing it ranks first gets the joint fit, so both points
+    come out right only when it ranks the true pairing first."""
+    from scatterscan import multibeam
+    from scatterscan.estimate import multifit
+
+    d, sim = two_beams
+    screened = []
+    real_screen, real_rank = multifit._screen, multibeam.rank_assignments
+
+    def spy(sub, lines, ranges, assignments, settings):
+        out = real_screen(sub, lines, ranges, assignments, settings)
+        screened.append((len(assignments), out))
+        return out
+
+    monkeypatch.setattr(multifit, "_screen", spy)
+    monkeypatch.setattr(multibeam, "rank_assignments",
+                        lambda *a, **k: real_rank(*a, **{**k, "joint_top": 1}))
+    settings = ReconstructSettings(fit=FitSettings(n_pixels=1500))
+    res = reconstruct_scan(d / "unknown", d / "out-screen", settings=settings)
+    assert len(screened) == 1 and screened[0][0] == 2
+    losses = screened[0][1]
+    assert all(np.isfinite(losses)) and losses[0] != losses[1]
+    ev = evaluate(d / "out-screen" / "points.csv", sim.truth_csv)["summary"]
+    assert ev["n_ok"] == ev["n"] == 2
+    assert ev["max_3d_mm"] < 1.0
+    assert res.report["shots"][0]["matching"]["by"] == "model fit"
+
+
 def test_known_beams_pick_their_trails(two_beams):
     """With ``lasers``, each camera's trail of a beam is the one the beam projects onto."""
     from scatterscan import pipeline
