@@ -3,7 +3,7 @@
 Usage::
 
     python benchmarks/bench_accuracy.py [--work DIR] [--scenes white-plate,...]
-                                        [--models fit,halo,paper] [--resume]
+                                        [--models fit,halo,lambert,paper] [--resume]
 
 Simulates each built-in scene at its default size with default noise (seed 0),
 reconstructs it with each estimator, evaluates against the truth, and prints a
@@ -13,8 +13,10 @@ error of sigma_t estimated from the trail (``medium_from_scan``), and the time p
 shot (the sum of the stages in ``report.json``). The bracketed
 white-plate (``--bracket``) and the Mitsuba 3 sample (``shared/samples``) are
 included. Estimators: ``fit`` (the default, with the mirror crossing where a reflected
-beam's trail is seen), ``halo`` (``fit`` with ``--no-mirror``: the halo fit alone) and
-``paper``; ``halo`` rows are written only for the scenes with a mirror-like target.
+beam's trail is seen), ``halo`` (``fit`` with ``--no-mirror``: the halo fit alone),
+``lambert`` (the halo fit without its glossy model, ``FitSettings(gloss_exponents=())``)
+and ``paper``; ``halo`` rows are written only for the scenes with a mirror-like target,
+``lambert`` rows only for those with a glossy one.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import json
 import time
 from pathlib import Path
 
+from scatterscan.estimate.modelfit import FitSettings
 from scatterscan.evaluate import evaluate
 from scatterscan.pipeline import ReconstructSettings, reconstruct_scan
 from scatterscan.simulate.scenes import builtin_scene
@@ -33,6 +36,8 @@ HERE = Path(__file__).resolve().parent
 SAMPLE = HERE.parent.parent / "shared" / "samples" / "mitsuba-plate"
 #: scenes whose target sends a reflected beam (their ``halo`` row: the fit without it)
 MIRROR_SCENES = ("spoon", "cd-r")
+#: scenes whose target is glossy (their ``lambert`` row: the fit without its glossy model)
+GLOSSY_SCENES = ("glossy-plate", "spoon", "cd-r")
 
 
 def _medium(out: Path, truth_sigma_t: float | None) -> str:
@@ -65,8 +70,9 @@ def _row(name, model, ev, seconds, medium="–"):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--work", type=Path, default=Path("bench-accuracy"))
-    ap.add_argument("--scenes", default="white-plate,white-plate-bracket,occluded-plate,spoon,cd-r")
-    ap.add_argument("--models", default="fit,halo,paper")
+    ap.add_argument("--scenes",
+                    default="white-plate,white-plate-bracket,glossy-plate,occluded-plate,spoon,cd-r")
+    ap.add_argument("--models", default="fit,halo,lambert,paper")
     ap.add_argument("--no-sample", action="store_true")
     ap.add_argument("--resume", action="store_true",
                     help="keep the shots already reconstructed in --work (same settings)")
@@ -94,17 +100,22 @@ def main() -> None:
             sigma_t["mitsuba-plate (sample)"] = med.sigma_t
     for name, scan, truth in jobs:
         for model in args.models.split(","):
-            if model == "halo" and name not in MIRROR_SCENES:
+            if (model == "halo" and name not in MIRROR_SCENES) or \
+                    (model == "lambert" and name not in GLOSSY_SCENES):
                 continue
             out = args.work / f"out-{scan.name}-{model}"
-            settings = ReconstructSettings(mirror=False) if model == "halo" else \
-                ReconstructSettings(model=model)
-            reconstruct_scan(scan, out, model="fit" if model == "halo" else model,
+            settings = ReconstructSettings(model=model)
+            if model == "halo":
+                settings = ReconstructSettings(mirror=False)
+            elif model == "lambert":
+                settings = ReconstructSettings(mirror=False, fit=FitSettings(gloss_exponents=()))
+            reconstruct_scan(scan, out, model="paper" if model == "paper" else "fit",
                              settings=settings, resume=args.resume)
             shots = json.loads((out / "report.json").read_text())["shots"]
             dt = sum(sum(s.get("timings_s", {}).values()) for s in shots)
             ev = evaluate(out / "points.csv", truth)
-            label = "fit --no-mirror" if model == "halo" else model
+            label = {"halo": "fit --no-mirror", "lambert": "fit --no-mirror, Lambertian only"}.get(
+                model, model)
             rows.append(_row(name, label, ev, dt, _medium(out, sigma_t.get(name))))
             print(rows[-1], flush=True)
     head = ("| scan | estimator | ok | median 3D (mm) | max 3D (mm) | median 2D (px, per camera) "

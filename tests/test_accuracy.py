@@ -66,7 +66,9 @@ def test_bracketed_white_plate_close_to_float(tmp_path, white_plate):
 @pytest.mark.parametrize("name", ["spoon", "cd-r"])
 def test_mirror_like_targets(tmp_path, name):
     """Every shot ok, median <= 1 mm, from the crossing of the incident and reflected
-    trails; the halo fit alone (``--no-mirror``) cannot explain these images."""
+    trails. The halo fit alone (``--no-mirror``) cannot explain the spoon's images (the
+    bowl shadows its own halo); on the flat CD-R its glossy model does (the lobe about the
+    mirror direction of a fitted normal), on the first shot within 1 mm."""
     from scatterscan.pipeline import ReconstructSettings, camera_masks, reconstruct_shot
     from scatterscan.scan import load_scan
 
@@ -82,4 +84,12 @@ def test_mirror_like_targets(tmp_path, name):
     masks, info = camera_masks(scan)
     row, shot = reconstruct_shot(scan, scan.shot_ids[0], masks, ReconstructSettings(mirror=False),
                                  info)
-    assert row.status == "poor_fit" and shot["estimate"]["model"] == "fit"
+    assert shot["estimate"]["model"] == "fit"
+    if name == "spoon":
+        assert row.status == "poor_fit"
+        return
+    from scatterscan.results import read_truth_csv
+
+    assert row.status == "ok" and shot["estimate"]["glossy"] is True
+    truth = {r.key: np.array(r.xyz) for r in read_truth_csv(tmp_path / f"{name}.truth.csv").rows}
+    assert np.linalg.norm(np.array(row.xyz) - truth[scan.shot_ids[0]]) < 1.0

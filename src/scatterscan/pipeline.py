@@ -779,7 +779,7 @@ def _estimate_fit(images, masks, trails, others, cams, beam, t_range, medium, bo
            "sigma_mm": res.t_sigma,
            "n_pixels": res.n_pixels, "noise_gain": res.noise_gain,
            "spot_hidden": dict(zip(names, hidden, strict=True)), "screens": screen_info,
-           "glossy": res.glossy, "joint": res.joint,
+           "glossy": res.glossy, "lobe": res.lobe, "joint": res.joint,
            "t_grid": res.t_grid[::step].tolist(), "chi2_grid": res.chi2_grid[::step].tolist()}
     return res.point, res.reduced_chi2, est
 

@@ -9,7 +9,7 @@ from scatterscan.simulate.render import check_scene, trace_shot, view_rays
 from scatterscan.simulate.scene import Scene, scene_from_dict
 from scatterscan.simulate.scenes import BUILTIN_SCENES, builtin_scene
 
-NAMES = ["white-plate", "occluded-plate", "spoon", "cd-r", "white-plate-perspective",
+NAMES = ["white-plate", "glossy-plate", "occluded-plate", "spoon", "cd-r", "white-plate-perspective",
          "white-plate-oblique"]
 MULTI = ["white-plate-2beams", "white-plate-4beams"]
 RESOLUTIONS = [(1024, 768), (160, 120), (4948, 3280)]

@@ -41,7 +41,7 @@ from ..detect.trail import Trail2D
 from ..geometry.camera import Camera
 from ..geometry.lines import Line3D
 from ..geometry.primitives import Surfaces, box_intervals, empty_surfaces
-from ..physics.halo import Lobe, halo_basis, halo_radiance
+from ..physics.halo import halo_basis
 from ..physics.medium import Medium
 from ..threads import per_camera_or_raise
 
@@ -95,7 +95,10 @@ class FitSettings:
     huber: float = 3.0
     irls: int = 3
     clamp_passes: int = 4
+    #: the glossy model's starting exponents (the best at the Lambertian point starts the
+    #: fit of the exponent; :mod:`scatterscan.estimate.glossy`); ``()``: no glossy model
     gloss_exponents: tuple[float, ...] = (10.0, 50.0, 200.0)
+    #: the Lambertian fit's reduced chi-square above which the glossy model is tried
     gloss_trigger: float = 3.0
     seed: int = 0
     #: add light scattered twice to the model (``docs/estimator-fit.md``, "Double
@@ -138,6 +141,9 @@ class FitResult:
     noise_gain: dict[str, float] = field(default_factory=dict)
     glossy: bool = False
     t_sigma: float = float("nan")
+    #: the glossy model's fitted lobe (``normal``, ``exponent``, ``amplitude``;
+    #: :mod:`scatterscan.estimate.glossy`) when it won; None otherwise
+    lobe: dict | None = None
     #: the joint refinement: the point's distance from the beam (mm), its move from the
     #: fit's point on the beam (mm), the objective before and after; empty when not run
     joint: dict = field(default_factory=dict)
@@ -642,7 +648,10 @@ class _Problem:
         out.settings = settings
         return out
 
-    gloss: tuple[float, ...] = ()
+    #: the glossy model's fixed normal, exponent and beam hypothesis ``(n, e, reflected)``
+    #: (:mod:`scatterscan.estimate.glossy`): when set, every evaluation is that model's;
+    #: None: the Lambertian model
+    lobe: tuple[NDArray, float, bool] | None = None
     #: fixed extra model columns ``(N, k)`` fitted with ``m`` (the halos of a shot's
     #: other beams, :mod:`scatterscan.estimate.multifit`); None: none
     extra: NDArray | None = None
@@ -741,6 +750,8 @@ class _Problem:
         :attr:`hint` when set. The other starts run first; the start from ``-b`` stops
         once its ``m`` reaches the direction one of them settled on (the same active set:
         its further passes would repeat that start's)."""
+        if self.lobe is not None:
+            return self.evaluate_point(self.beam.at(t), clamp)
         done = [self._evaluate(t, start) for start in (clamp, self.hint) if start is not None]
         best = self._evaluate(t, -self.beam.direction, [d[1] for d in done])
         for other in done:
@@ -756,7 +767,12 @@ class _Problem:
     def evaluate_point(self, P, clamp, passes=None, stop_at=()):
         """Loss at the 3D point ``P`` (on the beam or off it), as :meth:`_evaluate`
         (``passes``: at most that many active-set passes, default ``clamp_passes``;
-        ``stop_at``: directions of ``m`` at which to stop, see :meth:`evaluate`)."""
+        ``stop_at``: directions of ``m`` at which to stop, see :meth:`evaluate`); with
+        :attr:`lobe` set, the glossy model's loss at ``P`` (``clamp`` unused)."""
+        if self.lobe is not None:
+            from .glossy import glossy_loss
+
+            return glossy_loss(self, P, *self.lobe)[:3]
         best = None
         for _ in range(self.settings.clamp_passes if passes is None else passes):
             G = self.basis(P, clamp)
@@ -777,33 +793,6 @@ class _Problem:
                    if np.linalg.norm(q) > 0):
                 break
             clamp = m
-        if self.gloss and np.linalg.norm(best[1]) > 0:
-            best = self._with_gloss(P, best)
-        return best
-
-    def _with_gloss(self, P, best):
-        """Add glossy lobes about the mirror direction of the fitted normal (linear amplitudes).
-
-        Columns: the radiance of a unit Blinn-Phong lobe ``(e+2)/(2 pi) (n.h)^e (n.omega)``
-        for each exponent ``e``; negative amplitudes are dropped.
-        """
-        m = best[1]
-        n = m / np.linalg.norm(m)
-        b = self.beam.direction
-        G = self.basis(P, m)
-        cols = [halo_radiance(self.o, self.d, self.sn, self.sf, P, n, b, 1.0, Lobe(0.0, 1.0, e),
-                              self.medium, self.surfaces, self.settings.n_nodes)
-                for e in self.gloss]
-        keep = list(range(len(cols)))
-        while keep:
-            x, r2 = self.solve(np.concatenate([G, np.stack([cols[k] for k in keep], 1)], 1))
-            amps = x[3 : 3 + len(keep)]
-            if np.all(amps >= 0):
-                loss = float(r2.sum())
-                if loss < best[0]:
-                    return (loss, x[:3], r2)
-                return best
-            keep = [k for k, a in zip(keep, amps, strict=True) if a >= 0]
         return best
 
 
@@ -846,13 +835,13 @@ def fit_point(views: list[FitView], beam: Line3D, t_range: tuple[float, float], 
                     surfaces, settings)
     res = _search(prob, beam, t0, t1, settings)
     if settings.gloss_exponents and res.reduced_chi2 > settings.gloss_trigger:
-        prob.gloss = tuple(settings.gloss_exponents)
-        glossy = _search(prob, beam, t0, t1, settings)
-        glossy.glossy = True
+        from .glossy import glossy_search
+
+        glossy = glossy_search(prob, beam, t0, t1, settings, res)
         if glossy.chi2 < res.chi2:
             res = glossy
         else:
-            prob.gloss = ()
+            prob.lobe = None
     if settings.double_scattering and np.linalg.norm(res.m) > 0:
         # y ~ (G1(t) + G2(t*)) m + c: the double-scattering basis, which varies slowly
         # with t, at the current point t* (clamped with its m), held fixed in a search
@@ -862,7 +851,7 @@ def fit_point(views: list[FitView], beam: Line3D, t_range: tuple[float, float], 
         for _ in range(max(1, settings.double_rounds)):
             prob.double = prob.double_basis(beam.at(res.t), res.m, (lo, hi))
             new = _search(prob, beam, max(t0, res.t - h), min(t1, res.t + h), settings)
-            new.glossy = res.glossy
+            new.glossy, new.lobe = res.glossy, res.lobe
             moved = abs(new.t - res.t)
             res = new
             if moved <= settings.fine_step_mm or np.linalg.norm(res.m) == 0:

@@ -80,7 +80,7 @@ def _merge(probs: list[_Problem]) -> _Problem:
     base.y_floor = 0.1 * float(np.median(np.maximum(base.y, 0.0)))
     base.v0 = (1e-6 * ymax) ** 2 + 1e-300
     base.extra = None
-    base.gloss = ()
+    base.lobe = None
     return base
 
 

@@ -11,6 +11,9 @@ keep the same horizontal field (``4948x3280`` is the paper's DSLR size).
   3 x 4 grid (Fig. 8); occlusion simulated by a mask file, as the paper did.
 * ``white-plate-perspective``: the same, seen by pinhole cameras 1 m away (lens
   distortion, refraction at the walls), with the same field at the plate.
+* ``glossy-plate``: the same plate with a glossy finish (``rho_d = 0.3`` + a normalised
+  Blinn-Phong lobe ``rho_g = 0.5``, exponent 20, no mirror part): most of the spot's
+  light goes into a lobe about the beam's mirror direction.
 * ``white-plate-oblique``: the same, seen by the orthographic cameras turned 20 deg off
   their walls' normals, so view rays bend at the walls (Snell's law).
 * ``white-plate-2beams``, ``white-plate-4beams``: the same 12 points lit 2 (or 4)
@@ -130,6 +133,16 @@ def _base(name, bodies, shots, occlusion="mask", width=1024, height=768, center=
 def white_plate(width=1024, height=768, shots=None):
     pts = _plate_points()
     return _base("white-plate", [_plate()], _shots(pts[: shots or len(pts)]), "mask", width, height)
+
+
+#: the ``glossy-plate`` finish
+GLOSSY_MATERIAL = dict(rho_d=0.3, rho_g=0.5, exponent=20.0)
+
+
+def glossy_plate(width=1024, height=768, shots=None):
+    pts = _plate_points()
+    return _base("glossy-plate", [_plate(dict(GLOSSY_MATERIAL))], _shots(pts[: shots or len(pts)]),
+                 "mask", width, height)
 
 
 def white_plate_perspective(width=1024, height=768, shots=None):
@@ -261,6 +274,7 @@ def sweep(width=1024, height=768, shots=None, n=16, half_angle=5.0):
 
 BUILTIN_SCENES = {
     "white-plate": white_plate,
+    "glossy-plate": glossy_plate,
     "white-plate-perspective": white_plate_perspective,
     "white-plate-oblique": white_plate_oblique,
     "white-plate-2beams": white_plate_beams(2),

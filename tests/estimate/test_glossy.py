@@ -1,0 +1,66 @@
+"""The fit's glossy model (issue 5, item 7): a lobe about the beam's mirror direction for
+a fitted normal and exponent."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from scatterscan.estimate.glossy import LOBE_EXPONENTS, incident
+from scatterscan.evaluate import evaluate
+from scatterscan.pipeline import reconstruct_scan
+from scatterscan.simulate.scenes import GLOSSY_MATERIAL, PLATE_N, builtin_scene
+from scatterscan.simulate.writer import simulate_scan
+
+
+def _mirror(v: np.ndarray, n: np.ndarray) -> np.ndarray:
+    return v - 2.0 * (v @ n) * n
+
+
+unit = st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).filter(
+    lambda v: np.linalg.norm(v) > 0.1).map(lambda v: np.asarray(v) / np.linalg.norm(v))
+
+
+@settings(max_examples=100, deadline=None)
+@given(n=unit, b=unit)
+def test_incident_direction_of_a_reflected_beam(n, b):
+    """Read as a mirror's reflected beam (its line pointing back at the spot), the beam's
+    lobe lies about ``-b``: the incident direction is the one whose mirror image is ``-b``."""
+    np.testing.assert_allclose(_mirror(incident(b, n, True), n), -b, atol=1e-12)
+    np.testing.assert_array_equal(incident(b, n, False), b)
+    assert np.isclose(np.linalg.norm(incident(b, n, True)), 1.0)
+
+
+@pytest.fixture(scope="module")
+def glossy_shot(tmp_path_factory):
+    d = tmp_path_factory.mktemp("glossy")
+    sim = simulate_scan(builtin_scene("glossy-plate", 384, 288, shots=1), d / "scan", seed=0)
+    reconstruct_scan(d / "scan", d / "out")
+    rep = json.loads((d / "out" / "report.json").read_text())["shots"][0]
+    return d, sim, rep
+
+
+@pytest.mark.slow
+def test_glossy_plate_end_to_end(glossy_shot):
+    """A plate whose light goes mostly into a Blinn-Phong lobe (rho_g 0.5, e = 20): the
+    Lambertian fit is poor (and lobes about *its* normal, the former model, left such a
+    plate ``poor_fit``); the glossy model's point, normal and exponent are right."""
+    d, sim, rep = glossy_shot
+    assert rep["status"] == "ok", rep.get("reason")
+    est = rep["estimate"]
+    assert est["glossy"] is True and est["reduced_chi2"] < 1.5
+    lobe = est["lobe"]
+    assert lobe["beam"] == "incident" and lobe["amplitude"] > 0
+    n_true = np.asarray(PLATE_N) / np.linalg.norm(PLATE_N)
+    angle = np.degrees(np.arccos(np.clip(np.dot(lobe["normal"], n_true), -1.0, 1.0)))
+    assert angle < 2.0
+    assert est["normal"] == pytest.approx(lobe["normal"])
+    e_true = GLOSSY_MATERIAL["exponent"]
+    assert 0.6 * e_true < lobe["exponent"] < 1.6 * e_true
+    assert LOBE_EXPONENTS[0] <= lobe["exponent"] <= LOBE_EXPONENTS[1]
+    ev = evaluate(d / "out" / "points.csv", sim.truth_csv)["summary"]
+    assert ev["n_ok"] == 1 and ev["max_3d_mm"] < 0.3
