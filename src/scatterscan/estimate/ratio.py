@@ -58,7 +58,7 @@ division-free count with a rounding margin (:func:`_count_le_bound`) decides for
 pivots. None of this changes a result: the arithmetic is that of the plain NumPy reference
 (:mod:`scatterscan.estimate._reference_ratio`), operation for operation, so the per-ray
 errors, pivots and samples agree with it bit for bit (tested); only the sum of eq. (12) may
-differ in its last bits. ``benchmarks/bench_score.py`` times the two (18-44x, median 29x, on 2 shared cores).
+differ in its last bits. ``benchmarks/bench_score.py`` times the two (32-68x, median 56x, on 2 cores).
 
 See ``docs/estimator-paper.md`` for the derivation and the estimator's known failure modes.
 """
