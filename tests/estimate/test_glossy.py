@@ -64,3 +64,50 @@ def test_glossy_plate_end_to_end(glossy_shot):
     assert LOBE_EXPONENTS[0] <= lobe["exponent"] <= LOBE_EXPONENTS[1]
     ev = evaluate(d / "out" / "points.csv", sim.truth_csv)["summary"]
     assert ev["n_ok"] == 1 and ev["max_3d_mm"] < 0.3
+
+
+class _Prob:
+    """What :func:`glossy_loss` reads of a fit problem, with a fixed diffuse basis."""
+
+    def __init__(self, y, G):
+        from scatterscan.estimate.modelfit import FitSettings, _Problem
+
+        self.settings = FitSettings()
+        self.y, self.G = y, G
+        self.gain = np.ones(y.size)
+        self.y_floor, self.v0 = 0.1, 1e-12
+        self.onehot = np.ones((y.size, 1))
+        self.extra = None
+        self.beam = type("B", (), {"direction": np.array([0.0, 0.0, -1.0])})()
+        self.o = self.d = np.zeros((y.size, 3))
+        self.sn = self.sf = np.zeros(y.size)
+        self.medium = self.surfaces = None
+        self.solve = _Problem.solve.__get__(self)
+        self.solve_numpy = _Problem.solve_numpy.__get__(self)
+        self.var = _Problem.var.__get__(self)
+
+    def basis(self, P, clamp):
+        return self.G
+
+
+@pytest.mark.parametrize("diffuse, lobe", [(2.0, 3.0), (2.0, -1.0), (-1.0, -1.0)])
+def test_glossy_loss_drops_negative_amplitudes(monkeypatch, diffuse, lobe):
+    """Light cannot be negative: an amplitude that comes out below 0 is dropped and the
+    rest refitted; with none left the offsets alone remain."""
+    from scatterscan.estimate import glossy
+
+    rng = np.random.default_rng(3)
+    n = np.array([0.0, 0.0, 1.0])
+    G = np.zeros((400, 3))
+    G[:, 2] = rng.uniform(1.0, 2.0, 400)  # G @ n: the diffuse column
+    col = rng.uniform(0.0, 3.0, 400)  # the lobe's column
+    monkeypatch.setattr(glossy, "halo_radiance", lambda *a, **k: col)
+    y = 5.0 + diffuse * G[:, 2] + lobe * col
+    loss, m, _, amp = glossy.glossy_loss(_Prob(y, G), np.zeros(3), n, 20.0)
+    if lobe > 0:
+        assert amp == pytest.approx(lobe, rel=1e-6) and m[2] == pytest.approx(diffuse, rel=1e-6)
+        assert loss == pytest.approx(0.0, abs=1e-6)
+    elif diffuse > 0:
+        assert amp == 0.0 and m[2] > 0 and loss > 1.0
+    else:
+        assert amp == 0.0 and np.all(m == 0.0) and loss > 1.0

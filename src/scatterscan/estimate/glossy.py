@@ -106,15 +106,16 @@ def glossy_loss(prob, P: NDArray, n: NDArray, exponent: float,
                                  prob.settings.n_nodes)]
     keep = [0, 1]
     while True:
-        A = np.stack([cols[k] for k in keep], 1)
+        # no column left: the offsets alone (a zero column keeps the solve's shape)
+        A = np.stack([cols[k] for k in keep], 1) if keep else np.zeros((prob.y.size, 1))
         if prob.extra is not None:
             A = np.concatenate([A, prob.extra], axis=1)
         x, r2 = prob.solve(A)
         amps = x[: len(keep)]
-        if np.all(amps >= 0) or len(keep) == 1:
+        if np.all(amps >= 0):
             break
-        keep = [k for k, a in zip(keep, amps, strict=True) if a >= 0] or [keep[int(np.argmax(amps))]]
-    amp = dict(zip(keep, np.maximum(amps, 0.0), strict=True))
+        keep = [k for k, a in zip(keep, amps, strict=True) if a >= 0]
+    amp = dict(zip(keep, amps, strict=True))
     return float(r2.sum()), amp.get(0, 0.0) * np.asarray(n, float), r2, float(amp.get(1, 0.0))
 
 
@@ -187,7 +188,7 @@ def glossy_search(prob, beam: Line3D, t0: float, t1: float, settings, start):
         The search range along the beam, mm.
     settings : FitSettings
     start : FitResult
-        The Lambertian fit: its point and normal start the alternation.
+        The Lambertian fit: its point and normal start the search.
 
     Returns
     -------
