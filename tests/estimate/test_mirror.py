@@ -13,11 +13,11 @@ from scatterscan.geometry.camera import Camera
 W, H = 400, 300
 
 
-def _trail(start, end, n=200, rms=0.05) -> Trail2D:
+def _trail(start, end, n=200, rms=0.05, width=1.2) -> Trail2D:
     start, end = np.asarray(start, float), np.asarray(end, float)
     d = (end - start) / np.linalg.norm(end - start)
     return Trail2D(point=0.5 * (start + end), direction=d, normal=np.array([-d[1], d[0]]),
-                   start=start, end=end, mask_hit=end, width_px=1.2,
+                   start=start, end=end, mask_hit=end, width_px=width,
                    trail_mask=np.zeros((H, W), bool), threshold=3.0, noise_sigma=0.1,
                    hough_votes=100, residual_rms_px=rms, n_samples=n)
 
@@ -60,6 +60,18 @@ def test_crossing_rejected_when_parallel_on_the_visible_part_or_outside_the_mask
     assert trail_crossing(a, d, _mask([300, 60], r=10)) is None
     # the angle rule follows the settings
     assert trail_crossing(a, b, _mask([200, 150]), MirrorSettings(min_angle_deg=2.0)) is not None
+
+
+def test_crossing_rejected_when_one_trail_is_much_wider():
+    """A reflected beam is as thin as the incident one; a wide streak (a glossy lobe's
+    scattered light) crossing the trail is not a reflected beam."""
+    a = _trail([100, 50], [170, 120])
+    for width, ok in ((1.2, True), (2.4, True), (2.5, False), (4.5, False)):
+        b = _trail([390, 150 - 190 * 0.5], [230, 135], width=width)
+        assert (trail_crossing(a, b, _mask([200, 150])) is not None) is ok, width
+        assert (trail_crossing(b, a, _mask([200, 150])) is not None) is ok, width
+    wide = _trail([390, 150 - 190 * 0.5], [230, 135], width=4.5)
+    assert trail_crossing(a, wide, _mask([200, 150]), MirrorSettings(max_width_ratio=4.0)) is not None
 
 
 def _project_trails(cam, P, dirs, visible=(30.0, 150.0)):

@@ -9,7 +9,9 @@ measurement, independent of the halo and of the BRDF.
 Rule (``docs/estimator-mirror.md``):
 
 1. In each camera with two trails, their lines' crossing ``x_c``: the lines must
-   cross at ``min_angle_deg`` or more, and ``x_c`` must lie inside the object mask,
+   cross at ``min_angle_deg`` or more, the trails' FWHMs must agree within
+   ``max_width_ratio`` (a reflected beam is as thin as the incident one; a glossy
+   lobe's streak is not), and ``x_c`` must lie inside the object mask,
    on both trails' extensions beyond their visible ends (``end``, where each trail
    meets the object), within ``reach_px`` of them.
 2. Two cameras with a crossing: the point closest to both view rays (the midpoint of
@@ -54,6 +56,11 @@ class MirrorSettings:
     """Acceptance rules of the mirror estimate (module docstring)."""
 
     min_angle_deg: float = 10.0
+    #: the two trails' FWHMs may differ by at most this factor: a mirror's reflected beam
+    #: is as thin as the incident one (the same beam, and at the crossing at the same
+    #: depth), while the streak a glossy lobe scatters is wider (3.8x on a `glossy-plate`
+    #: shot, which this rule keeps from being taken for a reflected beam)
+    max_width_ratio: float = 2.0
     #: pixel tolerances at a 1280 px image diagonal (scaled above, :func:`pixel_scale`)
     reach_px: float = 400.0
     end_tol_px: float = 3.0
@@ -109,11 +116,15 @@ def trail_crossing(a: Trail2D, b: Trail2D, mask: NDArray[np.bool_],
     -------
     (uv, sigma_px) or None
         The crossing (px) and its 1-sigma error (px); None when the lines are closer
-        to parallel than ``min_angle_deg`` or the crossing is not where a hidden
-        reflecting point can be (rule 1 of the module docstring).
+        to parallel than ``min_angle_deg``, the trails' widths differ by more than
+        ``max_width_ratio``, or the crossing is not where a hidden reflecting point can
+        be (rule 1 of the module docstring).
     """
     s = _cross2(a.direction, b.direction)
     if abs(s) < np.sin(np.radians(settings.min_angle_deg)):
+        return None
+    wa, wb = float(a.width_px), float(b.width_px)
+    if not max(wa, wb) <= settings.max_width_ratio * min(wa, wb):
         return None
     # a.point + p a.dir = b.point + q b.dir
     r = b.point - a.point
