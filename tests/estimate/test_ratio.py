@@ -458,7 +458,10 @@ def test_ray_samples_match_the_reference_ray(shape, structured: bool, n_cand: in
     img = rng.uniform(0.0, 5.0, shape)
     excl = _structured_exclusion(rng, shape) if structured else rng.random(shape) < 0.15
     codes, radii = ratio_mod._exclusion_maps(excl)
-    np.testing.assert_array_equal(codes, ratio_mod._corner_codes(excl))
+    e = excl.astype(np.uint8)  # bit k: corner k of the cell (y|y+1, x|x+1) is excluded
+    expected = np.zeros(excl.shape, np.uint8)
+    expected[:-1, :-1] = e[:-1, :-1] | (e[:-1, 1:] << 1) | (e[1:, :-1] << 2) | (e[1:, 1:] << 3)
+    np.testing.assert_array_equal(codes, expected)
     if structured and min(shape) > 100:  # runs are skipped both ways
         assert (radii[..., 0] >= 1.0).any() and (radii[..., 1] >= 1.0).any()
     cfg = RatioSettings(n_directions=13, max_samples=9)

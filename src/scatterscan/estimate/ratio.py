@@ -422,15 +422,6 @@ def _validate(
     return img, excl.astype(bool), cand
 
 
-def _corner_codes(excl: BoolArray) -> NDArray[np.uint8]:
-    """Per pixel ``(y, x)``: which of the cell's corners ``(y|y+1, x|x+1)`` are excluded.
-
-    Bit 0: ``(y, x)``, bit 1: ``(y, x+1)``, bit 2: ``(y+1, x)``, bit 3: ``(y+1, x+1)``.
-    The last row and column (no cell) are 0.
-    """
-    return _exclusion_maps(excl)[0]
-
-
 #: Side (px) of the blocks of :func:`_exclusion_maps`' run radii.
 _BLOCK = 16
 #: Margin (px) taken off a run radius: the ``2 sqrt(2)`` of the argument in
@@ -439,7 +430,11 @@ _RUN_MARGIN = 3.0
 
 
 def _exclusion_maps(excl: BoolArray) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
-    """:func:`_corner_codes` of ``excl`` and the run radii that let a ray skip its tests.
+    """The corner codes of ``excl`` and the run radii that let a ray skip its tests.
+
+    ``codes[y, x]``: which of the cell's corners ``(y|y+1, x|x+1)`` are excluded (bit 0:
+    ``(y, x)``, bit 1: ``(y, x+1)``, bit 2: ``(y+1, x)``, bit 3: ``(y+1, x+1)``; the last
+    row and column, with no cell, are 0).
 
     ``radii[I, J, 0]`` (``radii[I, J, 1]``) is, for the pixels of block ``(I - 1, J - 1)``
     of ``_BLOCK x _BLOCK`` pixels (a frame of blocks outside the image), how far (px) a
@@ -467,7 +462,7 @@ def _exclusion_maps(excl: BoolArray) -> tuple[NDArray[np.uint8], NDArray[np.floa
 
 @nb.njit(parallel=True, cache=True)
 def _exclusion_kernel(e: BoolArray, codes: NDArray[np.uint8], has: BoolArray) -> None:
-    """Fill ``codes`` (:func:`_corner_codes`) and ``has[I, J, 0 | 1]``: block ``(I - 1, J - 1)``
+    """Fill ``codes`` (:func:`_exclusion_maps`) and ``has[I, J, 0 | 1]``: block ``(I - 1, J - 1)``
     holds an excluded or outside pixel | an inside pixel that is not excluded."""
     h, w = e.shape
     hb = has.shape[0] - 2
@@ -543,8 +538,9 @@ def _bilinear(
     """Bilinear values at 1D ``(u, v)`` and whether each is valid (inside, no excluded support).
 
     A corner pixel is part of the support when its weight is non-zero, so a sample exactly
-    on a pixel centre next to the mask is still valid. ``codes`` is :func:`_corner_codes` of
-    the excluded mask (None: nothing excluded). Outside values are NaN.
+    on a pixel centre next to the mask is still valid. ``codes`` are the corner codes of
+    the excluded mask (:func:`_exclusion_maps`; None: nothing excluded). Outside values
+    are NaN.
     """
     h, w = img.shape
     inside = (u >= 0.0) & (u <= w - 1) & (v >= 0.0) & (v <= h - 1)
@@ -635,7 +631,7 @@ def _ray_samples(
 
     Samples ``s = 1 .. steps`` at distance ``k = s * spacing`` from ``(ou, ov)`` along
     ``(du, dv)``; a sample is valid when inside the pixel-centre hull and none of the pixels
-    with a non-zero bilinear weight is excluded (``codes``: :func:`_corner_codes`). With
+    with a non-zero bilinear weight is excluded (``codes``: :func:`_exclusion_maps`). With
     ``max_samples > 0`` and more valid samples than that, the ranks
     ``floor(q (n-1)/(M-1) + 0.5)`` are kept (in place: the rank of ``q`` is ``>= q``); only
     those are interpolated. ``k`` must hold ``steps`` elements, ``vals`` ``min(steps, M)``.
