@@ -49,7 +49,7 @@ from scipy.optimize import minimize
 from ..geometry.lines import Line3D
 from ..physics.halo import Lobe, halo_radiance
 
-__all__ = ["LOBE_EXPONENTS", "glossy_loss", "glossy_search", "incident", "refine_jointly", "refine_lobe"]
+__all__ = ["LOBE_EXPONENTS", "glossy_loss", "glossy_search", "incident", "refine_lobe"]
 
 #: The range of the fitted exponent.
 LOBE_EXPONENTS = (2.0, 5000.0)
@@ -134,47 +134,38 @@ def _exponent(v: float) -> float:
     return float(np.exp(np.clip(v, *np.log(LOBE_EXPONENTS))))
 
 
-def refine_lobe(prob, P: NDArray, n0: NDArray, e0: float,
-                reflected: bool = False) -> tuple[NDArray, float, float]:
-    """``(n, e)`` minimising :func:`glossy_loss` at ``P`` (Nelder-Mead from ``(n0, e0)``,
-    the normal in the tangent plane of ``n0``, the exponent in log); returns them and the loss."""
-    n0 = np.asarray(n0, float) / np.linalg.norm(n0)
-    e1, e2 = _frame(n0)
-    b = prob.beam.direction
+def refine_lobe(prob, beam: Line3D, t: float, n0: NDArray, e0: float, reflected: bool = False,
+                t_range: tuple[float, float] | None = None) -> tuple[float, NDArray, float, float]:
+    """``(t, n, e)`` minimising :func:`glossy_loss` at ``beam.at(t)``, and the loss.
 
-    def f(v):
-        n = _normal(n0, e1, e2, v[:2])
-        if n @ b >= 0:  # a normal must face the incoming beam
-            return 1e300
-        return glossy_loss(prob, P, n, _exponent(v[2]), reflected)[0]
-
-    v0 = np.array([0.0, 0.0, np.log(e0)])
-    simplex = np.array([v0, v0 + [0.15, 0, 0], v0 + [0, 0.15, 0], v0 + [0, 0, 1.0]])
-    res = minimize(f, v0, method="Nelder-Mead",
-                   options=dict(initial_simplex=simplex, maxfev=_NM_EVALS, xatol=1e-3, fatol=1e-6))
-    return _normal(n0, e1, e2, res.x[:2]), _exponent(res.x[2]), float(res.fun)
-
-
-def refine_jointly(prob, beam: Line3D, t: float, n0: NDArray, e0: float, t0: float,
-                   t1: float, reflected: bool = False) -> tuple[float, NDArray, float]:
-    """``(t, n, e)`` minimising :func:`glossy_loss` at ``beam.at(t)`` (Nelder-Mead from
-    ``(t, n0, e0)``, ``t`` kept in ``[t0, t1]``)."""
+    Nelder-Mead from ``(t, n0, e0)``: the normal in the tangent plane of ``n0`` (it must
+    face the beam), the exponent in log, and with ``t_range`` the point too (kept in that
+    range; None: the point stays at ``t``)."""
     n0 = np.asarray(n0, float) / np.linalg.norm(n0)
     e1, e2 = _frame(n0)
     b = beam.direction
+    moving = t_range is not None
+    lo, hi = t_range if moving else (t, t)
+
+    def split(v):  # (t,) u1, u2, log e
+        w = v[1:] if moving else v
+        return (v[0] if moving else t), _normal(n0, e1, e2, w[:2]), _exponent(w[2])
 
     def f(v):
-        n = _normal(n0, e1, e2, v[1:3])
-        if n @ b >= 0 or not t0 <= v[0] <= t1:
+        tv, n, e = split(v)
+        if n @ b >= 0 or not lo <= tv <= hi:
             return 1e300
-        return glossy_loss(prob, beam.at(v[0]), n, _exponent(v[3]), reflected)[0]
+        return glossy_loss(prob, beam.at(tv), n, e, reflected)[0]
 
-    v0 = np.array([t, 0.0, 0.0, np.log(e0)])
-    simplex = np.array([v0, v0 + [1.0, 0, 0, 0], v0 + [0, 0.05, 0, 0], v0 + [0, 0, 0.05, 0],
-                        v0 + [0, 0, 0, 0.3]])
+    v0 = np.array(([t] if moving else []) + [0.0, 0.0, np.log(e0)])
+    # steps: wide for the lobe alone, narrower when the point moves with it (from a fit)
+    steps = [1.0, 0.05, 0.05, 0.3] if moving else [0.15, 0.15, 1.0]
+    simplex = np.vstack([v0] + [v0 + s * np.eye(v0.size)[k] for k, s in enumerate(steps)])
     res = minimize(f, v0, method="Nelder-Mead",
-                   options=dict(initial_simplex=simplex, maxfev=_JOINT_EVALS, xatol=1e-3, fatol=1e-6))
-    return float(res.x[0]), _normal(n0, e1, e2, res.x[1:3]), _exponent(res.x[3])
+                   options=dict(initial_simplex=simplex, maxfev=_JOINT_EVALS if moving else _NM_EVALS,
+                                xatol=1e-3, fatol=1e-6))
+    tv, n, e = split(res.x)
+    return float(tv), n, e, float(res.fun)
 
 
 def glossy_search(prob, beam: Line3D, t0: float, t1: float, settings, start):
@@ -212,14 +203,14 @@ def glossy_search(prob, beam: Line3D, t0: float, t1: float, settings, start):
     for n_start in (n, -beam.direction):
         for reflected in (False, True):
             e = min(exps, key=lambda x: glossy_loss(prob, P, n_start, x, reflected)[0])
-            fits.append((*refine_lobe(prob, P, n_start, e, reflected), reflected))
-    n, e, _, reflected = min(fits, key=lambda f: f[2])
+            fits.append((*refine_lobe(prob, beam, start.t, n_start, e, reflected), reflected))
+    _, n, e, _, reflected = min(fits, key=lambda f: f[3])
     # 2. the point with that lobe
     prob.lobe = (n, e, reflected)
     res = _search(prob, beam, t0, t1, settings)
     # 3. point, normal and exponent together (they trade off: a lobe tilted the other way
     # moves the halo's brightest part along the beam)
-    t, n, e = refine_jointly(prob, beam, res.t, n, e, t0, t1, reflected)
+    t, n, e, _ = refine_lobe(prob, beam, res.t, n, e, reflected, (t0, t1))
     # 4. the chi-square curve (and the 1-sigma width) about that point, the lobe fixed
     prob.lobe = (n, e, reflected)
     h = settings.fine_halfwidth_mm
