@@ -195,10 +195,10 @@ def glossy_search(prob, beam: Line3D, t0: float, t1: float, settings, start):
         n = -beam.direction
     P = beam.at(start.t)
     exps = tuple(settings.gloss_exponents) or (50.0,)
-    # 1. the lobe at the Lambertian point, for the beam as the incident one and as a
-    # mirror's reflected one (the brighter trails may be the reflected beam's: which it
-    # is cannot be told from the images); the better goes on
-    # the normal starts from the Lambertian fit's and from facing the beam
+    # 1. the lobe at the Lambertian point, the normal from the Lambertian fit's and from
+    # facing the beam, for the beam as the incident one and as a mirror's reflected one
+    # (the brighter trails may be the reflected beam's: which it is cannot be told from
+    # the images); the lowest loss goes on
     fits = []
     for n_start in (n, -beam.direction):
         for reflected in (False, True):
@@ -215,9 +215,7 @@ def glossy_search(prob, beam: Line3D, t0: float, t1: float, settings, start):
     prob.lobe = (n, e, reflected)
     h = settings.fine_halfwidth_mm
     res = _search(prob, beam, max(t0, t - h), min(t1, t + h), settings)
-    assert res is not None
     amp = glossy_loss(prob, res.point, n, e, reflected)[3]
-    res = replace(res, normal=n, glossy=True)
-    res.lobe = {"normal": [float(x) for x in n], "exponent": float(e), "amplitude": amp,
-                "beam": "reflected" if reflected else "incident"}
-    return res
+    lobe = {"normal": [float(x) for x in n], "exponent": float(e), "amplitude": amp,
+            "beam": "reflected" if reflected else "incident"}
+    return replace(res, normal=n, glossy=True, lobe=lobe)
