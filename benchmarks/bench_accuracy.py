@@ -104,11 +104,12 @@ def main() -> None:
                     (model == "lambert" and name not in GLOSSY_SCENES):
                 continue
             out = args.work / f"out-{scan.name}-{model}"
-            settings = ReconstructSettings(model=model)
             if model == "halo":
                 settings = ReconstructSettings(mirror=False)
             elif model == "lambert":
                 settings = ReconstructSettings(mirror=False, fit=FitSettings(gloss_exponents=()))
+            else:
+                settings = ReconstructSettings(model=model)
             reconstruct_scan(scan, out, model="paper" if model == "paper" else "fit",
                              settings=settings, resume=args.resume)
             shots = json.loads((out / "report.json").read_text())["shots"]
