@@ -6,7 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from scatterscan.estimate.modelfit import FitSettings, FitView, _noise_gain_at, _select_pixels, noise_gain
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from scatterscan.estimate.modelfit import (FitSettings, FitView, _fine_walk, _noise_gain_at,
+                                          _select_pixels, noise_gain)
 
 
 class _Cam:
@@ -226,3 +230,78 @@ def test_irls_singular_normal_matrix_falls_back_to_least_squares():
     x_ref, r2_ref = prob.solve_numpy(G)
     np.testing.assert_allclose(x, x_ref, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(r2, r2_ref, rtol=1e-9, atol=1e-12)
+
+
+def _curves(centres, widths):
+    """``at(t)`` of the fine walk: per camera ``w (t - c)^2``, the loss their sum, and
+    a log of the points evaluated."""
+    log = []
+
+    def at(t):
+        log.append(t)
+        per = np.array([w * (t - c) ** 2 + k for k, (c, w) in enumerate(zip(centres, widths))])
+        return float(per.sum()), np.array([t, 0.0, 1.0]), per
+
+    return at, log
+
+
+def _whole(at, lattice):
+    vals = [at(float(t)) for t in lattice]
+    return (np.array([v[0] for v in vals]), np.array([v[1] for v in vals]),
+            np.array([v[2] for v in vals]))
+
+
+def _check_walk(lattice, start, centres, widths):
+    at, log = _curves(centres, widths)
+    t, loss, m, per = _fine_walk(at, lattice, start)
+    n_walk = len(log)
+    full_loss, _, full_per = _whole(at, lattice)
+    # the evaluated points are a contiguous run of the lattice, each evaluated once
+    i0 = int(np.flatnonzero(lattice == t[0])[0])
+    np.testing.assert_array_equal(t, lattice[i0:i0 + t.size])
+    assert n_walk == t.size
+    np.testing.assert_array_equal(m[:, 0], t)
+    # the total's minimum, its parabola's 5 points and every camera's minimum are those
+    # of the whole lattice
+    jb = int(np.argmin(full_loss))
+    assert t[int(np.argmin(loss))] == lattice[jb]
+    sl = slice(max(0, jb - 2), min(lattice.size, jb + 3))
+    assert set(lattice[sl]) <= set(t)
+    np.testing.assert_array_equal(loss[np.isin(t, lattice[sl])], full_loss[sl])
+    for k in range(len(centres)):
+        assert t[int(np.argmin(per[:, k]))] == lattice[int(np.argmin(full_per[:, k]))]
+    return t.size
+
+
+def test_fine_walk_evaluates_only_the_points_around_the_minimum():
+    """A minimum 0.5 mm from the start on the 25-point lattice of the fine scan: 7
+    points (the 5 about the start, and 2 more so that the minimum has 2 neighbours on
+    each side), not 25."""
+    lattice = np.arange(-3.0, 3.0 + 1e-9, 0.25)
+    n = _check_walk(lattice, 0.0, centres=[0.6, 0.55], widths=[10.0, 20.0])
+    assert n == 7
+
+
+def test_fine_walk_follows_a_camera_whose_minimum_is_at_the_lattice_end():
+    """One camera's own minimum lies beyond the lattice: the walk goes to that end (its
+    per-camera minimum, as in the whole lattice), the total's minimum stays."""
+    lattice = np.arange(-3.0, 3.0 + 1e-9, 0.25)
+    n = _check_walk(lattice, 0.0, centres=[0.1, 0.0, 7.0], widths=[50.0, 50.0, 0.1])
+    assert n == 15  # from 2 points left of the start to the lattice's right end
+
+
+def test_fine_walk_on_a_short_lattice():
+    """Fewer lattice points than the 5 of the start (a search range shorter than the
+    window): all of them."""
+    lattice = np.arange(10.0, 10.6, 0.25)  # 3 points
+    assert _check_walk(lattice, 10.2, centres=[10.3], widths=[1.0]) == 3
+
+
+@settings(max_examples=200, deadline=None)
+@given(n=st.integers(1, 40), start=st.floats(-5, 5), centres=st.lists(st.floats(-8, 8), min_size=1,
+       max_size=4), widths=st.lists(st.floats(0.01, 100.0), min_size=4, max_size=4))
+def test_fine_walk_equals_the_whole_lattice_on_single_minimum_curves(n, start, centres, widths):
+    """For any curves with one minimum each (quadratics, any centres and widths, the
+    start anywhere), the walk's minima and parabola points are the whole lattice's."""
+    lattice = -3.0 + 0.25 * np.arange(n)
+    _check_walk(lattice, start, centres, widths[: len(centres)])

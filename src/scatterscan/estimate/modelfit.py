@@ -579,18 +579,27 @@ class _Problem:
         # each camera's candidate pixels in threads, the draws in the cameras' order
         cands = per_camera_or_raise(lambda i: _candidate_pixels(views[i], seg, settings.radius_mm),
                                     list(range(len(views))))
-        for ci, v in enumerate(views):
-            uv = _draw_pixels(cands[ci], v.image.shape[1], settings.n_pixels, rng)
-            if uv.shape[0] == 0:
-                self.n_pixels[v.camera.name] = 0
-                continue
+        # the draws in the cameras' order (one generator), then each camera's rays and
+        # noise gains in threads
+        draws = [_draw_pixels(cands[ci], v.image.shape[1], settings.n_pixels, rng)
+                 for ci, v in enumerate(views)]
+
+        def camera_pixels(ci):
+            v, uv = views[ci], draws[ci]
             o, d = v.camera.rays(uv)
             sn, sf = box_intervals(o, d, *box)
             keep = sf > sn
             o, d, sn, sf, uv = o[keep], d[keep], sn[keep], sf[keep], uv[keep]
             rr, cc = np.round(uv[:, 1]).astype(int), np.round(uv[:, 0]).astype(int)
-            y = v.image[rr, cc]
-            gain = _noise_gain_at(v.image, v.excluded, rr, cc)
+            return o, d, sn, sf, v.image[rr, cc], _noise_gain_at(v.image, v.excluded, rr, cc)
+
+        drawn = [ci for ci in range(len(views)) if draws[ci].shape[0] > 0]
+        pixels = per_camera_or_raise(camera_pixels, drawn)
+        for ci, v in enumerate(views):
+            if ci not in pixels:
+                self.n_pixels[v.camera.name] = 0
+                continue
+            o, d, sn, sf, y, gain = pixels[ci]
             O.append(o)
             D.append(d)
             SN.append(sn)
@@ -938,6 +947,46 @@ def _refine_jointly(prob: _Problem, res: FitResult, trails: list[TrailLine],
     return res
 
 
+def _fine_walk(at, lattice: NDArray, start: float):
+    """The part of the fine scan's ``lattice`` that its results depend on.
+
+    ``at(t)`` gives ``(loss, m, per-camera losses)``. Starting from the 5 lattice points
+    about ``start``, the evaluated interval grows one point at a time towards the side
+    where the total loss or one camera's loss has its minimum at the interval's end, or
+    where the total's minimum has fewer than 2 neighbours (the parabola's 5 points), and
+    stops at the lattice's ends. Each point's evaluation does not depend on the others,
+    so where every curve has one minimum in the lattice (the case of a fit's fine
+    scan) the minima, the parabola and the per-camera minima are those of evaluating the
+    whole lattice, at a third of the cost.
+
+    Returns
+    -------
+    t, loss, m, per-camera losses : ndarray
+        Of the evaluated interval, in lattice order.
+    """
+    n = lattice.size
+    done: dict[int, tuple] = {}
+    i0 = int(np.argmin(np.abs(lattice - start)))
+    lo, hi = max(0, i0 - 2), min(n, i0 + 3)
+    while True:
+        for i in range(lo, hi):
+            if i not in done:
+                done[i] = at(float(lattice[i]))
+        loss = np.array([done[i][0] for i in range(lo, hi)])
+        per = np.array([done[i][2] for i in range(lo, hi)]).reshape(hi - lo, -1)
+        jb = lo + int(np.argmin(loss))
+        ends = lo + np.argmin(per, axis=0) if per.shape[1] else np.array([], int)
+        left = lo > 0 and (jb - 2 < lo or bool(np.any(ends == lo)))
+        right = hi < n and (jb + 3 > hi or bool(np.any(ends == hi - 1)))
+        if not (left or right):
+            break
+        lo -= int(left)
+        hi += int(right)
+    idx = range(lo, hi)
+    return (lattice[lo:hi].copy(), loss, np.array([done[i][1] for i in idx]).reshape(-1, 3),
+            per)
+
+
 def _search(prob, beam, t0, t1, settings) -> FitResult:
     n = max(2, int(np.ceil((t1 - t0) / settings.coarse_step_mm)) + 1)
     grid = np.linspace(t0, t1, n)
@@ -960,17 +1009,17 @@ def _search(prob, beam, t0, t1, settings) -> FitResult:
             percam[i, k] = r2[coarse.cam == cams_all[k]].sum() * scale[k]
         chi[i] = percam[i].sum()
     ib = int(np.argmin(chi))
-    # fine scan around the best
+    # fine scan around the best: the lattice of ``fine_step_mm`` within
+    # ``fine_halfwidth_mm``, evaluated only where the walk needs it
     h = settings.fine_halfwidth_mm
-    fine = np.arange(max(t0, grid[ib] - h), min(t1, grid[ib] + h) + 1e-9, settings.fine_step_mm)
-    fchi = np.empty(fine.size)
-    fms = np.zeros((fine.size, 3))
-    fper = np.zeros((fine.size, len(prob.names)))
+    lattice = np.arange(max(t0, grid[ib] - h), min(t1, grid[ib] + h) + 1e-9, settings.fine_step_mm)
     cams = np.unique(prob.cam)
-    for i, t in enumerate(fine):
-        fchi[i], fms[i], r2 = prob.evaluate(t, ms[ib])
-        for k in range(len(prob.names)):
-            fper[i, k] = r2[prob.cam == cams[k]].sum()
+
+    def at(t):
+        loss, m, r2 = prob.evaluate(t, ms[ib])
+        return loss, m, np.array([r2[prob.cam == c].sum() for c in cams])
+
+    fine, fchi, fms, fper = _fine_walk(at, lattice, grid[ib])
     jb = int(np.argmin(fchi))
     t_best = float(fine[jb])
     curvature = float("nan")
