@@ -111,3 +111,81 @@ def test_glossy_loss_drops_negative_amplitudes(monkeypatch, diffuse, lobe):
         assert amp == 0.0 and m[2] > 0 and loss > 1.0
     else:
         assert amp == 0.0 and np.all(m == 0.0) and loss > 1.0
+
+
+class _Beam:
+    """A straight beam along ``-z`` from the origin (what :func:`lobe_inflation` reads)."""
+
+    direction = np.array([0.0, 0.0, -1.0])
+
+    def at(self, t):
+        return t * self.direction
+
+
+def _quadratic_loss(H, t0, n0, e0):
+    """A loss that is ``1/2 v^T H v`` in ``v = (t - t0, n . a1, n . a2, log(e / e0))``
+    (``a1, a2``: the frame of ``n0`` that :func:`lobe_inflation` uses)."""
+    from scatterscan.estimate.glossy import _frame
+
+    a1, a2 = _frame(n0)
+
+    def loss(prob, P, n, e, reflected=False):
+        v = np.array([-P[2] - t0, n @ a1, n @ a2, np.log(e / e0)])
+        return 100.0 + 0.5 * v @ H @ v, None, None, 0.0
+
+    return loss
+
+
+@pytest.mark.parametrize("corr", [0.0, 0.5, 0.9])
+def test_lobe_inflation_is_the_marginal_over_the_conditional_width(monkeypatch, corr):
+    """For a quadratic loss the factor is ``sqrt(H_tt (H^-1)_tt)``: 1 when the lobe does
+    not trade off against the point, ``1 / sqrt(1 - rho^2)`` for a correlation rho."""
+    from scatterscan.estimate import glossy
+
+    s = np.array([0.05, 0.01, 0.02, 0.1])  # the parameters' widths
+    C = np.diag(s ** 2)
+    C[0, 1] = C[1, 0] = corr * s[0] * s[1]  # the point trades off with one tilt
+    H = 2.0 * np.linalg.inv(C)  # loss = chi2: cov = 2 H^-1
+    n0 = np.array([0.0, 0.6, 0.8])
+    monkeypatch.setattr(glossy, "glossy_loss", _quadratic_loss(H, 40.0, n0, 20.0))
+    t_sigma = float(np.sqrt(2.0 / H[0, 0]))  # the conditional width
+    f = glossy.lobe_inflation(None, _Beam(), 40.0, n0, 20.0, False, t_sigma)
+    assert f == pytest.approx(1.0 / np.sqrt(1.0 - corr ** 2), rel=2e-3)
+    assert f == pytest.approx(np.sqrt(H[0, 0] * np.linalg.inv(H)[0, 0]), rel=2e-3)
+
+
+def test_lobe_inflation_refuses_a_saddle_and_a_missing_width(monkeypatch):
+    from scatterscan.estimate import glossy
+
+    H = np.diag([800.0, 2e4, -5e3, 200.0])  # a saddle in one tilt
+    n0 = np.array([0.0, 0.0, 1.0])
+    monkeypatch.setattr(glossy, "glossy_loss", _quadratic_loss(H, 10.0, n0, 20.0))
+    assert np.isnan(glossy.lobe_inflation(None, _Beam(), 10.0, n0, 20.0, False, 0.05))
+    assert np.isnan(glossy.lobe_inflation(None, _Beam(), 10.0, n0, 20.0, False, float("nan")))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("offset_mm", [-15.0, 30.0])
+def test_glossy_search_does_not_depend_on_the_lambertian_start(glossy_shot, monkeypatch, tmp_path,
+                                                                 offset_mm):
+    """The Lambertian fit of a glossy spot can lie far from it (32 mm on a 1024 x 768
+    plate shot): the lobe fitted there is wrong, and the scan with it and the joint
+    refinement end in another minimum. Further rounds of scan and refinement, while the
+    refinement moves the point beyond the fine scan's reach, find the same point as from
+    a good start. (With one round the point moved by 0.15 mm from 15 mm off, 0.06 mm from
+    30 mm.)"""
+    from dataclasses import replace
+
+    from scatterscan.estimate import glossy
+
+    d, sim, rep = glossy_shot
+    search = glossy.glossy_search
+
+    def shifted(prob, beam, t0, t1, settings, start):
+        return search(prob, beam, t0, t1, settings, replace(start, t=start.t + offset_mm))
+
+    monkeypatch.setattr(glossy, "glossy_search", shifted)
+    reconstruct_scan(d / "scan", tmp_path / "out")
+    moved = json.loads((tmp_path / "out" / "report.json").read_text())["shots"][0]
+    assert moved["status"] == "ok"
+    assert abs(moved["estimate"]["t_mm"] - rep["estimate"]["t_mm"]) < 0.01

@@ -29,9 +29,14 @@ The search, from the Lambertian fit's point:
 2. the point along the beam with ``(n, e)`` fixed, by the Lambertian fit's own coarse and
    fine scan (:func:`scatterscan.estimate.modelfit._search`);
 3. point, normal and exponent together (Nelder-Mead from there: they trade off, a lobe
-   tilted the other way moves the halo's brightest part along the beam);
-4. the fine scan about that point with the lobe fixed, which gives the chi-square curve,
-   the per-camera minima and the 1-sigma width as for the Lambertian fit.
+   tilted the other way moves the halo's brightest part along the beam); where this
+   moves the point beyond the fine scan's half-width, the scan of step 2 was made with
+   a wrong lobe (the Lambertian point, where step 1 fits it, can be tens of mm off):
+   steps 2-3 again with the new lobe, at most ``_ROUNDS`` times;
+4. the fine scan about that point with the lobe fixed, which gives the chi-square curve
+   and the per-camera minima as for the Lambertian fit, and the 1-sigma width along the
+   beam with the lobe held fixed, widened by :func:`lobe_inflation` to the width with
+   the normal and the exponent free.
 
 Measured on 512 x 384 plates (``docs/estimator-fit.md``, "Glossy surfaces"): where lobes
 about the Lambertian fit's normal left a ``rho_g = 0.5, e = 20`` plate ``poor_fit`` (and
@@ -49,7 +54,8 @@ from scipy.optimize import minimize
 from ..geometry.lines import Line3D
 from ..physics.halo import Lobe, halo_radiance
 
-__all__ = ["LOBE_EXPONENTS", "glossy_loss", "glossy_search", "incident", "refine_lobe"]
+__all__ = ["LOBE_EXPONENTS", "glossy_loss", "glossy_search", "incident", "lobe_inflation",
+           "refine_lobe"]
 
 #: The range of the fitted exponent.
 LOBE_EXPONENTS = (2.0, 5000.0)
@@ -57,6 +63,9 @@ LOBE_EXPONENTS = (2.0, 5000.0)
 _NM_EVALS = 60
 #: Nelder-Mead evaluations of the joint refinement of the point, normal and exponent.
 _JOINT_EVALS = 120
+#: At most this many rounds of steps 2-3 (module doc): a further round while step 3
+#: moves the point beyond the fine scan's half-width.
+_ROUNDS = 3
 
 
 def incident(b: NDArray, n: NDArray, reflected: bool) -> NDArray:
@@ -205,17 +214,79 @@ def glossy_search(prob, beam: Line3D, t0: float, t1: float, settings, start):
             e = min(exps, key=lambda x: glossy_loss(prob, P, n_start, x, reflected)[0])
             fits.append((*refine_lobe(prob, beam, start.t, n_start, e, reflected), reflected))
     _, n, e, _, reflected = min(fits, key=lambda f: f[3])
-    # 2. the point with that lobe
-    prob.lobe = (n, e, reflected)
-    res = _search(prob, beam, t0, t1, settings)
-    # 3. point, normal and exponent together (they trade off: a lobe tilted the other way
-    # moves the halo's brightest part along the beam)
-    t, n, e, _ = refine_lobe(prob, beam, res.t, n, e, reflected, (t0, t1))
+    h = settings.fine_halfwidth_mm
+    for _ in range(_ROUNDS):
+        # 2. the point with that lobe
+        prob.lobe = (n, e, reflected)
+        res = _search(prob, beam, t0, t1, settings)
+        # 3. point, normal and exponent together (they trade off: a lobe tilted the other
+        # way moves the halo's brightest part along the beam)
+        t, n, e, _ = refine_lobe(prob, beam, res.t, n, e, reflected, (t0, t1))
+        # the scan was made with a lobe far from the one found (the point moved out of
+        # the fine scan's reach): scan again with the new lobe
+        if abs(t - res.t) <= h:
+            break
     # 4. the chi-square curve (and the 1-sigma width) about that point, the lobe fixed
     prob.lobe = (n, e, reflected)
-    h = settings.fine_halfwidth_mm
     res = _search(prob, beam, max(t0, t - h), min(t1, t + h), settings)
     amp = glossy_loss(prob, res.point, n, e, reflected)[3]
+    inflation = lobe_inflation(prob, beam, res.t, n, e, reflected, res.t_sigma)
     lobe = {"normal": [float(x) for x in n], "exponent": float(e), "amplitude": amp,
-            "beam": "reflected" if reflected else "incident"}
-    return replace(res, normal=n, glossy=True, lobe=lobe)
+            "beam": "reflected" if reflected else "incident",
+            "sigma_inflation": inflation}
+    return replace(res, normal=n, glossy=True, lobe=lobe,
+                   t_sigma=res.t_sigma * inflation if np.isfinite(inflation) else res.t_sigma)
+
+
+#: Finite-difference steps of :func:`lobe_inflation` for the normal (radians in its
+#: tangent plane) and for the exponent's logarithm.
+_HESSIAN_STEPS = (0.003, 0.02)
+
+
+def lobe_inflation(prob, beam: Line3D, t: float, n: NDArray, e: float, reflected: bool,
+                   t_sigma: float) -> float:
+    """How much wider the point's uncertainty along the beam is when the lobe is free.
+
+    The fine scan's ``t_sigma`` is the width of the loss along the beam with the normal
+    and the exponent held at their fitted values: the *conditional* uncertainty. They
+    trade off against ``t`` (a lobe tilted the other way moves the halo's brightest part
+    along the beam), so the *marginal* one is wider by
+    ``sqrt(H_tt (H^-1)_tt) >= 1``, with ``H`` the Hessian of the loss in
+    ``(t, u1, u2, log e)`` (the normal in its tangent plane) at the fit, by central
+    differences: 21 evaluations of :func:`glossy_loss`, with steps ``t_sigma`` along the
+    beam (at least 0.02 mm) and :data:`_HESSIAN_STEPS`.
+
+    Returns
+    -------
+    float
+        The factor, or nan where the Hessian is not positive definite or ``t_sigma`` is
+        not finite (the conditional width is then kept).
+    """
+    if not np.isfinite(t_sigma) or t_sigma <= 0:
+        return float("nan")
+    n = np.asarray(n, float) / np.linalg.norm(n)
+    e1, e2 = _frame(n)
+    h = np.array([max(float(t_sigma), 0.02), _HESSIAN_STEPS[0], _HESSIAN_STEPS[0],
+                  _HESSIAN_STEPS[1]])
+    cache: dict[tuple[int, ...], float] = {}
+
+    def f(k: tuple[int, ...]) -> float:  # loss at the offsets k (in steps) from the fit
+        if k not in cache:
+            v = np.asarray(k, float) * h
+            cache[k] = glossy_loss(prob, beam.at(t + v[0]), _normal(n, e1, e2, v[1:3]),
+                                   float(e * np.exp(v[3])), reflected)[0]
+        return cache[k]
+
+    dim = h.size
+    unit = np.eye(dim, dtype=int)
+    f0 = f((0,) * dim)
+    H = np.empty((dim, dim))
+    for i in range(dim):
+        H[i, i] = (f(tuple(unit[i])) - 2 * f0 + f(tuple(-unit[i]))) / h[i] ** 2
+        for j in range(i):
+            pp, mm = tuple(unit[i] + unit[j]), tuple(-unit[i] - unit[j])
+            H[i, j] = H[j, i] = (f(pp) - f(tuple(unit[i])) - f(tuple(unit[j])) + 2 * f0
+                                 - f(tuple(-unit[i])) - f(tuple(-unit[j])) + f(mm)) / (2 * h[i] * h[j])
+    if not np.all(np.linalg.eigvalsh(H) > 0):
+        return float("nan")
+    return float(np.sqrt(H[0, 0] * np.linalg.inv(H)[0, 0]))
