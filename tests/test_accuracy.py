@@ -1,7 +1,9 @@
 """Accuracy of the default estimator on the built-in scenes at their default size and noise.
 
-These are the figures of the reconstruction issue; each simulates a full scene
-(1024 x 768, two cameras) and takes one to three minutes on two cores.
+These check the figures of the reconstruction issue at the default size (1024 x 768,
+two cameras) on the first shots of each scene (3 to 6; the accuracy table of the README,
+``benchmarks/bench_accuracy.py``, runs every shot); each takes 0.5 to 1 minute on two
+cores.
 """
 
 from __future__ import annotations
@@ -29,13 +31,13 @@ def _run(tmp_path, name, **kw):
 
 @pytest.fixture(scope="module")
 def white_plate(tmp_path_factory):
-    """The float white-plate scan (12 shots), reconstructed once for the tests below."""
-    return _run(tmp_path_factory.mktemp("wp"), "white-plate")
+    """The float white-plate scan (its first 6 shots), reconstructed once for the tests below."""
+    return _run(tmp_path_factory.mktemp("wp"), "white-plate", shots=6)
 
 
 def test_white_plate_masked(white_plate):
     s = white_plate["summary"]
-    assert s["n"] == 12 and s["n_ok"] == 12
+    assert s["n"] == 6 and s["n_ok"] == 6
     assert s["median_3d_mm"] <= 0.2
     assert s["max_3d_mm"] <= 0.6
     for cam, v in s["median_2d_px"].items():
@@ -43,21 +45,21 @@ def test_white_plate_masked(white_plate):
 
 
 def test_occluded_plate_by_subtraction(tmp_path):
-    ev = _run(tmp_path, "occluded-plate")
+    ev = _run(tmp_path, "occluded-plate", shots=3)
     s = ev["summary"]
-    assert s["n_ok"] == s["n"] == 6
+    assert s["n_ok"] == s["n"] == 3
     assert s["median_3d_mm"] <= 0.5
     assert s["max_3d_mm"] <= 1.5
 
 
 def test_bracketed_white_plate_close_to_float(tmp_path, white_plate):
-    """The first four shots as 7-exposure 16-bit brackets vs the same shots as float images
+    """The first three shots as 7-exposure 16-bit brackets vs the same shots as float images
     (the same scene, seed and noise model; only the sensor's output differs)."""
-    b = _run(tmp_path / "b", "white-plate", shots=4, bracket=True)
-    assert b["summary"]["n_ok"] == 4
-    first4 = sorted(white_plate["shots"], key=lambda r: r["shot"])[:4]
-    assert [r["shot"] for r in first4] == sorted(r["shot"] for r in b["shots"])
-    ma = float(np.median([r["error_3d_mm"] for r in first4]))
+    b = _run(tmp_path / "b", "white-plate", shots=3, bracket=True)
+    assert b["summary"]["n_ok"] == 3
+    first = sorted(white_plate["shots"], key=lambda r: r["shot"])[:3]
+    assert [r["shot"] for r in first] == sorted(r["shot"] for r in b["shots"])
+    ma = float(np.median([r["error_3d_mm"] for r in first]))
     mb = b["summary"]["median_3d_mm"]
     assert np.isfinite(mb) and np.isfinite(ma)
     assert mb <= 1.2 * ma  # within 20 % of the float version
@@ -65,16 +67,16 @@ def test_bracketed_white_plate_close_to_float(tmp_path, white_plate):
 
 @pytest.mark.parametrize("name", ["spoon", "cd-r"])
 def test_mirror_like_targets(tmp_path, name):
-    """Every shot ok, median <= 1 mm, from the crossing of the incident and reflected
+    """The first 3 shots ok, median <= 1 mm, from the crossing of the incident and reflected
     trails. The halo fit alone (``--no-mirror``) cannot explain the spoon's images (the
     bowl shadows its own halo); on the flat CD-R its glossy model does (the lobe about the
     mirror direction of a fitted normal), on the first shot within 1 mm."""
     from scatterscan.pipeline import ReconstructSettings, camera_masks, reconstruct_shot
     from scatterscan.scan import load_scan
 
-    ev = _run(tmp_path, name)
+    ev = _run(tmp_path, name, shots=3)
     s = ev["summary"]
-    assert s["n_ok"] == s["n"] == 6
+    assert s["n_ok"] == s["n"] == 3
     assert s["median_3d_mm"] <= 1.0
     rep = json.loads((tmp_path / f"out-{name}" / "report.json").read_text())
     assert all(sh["estimate"]["model"] == "mirror" for sh in rep["shots"])
