@@ -11,7 +11,8 @@ time to merely read the images, as a Markdown table (also written to
 ``benchmarks/reconstruct.md``, quoted in ``docs/performance.md``). The small shot is
 reconstructed once first, untimed, so that compiling (or loading) the Numba kernels is
 not in the times; the read and each reconstruction are timed ``--repeat`` times
-(default 2) and the fastest run counts (on a shared machine one time varies by 2x).
+(default 2), in turn (read, fit, paper, read, ...), and the fastest run of each counts
+(on a shared machine one time varies by 2x, and the host's speed drifts over minutes).
 ``--profile`` runs the fit of the largest size under pyinstrument and appends its call
 tree (functions over 2 % of the time).
 """
@@ -53,24 +54,26 @@ def main() -> None:
         scan = args.work / f"wp-{w}x{h}"
         s = load_scan(scan)
         reads = []
+        best: dict[str, tuple[float, dict]] = {}
+        # the read and the two reconstructions in turn, --repeat times: each one's fastest
+        # run comes from the same minutes of the (shared, drifting) host
         for _ in range(args.repeat):
             t = time.perf_counter()
             for files in s.shot_files(s.shot_ids[0]).values():
                 for p, _ in files:
                     read_image(p)
             reads.append(time.perf_counter() - t)
-        t_read = min(reads)
-        for model in ("fit", "paper"):
-            out = args.work / f"out-{w}x{h}-{model}"
-            best = None
-            for _ in range(args.repeat):  # the fastest run (the stages are its own)
+            for model in ("fit", "paper"):
+                out = args.work / f"out-{w}x{h}-{model}"
                 t = time.perf_counter()
                 reconstruct_scan(scan, out, model=model)
                 total = time.perf_counter() - t
-                if best is None or total < best[0]:
+                if model not in best or total < best[model][0]:
                     rep = json.loads((out / "report.json").read_text())["shots"][0]
-                    best = (total, rep["timings_s"])
-            total, tm = best
+                    best[model] = (total, rep["timings_s"])
+        t_read = min(reads)
+        for model in ("fit", "paper"):
+            total, tm = best[model]
             lines.append(f"| {w}x{h} | {model} | {t_read:.2f} s | {tm.get('images', 0):.2f} s | "
                          f"{tm.get('trail', 0):.2f} s | {tm.get('beam', 0):.3f} s | "
                          f"{tm.get('medium', 0):.2f} s | {tm.get('estimate', 0):.2f} s | "
