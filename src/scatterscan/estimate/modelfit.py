@@ -957,7 +957,8 @@ def _fine_walk(at, lattice: NDArray, start: float):
     stops at the lattice's ends. Each point's evaluation does not depend on the others,
     so where every curve has one minimum in the lattice (the case of a fit's fine
     scan) the minima, the parabola and the per-camera minima are those of evaluating the
-    whole lattice, at a third of the cost.
+    whole lattice, with 5-9 of its 25 points evaluated on the scans measured
+    (docs/estimator-fit.md, "Search").
 
     Returns
     -------
