@@ -70,7 +70,7 @@ def test_mirror_like_targets(tmp_path, name):
     """The first 3 shots ok, median <= 1 mm, from the crossing of the incident and reflected
     trails. The halo fit alone (``--no-mirror``) cannot explain the spoon's images (the
     bowl shadows its own halo); on the flat CD-R its glossy model does (the lobe about the
-    mirror direction of a fitted normal), on the first shot within 1 mm."""
+    mirror direction of a fitted normal), on the first and third shots within 1 mm."""
     from scatterscan.pipeline import ReconstructSettings, camera_masks, reconstruct_shot
     from scatterscan.scan import load_scan
 
@@ -95,3 +95,11 @@ def test_mirror_like_targets(tmp_path, name):
     assert row.status == "ok" and shot["estimate"]["glossy"] is True
     truth = {r.key: np.array(r.xyz) for r in read_truth_csv(tmp_path / f"{name}.truth.csv").rows}
     assert np.linalg.norm(np.array(row.xyz) - truth[scan.shot_ids[0]]) < 1.0
+    # the third shot's reflected beam is not detected in the side view: its light was in
+    # that view's pixels (reduced chi2 9.2, poor_fit) until the refit without its band
+    row, shot = reconstruct_shot(scan, scan.shot_ids[2], masks, ReconstructSettings(mirror=False),
+                                 info)
+    assert row.status == "ok", shot.get("reason")
+    other = shot["estimate"]["other_beam"]
+    assert other["kept"] is True and other["reduced_chi2_before"] > 3.0
+    assert np.linalg.norm(np.array(row.xyz) - truth[scan.shot_ids[2]]) < 1.0

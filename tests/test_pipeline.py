@@ -287,3 +287,38 @@ def test_excluded_is_the_dilated_mask_with_the_trail_band(margin):
     np.testing.assert_array_equal(got, ref)
     got[:] = True  # a copy: the mask is unchanged
     assert mask.mean() < 0.05
+
+
+def test_other_beam_band_follows_the_beam_to_the_tank_wall():
+    """An orthographic camera looking down z at 2 px/mm: the band of a beam leaving
+    (10, 0, 0) along +x is the pixels within the half-width of the image row of that
+    beam, from the spot to the wall at x = 50 mm, and nothing else."""
+    from scatterscan.geometry.camera import Camera
+    from scatterscan.pipeline import _other_beam_band
+
+    K = [[2.0, 0.0, 100.0], [0.0, 2.0, 60.0], [0.0, 0.0, 1.0]]
+    cam = Camera("top", "orthographic", 240, 120, K, np.eye(3), [0.0, 0.0, 500.0])
+    box = (np.array([-50.0, -50.0, -50.0]), np.array([50.0, 50.0, 50.0]))
+    band = _other_beam_band(cam, np.array([10.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]), box,
+                            (120, 240), 3.0)
+    rows, cols = np.nonzero(band)
+    # u = 2 x + 100 from 120 (the spot) to 200 (the wall), v = 60, and 3 px about it
+    assert rows.min() == 57 and rows.max() == 63
+    assert cols.min() == 117 and cols.max() == 203
+    assert band[57:64, 120:201].all()
+    # the row band, and the disc beyond each end: OpenCV's 7 x 7 ellipse has columns of
+    # 7, 5, 5 and 3 px from its centre out
+    assert band.sum() == 7 * 81 + 2 * (5 + 5 + 3)
+
+
+def test_other_beam_band_outside_the_image_is_empty():
+    from scatterscan.geometry.camera import Camera
+    from scatterscan.pipeline import _other_beam_band
+
+    K = [[2.0, 0.0, 100.0], [0.0, 2.0, 60.0], [0.0, 0.0, 1.0]]
+    cam = Camera("top", "orthographic", 240, 120, K, np.eye(3), [0.0, 0.0, 500.0])
+    box = (np.array([-50.0, -50.0, -50.0]), np.array([50.0, 50.0, 50.0]))
+    # a beam along -y from y = -40: its image runs from v = -20 upwards, off the image
+    band = _other_beam_band(cam, np.array([0.0, -40.0, 0.0]), np.array([0.0, -1.0, 0.0]), box,
+                            (120, 240), 3.0)
+    assert not band.any()

@@ -770,6 +770,10 @@ def _estimate_fit(images, masks, trails, others, cams, beam, t_range, medium, bo
                         trails=lines)
     except ValueError as e:
         raise ShotError("no_fit", str(e)) from None
+    unseen = None
+    if res.glossy and not res.reduced_chi2 <= settings.max_reduced_chi2:
+        res, unseen = _refit_without_other_beam(res, views, beam, t_range, medium, box, screens,
+                                                settings, lines, cams, trails, names)
     ts = list(res.per_camera_t.values())
     disagreement = float(np.ptp(ts)) if len(ts) > 1 else float("nan")
     step = max(1, res.t_grid.size // 200)
@@ -781,7 +785,69 @@ def _estimate_fit(images, masks, trails, others, cams, beam, t_range, medium, bo
            "spot_hidden": dict(zip(names, hidden, strict=True)), "screens": screen_info,
            "glossy": res.glossy, "lobe": res.lobe, "joint": res.joint,
            "t_grid": res.t_grid[::step].tolist(), "chi2_grid": res.chi2_grid[::step].tolist()}
+    if unseen is not None:
+        est["other_beam"] = unseen
     return res.point, res.reduced_chi2, est
+
+
+def _other_beam_band(cam: Camera, P: np.ndarray, direction: np.ndarray, box, shape,
+                     half_width_px: float) -> np.ndarray:
+    """The pixels within ``half_width_px`` (rounded up) of the image of the beam leaving
+    ``P`` along ``direction`` to the tank wall: the 1 px polyline through 64 projected
+    points (the view rays may be refracted and the lens distorted), dilated by a disc on
+    its bounding box."""
+    from .geometry.primitives import box_intervals
+
+    _, s_far = box_intervals(P[None], direction[None], np.asarray(box[0]), np.asarray(box[1]))
+    s = np.linspace(0.0, max(float(s_far[0]), 0.0), 64)
+    uv = cam.project(P[None, :] + s[:, None] * direction[None, :])
+    uv = uv[np.all(np.isfinite(uv), axis=1)]
+    line = np.zeros(shape, np.uint8)
+    if len(uv) >= 2:
+        cv2.polylines(line, [np.round(uv).astype(np.int32).reshape(-1, 1, 2)], False, 1)
+    rows, cols = np.nonzero(line)
+    if rows.size == 0:
+        return line.view(bool)
+    r = int(np.ceil(half_width_px))
+    box_r = slice(max(rows.min() - r, 0), rows.max() + r + 1)
+    box_c = slice(max(cols.min() - r, 0), cols.max() + r + 1)
+    line[box_r, box_c] = cv2.dilate(line[box_r, box_c],
+                                    cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    return line.view(bool)
+
+
+def _refit_without_other_beam(res, views, beam, t_range, medium, box, screens, settings, lines,
+                              cams, trails, names):
+    """The glossy fit again with the image of the spot's other beam left out.
+
+    A mirror-like spot sends a reflected beam (with the beam read as the incident one;
+    read as a mirror's reflected beam, the other one is the incident beam): both leave the
+    spot along ``b - 2 (b.n) n`` for the fitted normal ``n``. Its trail is left out of the
+    fit where it was detected; where it was not (too short, faint or cut by the mask in
+    that view), its light is in the fit's pixels and no term of the model explains it.
+    Its predicted band (half-width ``1.5 w + 3`` px, ``w`` the camera's trail FWHM) is
+    added to every camera's excluded pixels and the fit repeated; the new fit is kept when
+    its reduced chi-square is lower. Returns the fit kept and what was done."""
+    n = np.asarray(res.normal, float)
+    b = beam.direction
+    d = b - 2.0 * float(b @ n) * n
+    bands = {}
+    new_views = []
+    for name, v in zip(names, views, strict=True):
+        w = trails[name].width_px if name in trails else 2.0
+        band = _other_beam_band(cams[name], res.point, d, box, v.excluded.shape, 1.5 * w + 3.0)
+        bands[name] = int(np.count_nonzero(band & ~v.excluded))
+        new_views.append(FitView(v.camera, v.image, v.excluded | band))
+    info = {"direction": [float(x) for x in d], "excluded_px": bands,
+            "reduced_chi2_before": res.reduced_chi2}
+    try:
+        new = fit_point(new_views, beam, t_range, medium, box, surfaces=screens,
+                        settings=settings.fit, trails=lines)
+    except ValueError:
+        info["kept"] = False
+        return res, info
+    info["kept"] = bool(new.reduced_chi2 < res.reduced_chi2)
+    return (new if info["kept"] else res), info
 
 
 def _estimate_paper(images, masks, trails, cams, beam, settings, medium=None, box=None):
