@@ -5,12 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from scatterscan.estimate.modelfit import (FitSettings, FitView, _fine_walk, _noise_gain_at,
-                                          _select_pixels, noise_gain)
+from scatterscan.estimate.modelfit import FitSettings, FitView, _fine_walk, _noise_gain_at, _select_pixels, noise_gain
 
 
 class _Cam:
@@ -239,7 +237,7 @@ def _curves(centres, widths):
 
     def at(t):
         log.append(t)
-        per = np.array([w * (t - c) ** 2 + k for k, (c, w) in enumerate(zip(centres, widths))])
+        per = np.array([w * (t - c) ** 2 + k for k, (c, w) in enumerate(zip(centres, widths, strict=True))])
         return float(per.sum()), np.array([t, 0.0, 1.0]), per
 
     return at, log
