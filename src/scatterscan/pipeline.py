@@ -802,18 +802,20 @@ def _other_beam_band(cam: Camera, P: np.ndarray, direction: np.ndarray, box, sha
     s = np.linspace(0.0, max(float(s_far[0]), 0.0), 64)
     uv = cam.project(P[None, :] + s[:, None] * direction[None, :])
     uv = uv[np.all(np.isfinite(uv), axis=1)]
+    from .detect.trail import _dilate
+
     line = np.zeros(shape, np.uint8)
     if len(uv) >= 2:
         cv2.polylines(line, [np.round(uv).astype(np.int32).reshape(-1, 1, 2)], False, 1)
-    rows, cols = np.nonzero(line)
+    band = line.view(bool)
+    rows, cols = np.nonzero(band)
     if rows.size == 0:
-        return line.view(bool)
+        return band
     r = int(np.ceil(half_width_px))
-    box_r = slice(max(rows.min() - r, 0), rows.max() + r + 1)
-    box_c = slice(max(cols.min() - r, 0), cols.max() + r + 1)
-    line[box_r, box_c] = cv2.dilate(line[box_r, box_c],
-                                    cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
-    return line.view(bool)
+    box = (slice(max(rows.min() - r, 0), rows.max() + r + 1),
+           slice(max(cols.min() - r, 0), cols.max() + r + 1))
+    band[box] = _dilate(band[box], r)
+    return band
 
 
 def _refit_without_other_beam(res, views, beam, t_range, medium, box, screens, settings, lines,
