@@ -21,6 +21,7 @@ from .detect.mask import object_mask_from_file, object_mask_from_subtraction
 from .detect.trail import (
     Trail2D,
     TrailError,
+    _dilate,
     _float32_values,
     block_any,
     detect_trail,
@@ -802,8 +803,6 @@ def _other_beam_band(cam: Camera, P: np.ndarray, direction: np.ndarray, box, sha
     s = np.linspace(0.0, max(float(s_far[0]), 0.0), 64)
     uv = cam.project(P[None, :] + s[:, None] * direction[None, :])
     uv = uv[np.all(np.isfinite(uv), axis=1)]
-    from .detect.trail import _dilate
-
     line = np.zeros(shape, np.uint8)
     if len(uv) >= 2:
         cv2.polylines(line, [np.round(uv).astype(np.int32).reshape(-1, 1, 2)], False, 1)
