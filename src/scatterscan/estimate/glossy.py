@@ -229,8 +229,8 @@ def glossy_search(prob, beam: Line3D, t0: float, t1: float, settings, start):
     # 4. the chi-square curve (and the 1-sigma width) about that point, the lobe fixed
     prob.lobe = (n, e, reflected)
     res = _search(prob, beam, max(t0, t - h), min(t1, t + h), settings)
-    amp = glossy_loss(prob, res.point, n, e, reflected)[3]
-    inflation = lobe_inflation(prob, beam, res.t, n, e, reflected, res.t_sigma)
+    loss0, _, _, amp = glossy_loss(prob, res.point, n, e, reflected)
+    inflation = lobe_inflation(prob, beam, res.t, n, e, reflected, res.t_sigma, loss0)
     lobe = {"normal": [float(x) for x in n], "exponent": float(e), "amplitude": amp,
             "beam": "reflected" if reflected else "incident",
             "sigma_inflation": inflation}
@@ -244,7 +244,7 @@ _HESSIAN_STEPS = (0.003, 0.02)
 
 
 def lobe_inflation(prob, beam: Line3D, t: float, n: NDArray, e: float, reflected: bool,
-                   t_sigma: float) -> float:
+                   t_sigma: float, loss: float | None = None) -> float:
     """How much wider the point's uncertainty along the beam is when the lobe is free.
 
     The fine scan's ``t_sigma`` is the width of the loss along the beam with the normal
@@ -254,7 +254,8 @@ def lobe_inflation(prob, beam: Line3D, t: float, n: NDArray, e: float, reflected
     ``sqrt(H_tt (H^-1)_tt) >= 1``, with ``H`` the Hessian of the loss in
     ``(t, u1, u2, log e)`` (the normal in its tangent plane) at the fit, by central
     differences: 21 evaluations of :func:`glossy_loss`, with steps ``t_sigma`` along the
-    beam (at least 0.02 mm) and :data:`_HESSIAN_STEPS`.
+    beam (at least 0.02 mm) and :data:`_HESSIAN_STEPS`; ``loss``, when given, is the loss
+    at the fit itself (20 evaluations then).
 
     Returns
     -------
@@ -268,7 +269,8 @@ def lobe_inflation(prob, beam: Line3D, t: float, n: NDArray, e: float, reflected
     e1, e2 = _frame(n)
     h = np.array([max(float(t_sigma), 0.02), _HESSIAN_STEPS[0], _HESSIAN_STEPS[0],
                   _HESSIAN_STEPS[1]])
-    cache: dict[tuple[int, ...], float] = {}
+    dim = h.size
+    cache: dict[tuple[int, ...], float] = {} if loss is None else {(0,) * dim: float(loss)}
 
     def f(k: tuple[int, ...]) -> float:  # loss at the offsets k (in steps) from the fit
         if k not in cache:
@@ -277,7 +279,6 @@ def lobe_inflation(prob, beam: Line3D, t: float, n: NDArray, e: float, reflected
                                    float(e * np.exp(v[3])), reflected)[0]
         return cache[k]
 
-    dim = h.size
     unit = np.eye(dim, dtype=int)
     f0 = f((0,) * dim)
     H = np.empty((dim, dim))
