@@ -797,10 +797,8 @@ def _other_beam_band(cam: Camera, P: np.ndarray, direction: np.ndarray, box, sha
     ``P`` along ``direction`` to the tank wall: the 1 px polyline through 64 projected
     points (the view rays may be refracted and the lens distorted), dilated by a disc on
     its bounding box."""
-    from .geometry.primitives import box_intervals
-
-    _, s_far = box_intervals(P[None], direction[None], np.asarray(box[0]), np.asarray(box[1]))
-    s = np.linspace(0.0, max(float(s_far[0]), 0.0), 64)
+    s_far = float(box_intervals(P, direction, *box)[1])
+    s = np.linspace(0.0, max(s_far, 0.0), 64)
     uv = cam.project(P[None, :] + s[:, None] * direction[None, :])
     uv = uv[np.all(np.isfinite(uv), axis=1)]
     line = np.zeros(shape, np.uint8)

@@ -141,8 +141,8 @@ class FitResult:
     noise_gain: dict[str, float] = field(default_factory=dict)
     glossy: bool = False
     t_sigma: float = float("nan")
-    #: the glossy model's fitted lobe (``normal``, ``exponent``, ``amplitude``;
-    #: :mod:`scatterscan.estimate.glossy`) when it won; None otherwise
+    #: the glossy model's fitted lobe (``normal``, ``exponent``, ``amplitude``, ``beam``,
+    #: ``sigma_inflation``; :mod:`scatterscan.estimate.glossy`) when it won; None otherwise
     lobe: dict | None = None
     #: the joint refinement: the point's distance from the beam (mm), its move from the
     #: fit's point on the beam (mm), the objective before and after; empty when not run
