@@ -153,6 +153,10 @@ def test_two_unknown_beams_joint_fit(two_beams):
     assert ev["max_3d_mm"] < 1.0
     rep = res.report["shots"][0]
     assert rep["matching"]["by"] == "model fit" and rep["matching"]["assignments"] == 2
+    # the joint fit started from the matching's quick joint fit and converged
+    jf = rep["joint_fit"]
+    assert jf["start"] == "the matching's quick joint fit"
+    assert jf["rounds"] < 8 and jf["moves_mm"][-1] <= 0.02
     # without the other beam's halo in the model, each beam's point is pulled far off
     # (the joint fit starts from these independent fits)
     truth = {r.key: np.array(r.xyz) for r in read_truth_csv(sim.truth_csv).rows}

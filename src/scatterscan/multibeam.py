@@ -77,7 +77,10 @@ def _match_two_views(scan, sid, cams, found, n_beams, settings, ranges_of, rank)
     """One-to-one assignment of the two cameras' trails (see the module docstring).
 
     ``ranges_of(beam, info)`` gives a candidate line's t range (or None: no candidate);
-    ``rank(lines, ranges, assignments)`` picks among several complete assignments.
+    ``rank(lines, ranges, assignments)`` picks among several complete assignments (as
+    :func:`~scatterscan.estimate.multifit.rank_assignments`: the winner, the losses and
+    its quick joint fit, which is returned last, in the order of the matched beams;
+    None when the geometry decided).
     """
     a, b = list(found)[:2]
     A, B = found[a], found[b]
@@ -105,13 +108,14 @@ def _match_two_views(scan, sid, cams, found, n_beams, settings, ranges_of, rank)
     if len(options) > 1:
         keys = sorted({p for o in options for p in o})
         idx = [[keys.index(p) for p in o] for o in options]
-        best, losses = rank([pairs[p][0] for p in keys], [pairs[p][2] for p in keys], idx)
+        best, losses, fit = rank([pairs[p][0] for p in keys], [pairs[p][2] for p in keys], idx)
         chosen = options[best]
         how = {"by": "model fit", "assignments": len(options), "losses": losses}
     else:
         chosen = options[0] if options else []
+        fit = None
     out = [({a: A[i], b: B[j]}, *pairs[(i, j)]) for i, j in chosen]
-    return out, (a, b), how
+    return out, (a, b), how, fit
 
 
 def reconstruct_multibeam(scan: Scan, shot_id: str, masks: dict[str, np.ndarray], settings: Any,
@@ -175,6 +179,7 @@ def reconstruct_multibeam(scan: Scan, shot_id: str, masks: dict[str, np.ndarray]
         # beams, each with its trail per camera
         # per beam: its trail per camera, its line, the line's report, its t range
         per_beam: list[tuple[dict[str, Trail2D], Line3D, dict, tuple | None] | None] = []
+        start = None  # the matching's quick joint fit, when the model matched the trails
         known = shot.known_beams()
         if known is not None:
             for las in known:
@@ -203,8 +208,8 @@ def reconstruct_multibeam(scan: Scan, shot_id: str, masks: dict[str, np.ndarray]
                 return rank_assignments(views, lines, ranges, assignments, medium, box,
                                         screens, settings.fit)
 
-            matched, names, how = _match_two_views(scan, shot_id, cams, found, n_beams,
-                                                   settings, t_range, rank)
+            matched, names, how, start = _match_two_views(scan, shot_id, cams, found,
+                                                          n_beams, settings, t_range, rank)
             per_beam = list(matched) + [None] * (n_beams - len(matched))
             rep["matched_cameras"] = list(names)
             rep["matching"] = how
@@ -229,13 +234,25 @@ def reconstruct_multibeam(scan: Scan, shot_id: str, masks: dict[str, np.ndarray]
         live = [k for k in range(n_beams) if ranges[k] is not None]
         if live:
             t = time.perf_counter()
+            # the matching's quick joint fit (the same beams, coarser steps, other pixels)
+            # is the start: it has already moved the points from their fits alone
+            use = (start is not None and start["results"] is not None
+                   and len(start["results"]) == len(live) and settings.joint_rounds > 0)
             try:
                 results, info = fit_points(views, [per_beam[k][1] for k in live],  # type: ignore[index]
                                            [ranges[k] for k in live], medium, box,  # type: ignore[misc]
                                            surfaces=screens, settings=settings.fit,
-                                           rounds=settings.joint_rounds)
+                                           rounds=settings.joint_rounds,
+                                           start=start["results"] if use else None,  # type: ignore[index]
+                                           start_move_mm=max(start["last_move_mm"],  # type: ignore[index]
+                                                             start["coarse_step_mm"])
+                                           if use else float("inf"))
             except ValueError as e:
                 raise ShotError("no_fit", str(e)) from None
+            if use:
+                info["start"] = "the matching's quick joint fit"
+                info["start_t_mm"] = info["independent_t_mm"]
+                info["independent_t_mm"] = start["independent_t_mm"]  # type: ignore[index]
             rep["joint_fit"] = info
             tm["estimate"] = time.perf_counter() - t
             for k, res in zip(live, results, strict=True):

@@ -10,12 +10,15 @@ beam (``3 B + cameras`` linear unknowns for given ``t``'s). The pixels are the u
 each beam's pixels (within ``radius_mm`` of its hidden part, outside every object mask
 and every trail's band). The ``t``'s are found by coordinate descent:
 
-1. each beam alone (the others' halos left out of the model), over its whole range;
+1. each beam alone (the others' halos left out of the model), over its whole range
+   (or, given a ``start`` such as the quick joint fit that matched the trails, from it);
 2. each beam in turn with the others' halos as fixed columns of the linear model (their
    ``G(t_k)`` at the current ``t_k``, clamped to their current ``m_k``), searched over its
    whole range again (alone, a beam's minimum can sit tens of mm off, pulled by the
    halo of its neighbour); once no ``t`` moved more than two coarse steps in a round,
-   only within ``max(4 coarse steps, 3 x the last round's largest move)`` of it;
+   only within ``max(4 coarse steps, 3 x the last round's largest move)`` of it, and
+   after such a round a joint Newton step of all the ``t``'s (:func:`_newton_step`;
+   coordinate descent alone converges linearly where the halos overlap);
 3. step 2 repeated until no ``t`` moves more than ``tol_mm`` (at most ``rounds`` times).
 
 The clamp ``m . omega > 0`` of a beam's halo is an active set found by re-solving from a
@@ -87,7 +90,8 @@ def _merge(probs: list[_Problem]) -> _Problem:
 def fit_points(views: list[FitView], beams: list[Line3D], t_ranges: list[tuple[float, float]],
                medium: Medium, box: tuple[NDArray, NDArray], surfaces: Surfaces | None = None,
                settings: FitSettings | None = None, rounds: int = 8,
-               tol_mm: float = 0.02) -> tuple[list[FitResult], dict]:
+               tol_mm: float = 0.02, start: list[FitResult] | None = None,
+               start_move_mm: float = float("inf")) -> tuple[list[FitResult], dict]:
     """Find the reflecting point of every beam of a shot by a joint fit of their halos.
 
     Parameters
@@ -104,6 +108,15 @@ def fit_points(views: list[FitView], beams: list[Line3D], t_ranges: list[tuple[f
         Most coordinate-descent rounds after the independent start.
     tol_mm : float
         Stop when no beam's ``t`` moves more than this in a round.
+    start : list of FitResult, optional
+        A fit of every beam to start from (e.g. the quick joint fit of
+        :func:`rank_assignments`, on other pixels: only its points and ``m`` are used),
+        instead of step 1.
+    start_move_mm : float
+        How far ``start`` may be from this fit's points (e.g. the last move of the fit
+        that gave it): at most two coarse steps, the first round searches near the
+        start only (within ``max(4 coarse steps, 3 start_move_mm)``), else over the
+        whole ranges.
 
     Returns
     -------
@@ -111,7 +124,8 @@ def fit_points(views: list[FitView], beams: list[Line3D], t_ranges: list[tuple[f
         One per beam, in the order of ``beams``.
     info : dict
         ``rounds`` run, ``moves_mm`` (largest move per round), ``independent_t_mm``
-        (step 1's ``t`` per beam) and ``n_pixels`` of the union.
+        (step 1's ``t`` per beam; the start's ``t`` when ``start`` is given) and
+        ``n_pixels`` of the union.
     """
     settings = FitSettings() if settings is None else settings
     if len(beams) != len(t_ranges) or not beams:
@@ -133,16 +147,26 @@ def fit_points(views: list[FitView], beams: list[Line3D], t_ranges: list[tuple[f
     if not probs:
         raise ValueError("no pixel to fit: every pixel near the beams is masked")
     prob = _merge(probs)
-    results, info = _descent(prob, beams, ranges, settings, rounds, tol_mm)
+    if start is not None and len(start) != len(beams):
+        raise ValueError("give one start per beam")
+    results, info = _descent(prob, beams, ranges, settings, rounds, tol_mm, start=start,
+                             start_move_mm=start_move_mm, newton=True)
     info["n_pixels"] = prob.n_pixels
     return results, info
 
 
 def _descent(prob: _Problem, beams: list[Line3D], ranges: list[tuple[float, float]],
              settings: FitSettings, rounds: int, tol_mm: float,
-             start: list[FitResult] | None = None) -> tuple[list[FitResult], dict]:
+             start: list[FitResult] | None = None,
+             start_move_mm: float = float("inf"),
+             newton: bool = False) -> tuple[list[FitResult], dict]:
     """The coordinate descent of :func:`fit_points` on the merged problem ``prob``
-    (``start``: each beam's independent fit, when already known)."""
+    (``start``: each beam's fit to start from instead of its independent fit, e.g. that
+    fit when already known; ``start_move_mm``: how far the start may be off, which sets
+    the first round's search window as a last round's move would; ``newton``: after
+    each round that searched near the points only and moved one of them by more than a
+    quarter of the fine step, a joint Newton step of all the ``t``'s,
+    :func:`_newton_step`)."""
 
     def search(b: int, others: list[FitResult | None], lo: float, hi: float) -> FitResult:
         cols = [prob.basis(r.point, r.m) for k, r in enumerate(others)
@@ -166,9 +190,10 @@ def _descent(prob: _Problem, beams: list[Line3D], ranges: list[tuple[float, floa
             results[b] = search(b, [None] * len(beams), t0, t1)
     independent = [float(r.t) for r in results]  # type: ignore[union-attr]
     moves: list[float] = []
+    steps: list[float] = []
     for _ in range(rounds if len(beams) > 1 else 0):
         moved = 0.0
-        last = moves[-1] if moves else np.inf
+        last = moves[-1] if moves else float(start_move_mm)
         for b, (t0, t1) in enumerate(ranges):
             t = results[b].t  # type: ignore[union-attr]
             if last > 2 * settings.coarse_step_mm:
@@ -182,10 +207,94 @@ def _descent(prob: _Problem, beams: list[Line3D], ranges: list[tuple[float, floa
         moves.append(moved)
         if moved <= tol_mm:
             break
+        # a Newton step where the searches moved more than their own resolution (a
+        # quarter of the fine step: below it, the step and the next round's searches
+        # differ by 0.02-0.03 mm on the 4-beam shot and the rounds alternate)
+        if newton and last <= 2 * settings.coarse_step_mm and moved > settings.fine_step_mm / 4:
+            results, step = _newton_step(prob, beams, ranges, results,  # type: ignore[arg-type]
+                                         settings.fine_step_mm, 3 * moved)
+            steps.append(step)
     prob.extra = None
     prob.hint = None
-    return ([r for r in results if r is not None],
-            {"rounds": len(moves), "moves_mm": moves, "independent_t_mm": independent})
+    info = {"rounds": len(moves), "moves_mm": moves, "independent_t_mm": independent}
+    if newton:
+        info["newton_mm"] = steps
+    return [r for r in results if r is not None], info
+
+
+def _newton_step(prob: _Problem, beams: list[Line3D], ranges: list[tuple[float, float]],
+                 results: list[FitResult], h: float,
+                 max_step: float) -> tuple[list[FitResult], float]:
+    """One Newton step of all the beams' ``t`` together on the joint loss.
+
+    Coordinate descent converges linearly where the beams' halos overlap (on the 4-beam
+    shot of ``benchmarks/multibeam.md`` each round's largest move was 0.6 times the last
+    one's, 3.3 mm to 0.1 mm in 8 rounds). The joint loss ``F(t_1 ... t_B)`` (every lit
+    beam's halo at its ``t``, clamped with its current ``m``, all ``m`` and the cameras'
+    constants solved together: the model each beam's search sees) is expanded to second
+    order by central differences of step ``h`` (``3 B`` halo bases, ``1 + 2 B + 2 B (B -
+    1)`` solves); the step ``-H^-1 g`` is taken when ``H`` is positive definite, scaled to
+    at most ``max_step`` and kept in the ranges, and halved (at most 3 times) until ``F``
+    decreases. Each beam's result gets the new ``t``, point and ``m`` (what the next
+    round's searches use); the rest stays that of its last search, which the next round
+    replaces.
+
+    Returns
+    -------
+    results : list of FitResult
+        Updated (the same when no step was taken).
+    step : float
+        The largest move (mm), 0 when no step was taken.
+    """
+    lit = [b for b, r in enumerate(results) if np.linalg.norm(r.m) > 0]
+    if len(lit) < 2:
+        return results, 0.0
+    t0 = np.array([results[b].t for b in lit])
+    cols: dict[tuple[int, float], NDArray] = {}
+
+    def column(k: int, t: float) -> NDArray:
+        if (k, t) not in cols:
+            b = lit[k]
+            cols[(k, t)] = prob.basis(beams[b].at(t), results[b].m)
+        return cols[(k, t)]
+
+    def loss(ts: NDArray) -> tuple[float, NDArray]:
+        x, r2 = prob.solve(np.concatenate([column(k, float(t)) for k, t in enumerate(ts)], axis=1))
+        return float(r2.sum()), x
+
+    n = len(lit)
+    f0, _ = loss(t0)
+    e = np.eye(n) * h
+    fp = np.array([loss(t0 + e[k])[0] for k in range(n)])
+    fm = np.array([loss(t0 - e[k])[0] for k in range(n)])
+    g = (fp - fm) / (2 * h)
+    H = np.diag((fp - 2 * f0 + fm) / h**2)
+    for a in range(n):
+        for b in range(a + 1, n):
+            H[a, b] = H[b, a] = (loss(t0 + e[a] + e[b])[0] - loss(t0 + e[a] - e[b])[0]
+                                 - loss(t0 - e[a] + e[b])[0] + loss(t0 - e[a] - e[b])[0]) / (4 * h * h)
+    try:
+        np.linalg.cholesky(H)
+    except np.linalg.LinAlgError:
+        return results, 0.0  # not a minimum's neighbourhood: leave it to the searches
+    step = -np.linalg.solve(H, g)
+    big = float(np.max(np.abs(step)))
+    if big > max_step > 0:
+        step *= max_step / big
+    lo = np.array([ranges[b][0] for b in lit])
+    hi = np.array([ranges[b][1] for b in lit])
+    for _ in range(4):
+        t1 = np.clip(t0 + step, lo, hi)
+        f1, x = loss(t1)
+        if f1 < f0:
+            out = list(results)
+            for k, b in enumerate(lit):
+                m = x[3 * k:3 * k + 3]
+                out[b] = replace(results[b], t=float(t1[k]), point=beams[b].at(float(t1[k])),
+                                 m=m if np.linalg.norm(m) > 0 else results[b].m)
+            return out, float(np.max(np.abs(t1 - t0)))
+        step *= 0.5
+    return results, 0.0
 
 
 def rank_assignments(views: list[FitView], lines: list[Line3D],
@@ -193,7 +302,7 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
                      medium: Medium, box: tuple[NDArray, NDArray],
                      surfaces: Surfaces | None = None,
                      settings: FitSettings | None = None, joint_top: int = 3,
-                     screen_pixels: int = 400) -> tuple[int, list[float]]:
+                     screen_pixels: int = 400) -> tuple[int, list[float], dict]:
     """Which set of candidate beams explains the images best (matching trails by the model).
 
     Every candidate line (a pair of trails of two cameras) is fitted alone (a coarser
@@ -216,6 +325,12 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
         Index of the assignment with the lowest loss.
     losses : list of float
         Loss of each assignment (after its joint fit for the ``joint_top`` best).
+    fit : dict
+        The winner's quick joint fit, a start for :func:`fit_points`: ``results`` (one
+        FitResult per line of the assignment, in its order; None when no quick joint fit
+        ran, i.e. for a single assignment), ``last_move_mm`` (its last round's largest
+        move), ``coarse_step_mm`` (its coarse step) and ``independent_t_mm`` (each line's
+        fit alone, as :func:`fit_points` reports it).
     """
     settings = FitSettings() if settings is None else settings
     surfaces = empty_surfaces() if surfaces is None else surfaces
@@ -249,13 +364,24 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
     # wrong pairing)
     losses = list(first)
     top = list(np.argsort(first)[:joint_top]) if len(assignments) > 1 else []
+    fits: dict[int, tuple[list[FitResult], dict]] = {}
     for k in top:
         a = assignments[k]
-        res, _ = _descent(prob, [lines[i] for i in a], [ranges[i] for i in a], quick, rounds=3,
-                          tol_mm=quick.fine_step_mm)
-        losses[k] = _fit_loss(prob, res)
+        # from the lines' fits alone on these pixels (started from the screen's short
+        # joint fit instead, on the 4-beam shot of benchmarks/multibeam.md the wrong
+        # pairing won: 15 mm off)
+        fits[k] = _descent(prob, [lines[i] for i in a], [ranges[i] for i in a], quick,
+                           rounds=3, tol_mm=quick.fine_step_mm)
+        losses[k] = _fit_loss(prob, fits[k][0])
     ranked = [losses[k] if k in top else float("inf") for k in range(len(assignments))]
-    return int(np.argmin(ranked)), losses
+    best = int(np.argmin(ranked))
+    fit: dict = {"results": None, "last_move_mm": float("inf"),
+                 "coarse_step_mm": quick.coarse_step_mm, "independent_t_mm": None}
+    if best in fits:
+        res, info = fits[best]
+        fit.update(results=res, last_move_mm=info["moves_mm"][-1] if info["moves_mm"] else
+                   float("inf"), independent_t_mm=info["independent_t_mm"])
+    return best, losses, fit
 
 
 def _joint_loss(prob: _Problem, columns: list[NDArray | None]) -> float:
