@@ -303,3 +303,39 @@ def test_fine_walk_equals_the_whole_lattice_on_single_minimum_curves(n, start, c
     start anywhere), the walk's minima and parabola points are the whole lattice's."""
     lattice = -3.0 + 0.25 * np.arange(n)
     _check_walk(lattice, start, centres, widths[: len(centres)])
+
+
+class _RayCam(_Cam):
+    """A `_Cam` with rays along +z (or -z: away from the tank) from z = -100."""
+
+    def __init__(self, name, away=False):
+        self.name, self.away = name, away
+
+    def rays(self, uv):
+        uv = np.asarray(uv, float)
+        o = np.column_stack([uv, np.full(len(uv), -100.0)])
+        d = np.tile([0.0, 0.0, -1.0 if self.away else 1.0], (len(uv), 1))
+        return o, d
+
+
+def test_problem_leaves_out_a_camera_whose_rays_all_miss_the_tank():
+    """A camera with drawn pixels whose rays all miss the tank box is not one of the
+    fit's cameras: no name, no pixels, no column (before, its name stayed without any
+    pixel, and the per-camera columns no longer matched the names)."""
+    from scatterscan.estimate.modelfit import _Problem
+    from scatterscan.geometry.lines import Line3D
+    from scatterscan.geometry.primitives import empty_surfaces
+    from scatterscan.physics.medium import Medium
+
+    img, excluded = _image(0)
+    views = [FitView(_RayCam("front"), img, excluded),
+             FitView(_RayCam("away", away=True), img, excluded),
+             FitView(_RayCam("side"), img, excluded)]
+    beam = Line3D(np.array([100.0, 80.0, 50.0]), np.array([0.6, 0.8, 0.0]))
+    seg = beam.at(np.array([0.0, 100.0]))
+    box = (np.zeros(3), np.full(3, 1000.0))
+    prob = _Problem(views, beam, seg, Medium(), box, empty_surfaces(), FitSettings(n_pixels=300))
+    assert prob.names == ["front", "side"]
+    assert prob.n_pixels == {"front": 300, "away": 0, "side": 300}
+    assert prob.onehot.shape == (600, 2)
+    np.testing.assert_array_equal(np.unique(prob.cam), [0, 2])

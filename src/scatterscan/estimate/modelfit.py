@@ -596,7 +596,9 @@ class _Problem:
         drawn = [ci for ci in range(len(views)) if draws[ci].shape[0] > 0]
         pixels = per_camera_or_raise(camera_pixels, drawn)
         for ci, v in enumerate(views):
-            if ci not in pixels:
+            if ci not in pixels or pixels[ci][4].size == 0:
+                # nothing drawn, or every drawn pixel's ray misses the tank: not a camera of
+                # this fit (its name would have no pixels, nor a column of the model)
                 self.n_pixels[v.camera.name] = 0
                 continue
             o, d, sn, sf, y, gain = pixels[ci]
