@@ -13,7 +13,9 @@ the superposed halos and, for comparison (two beams), with independent fits (eac
 beam's model lacking the other beams' halos, ``joint_rounds=0``; the trails are still
 matched with the joint model). Prints a Markdown table and writes
 ``benchmarks/multibeam.md`` (only when every scene runs in full: ``--beams`` and
-``--shots``, a subset or the first N shots of each scene, print the table only).
+``--shots``, a subset or the first N shots of each scene, print the table only). The
+"1σ coverage" column is the share of ok points whose 1-sigma interval along the beam
+holds the true point (``evaluate``'s ``sigma_coverage``).
 """
 
 from __future__ import annotations
@@ -65,13 +67,15 @@ def main() -> None:
             d2 = " / ".join(fmt(v) for v in s["median_2d_px"].values()) or "–"
             how = "–" if beams == 1 else ("joint" if joint else "independent")
             matched = sum(1 for sh in rep["shots"] if isinstance(sh.get("matching"), dict))
+            cover = ("–" if not s.get("sigma_n") else
+                     f"{100 * s['sigma_coverage']:.0f} % of {s['sigma_n']}")
             rows.append(f"| {beams} | {len(rep['shots'])} | {how} | {s['n_ok']}/{s['n']} "
                         f"| {fmt(s['median_3d_mm'])} | {fmt(s['max_3d_mm'])} | {d2} "
-                        f"| {matched} | {wall / max(len(rep['shots']), 1):.0f} |")
+                        f"| {cover} | {matched} | {wall / max(len(rep['shots']), 1):.0f} |")
             print(rows[-1], flush=True)
     head = ("| beams per shot | shots | fit | ok points | median 3D (mm) | max 3D (mm) "
-            "| median 2D (px, per camera) | shots matched by the model | s/shot |\n"
-            "|---|---|---|---|---|---|---|---|---|")
+            "| median 2D (px, per camera) | 1σ coverage | shots matched by the model | s/shot |\n"
+            "|---|---|---|---|---|---|---|---|---|---|")
     table = f"Resolution {w}x{h}, beams unknown (two views).\n\n" + head + "\n" + "\n".join(rows)
     if wanted == {1, 2, 4} and args.shots is None:
         (HERE / "multibeam.md").write_text(table + "\n")

@@ -157,6 +157,9 @@ def test_two_unknown_beams_joint_fit(two_beams):
     jf = rep["joint_fit"]
     assert jf["start"] == "the matching's quick joint fit"
     assert jf["rounds"] < 8 and jf["moves_mm"][-1] <= 0.02
+    # each beam's sigma widened to the marginal width (the other beam's point free)
+    assert len(jf["sigma_inflation"]) == 2 and min(jf["sigma_inflation"]) > 1.0
+    assert [b["sigma_inflation"] for b in rep["beams"]] == jf["sigma_inflation"]
     # without the other beam's halo in the model, each beam's point is pulled far off
     # (the joint fit starts from these independent fits)
     truth = {r.key: np.array(r.xyz) for r in read_truth_csv(sim.truth_csv).rows}

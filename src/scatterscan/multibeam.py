@@ -255,10 +255,11 @@ def reconstruct_multibeam(scan: Scan, shot_id: str, masks: dict[str, np.ndarray]
                 info["independent_t_mm"] = start["independent_t_mm"]  # type: ignore[index]
             rep["joint_fit"] = info
             tm["estimate"] = time.perf_counter() - t
-            for k, res in zip(live, results, strict=True):
+            inflation = info.get("sigma_inflation", [1.0] * len(live))
+            for k, res, f in zip(live, results, inflation, strict=True):
                 e = rep["beams"][k]
                 e.update({"t_mm": res.t, "reduced_chi2": res.reduced_chi2, "normal":
-                          res.normal.tolist(), "sigma_mm": res.t_sigma,
+                          res.normal.tolist(), "sigma_mm": res.t_sigma, "sigma_inflation": f,
                           "per_camera_t_mm": res.per_camera_t})
                 ts = list(res.per_camera_t.values())
                 dis = float(np.ptp(ts)) if len(ts) > 1 else float("nan")

@@ -170,3 +170,23 @@ def test_descent_takes_newton_steps_only_near_the_points(monkeypatch):
     _, info = multifit._descent(prob, beams, [(0.0, 200.0)] * 2, FitSettings(), rounds=8,
                                 tol_mm=0.02)
     assert steps == [] and "newton_mm" not in info
+
+
+def test_joint_inflation_is_the_marginal_over_the_conditional_width():
+    """On the quadratic loss ``d^T A d`` the Hessian is ``2 A``: each beam's factor is
+    ``sqrt(A_bb (A^-1)_bb)`` (two beams: ``1 / sqrt(1 - rho^2)``), 1 for uncoupled beams."""
+    A = np.array([[2.0, 0.9, 0.3], [0.9, 1.5, 0.6], [0.3, 0.6, 1.0]])
+    beams, fits = _fits([10.0, 21.0, 30.0])
+    got = multifit._joint_inflation(_Quadratic(A, [10.3, 20.7, 29.6]), beams, fits, 0.25)
+    want = np.sqrt(np.diag(A) * np.diag(np.linalg.inv(A)))
+    np.testing.assert_allclose(got, want, rtol=1e-9)
+    assert min(got) > 1.0
+    beams, fits = _fits([10.0, 20.0])
+    rho = 0.6
+    got = multifit._joint_inflation(_Quadratic([[1.0, rho], [rho, 1.0]], [11.0, 21.0]), beams,
+                                    fits, 0.25)
+    np.testing.assert_allclose(got, [1 / np.sqrt(1 - rho**2)] * 2, rtol=1e-9)
+    got = multifit._joint_inflation(_Quadratic(np.eye(2), [11.0, 21.0]), beams, fits, 0.25)
+    np.testing.assert_allclose(got, [1.0, 1.0], rtol=1e-9)
+    saddle = _Quadratic([[1.0, 0.0], [0.0, -1.0]], [11.0, 21.0])
+    assert multifit._joint_inflation(saddle, beams, fits, 0.25) == [1.0, 1.0]

@@ -30,7 +30,9 @@ white plate: points 2-9 mm off, the joint loss at the true points 40 % below the
 once their clamps start from the normal).
 
 Each beam's :class:`~scatterscan.estimate.modelfit.FitResult` comes from its last
-search (its 1-sigma from that search's chi-square curve, the other beams held fixed).
+search; its 1-sigma from that search's chi-square curve (the other beams held fixed)
+is widened by ``sqrt(H_bb (H^-1)_bb)`` of the joint loss's Hessian in all the ``t``'s
+(:func:`_joint_inflation`): the width with the other beams' points free.
 Glossy lobes are not part of the joint model.
 """
 
@@ -121,11 +123,13 @@ def fit_points(views: list[FitView], beams: list[Line3D], t_ranges: list[tuple[f
     Returns
     -------
     results : list of FitResult
-        One per beam, in the order of ``beams``.
+        One per beam, in the order of ``beams``; each ``t_sigma`` is widened by its
+        ``sigma_inflation`` (the other beams' points free, :func:`_joint_inflation`).
     info : dict
-        ``rounds`` run, ``moves_mm`` (largest move per round), ``independent_t_mm``
-        (step 1's ``t`` per beam; the start's ``t`` when ``start`` is given) and
-        ``n_pixels`` of the union.
+        ``rounds`` run, ``moves_mm`` (largest move per round), ``newton_mm`` (each joint
+        Newton step's largest move), ``sigma_inflation`` (per beam; with ``rounds > 0``),
+        ``independent_t_mm`` (step 1's ``t`` per beam; the start's ``t`` when ``start`` is
+        given) and ``n_pixels`` of the union.
     """
     settings = FitSettings() if settings is None else settings
     if len(beams) != len(t_ranges) or not beams:
@@ -151,6 +155,12 @@ def fit_points(views: list[FitView], beams: list[Line3D], t_ranges: list[tuple[f
         raise ValueError("give one start per beam")
     results, info = _descent(prob, beams, ranges, settings, rounds, tol_mm, start=start,
                              start_move_mm=start_move_mm, newton=True)
+    if rounds > 0 and len(results) == len(beams):
+        # each t_sigma is the width with the other beams held: widen it to the marginal one
+        inflation = _joint_inflation(prob, beams, results, settings.fine_step_mm)
+        results = [replace(r, t_sigma=r.t_sigma * f) for r, f in zip(results, inflation,
+                                                                     strict=True)]
+        info["sigma_inflation"] = inflation
     info["n_pixels"] = prob.n_pixels
     return results, info
 
@@ -222,33 +232,25 @@ def _descent(prob: _Problem, beams: list[Line3D], ranges: list[tuple[float, floa
     return [r for r in results if r is not None], info
 
 
-def _newton_step(prob: _Problem, beams: list[Line3D], ranges: list[tuple[float, float]],
-                 results: list[FitResult], h: float,
-                 max_step: float) -> tuple[list[FitResult], float]:
-    """One Newton step of all the beams' ``t`` together on the joint loss.
-
-    Coordinate descent converges linearly where the beams' halos overlap (on the 4-beam
-    shot of ``benchmarks/multibeam.md`` each round's largest move was 0.6 times the last
-    one's, 3.3 mm to 0.1 mm in 8 rounds). The joint loss ``F(t_1 ... t_B)`` (every lit
-    beam's halo at its ``t``, clamped with its current ``m``, all ``m`` and the cameras'
-    constants solved together: the model each beam's search sees) is expanded to second
-    order by central differences of step ``h`` (``3 B`` halo bases, ``1 + 2 B + 2 B (B -
-    1)`` solves); the step ``-H^-1 g`` is taken when ``H`` is positive definite, scaled to
-    at most ``max_step`` and kept in the ranges, and halved (at most 3 times) until ``F``
-    decreases. Each beam's result gets the new ``t``, point and ``m`` (what the next
-    round's searches use); the rest stays that of its last search, which the next round
-    replaces.
+def _joint_expansion(prob: _Problem, beams: list[Line3D], results: list[FitResult],
+                     h: float):
+    """The joint loss ``F(t_1 ... t_B)`` of the lit beams near their results, to second
+    order: every lit beam's halo at its ``t``, clamped with its current ``m``, all ``m``
+    and the cameras' constants solved together (the model each beam's search sees), by
+    central differences of step ``h`` (``3 B`` halo bases, ``1 + 2 B + 2 B (B - 1)``
+    solves).
 
     Returns
     -------
-    results : list of FitResult
-        Updated (the same when no step was taken).
-    step : float
-        The largest move (mm), 0 when no step was taken.
+    lit : list of int
+        The beams with light (``m != 0``), the order of ``g`` and ``H``; empty when fewer
+        than 2 (nothing joint).
+    t0, f0, g, H : ndarray, float, ndarray, ndarray
+        Their ``t``'s, ``F`` there, its gradient and Hessian.
+    loss : callable
+        ``loss(ts) -> (F, x)`` at other ``t``'s of the lit beams (their bases kept).
     """
     lit = [b for b, r in enumerate(results) if np.linalg.norm(r.m) > 0]
-    if len(lit) < 2:
-        return results, 0.0
     t0 = np.array([results[b].t for b in lit])
     cols: dict[tuple[int, float], NDArray] = {}
 
@@ -263,6 +265,8 @@ def _newton_step(prob: _Problem, beams: list[Line3D], ranges: list[tuple[float, 
         return float(r2.sum()), x
 
     n = len(lit)
+    if n < 2:
+        return [], t0, float("nan"), np.zeros(0), np.zeros((0, 0)), loss
     f0, _ = loss(t0)
     e = np.eye(n) * h
     fp = np.array([loss(t0 + e[k])[0] for k in range(n)])
@@ -273,10 +277,41 @@ def _newton_step(prob: _Problem, beams: list[Line3D], ranges: list[tuple[float, 
         for b in range(a + 1, n):
             H[a, b] = H[b, a] = (loss(t0 + e[a] + e[b])[0] - loss(t0 + e[a] - e[b])[0]
                                  - loss(t0 - e[a] + e[b])[0] + loss(t0 - e[a] - e[b])[0]) / (4 * h * h)
+    return lit, t0, f0, g, H, loss
+
+
+def _positive_definite(H: NDArray) -> bool:
     try:
         np.linalg.cholesky(H)
     except np.linalg.LinAlgError:
-        return results, 0.0  # not a minimum's neighbourhood: leave it to the searches
+        return False
+    return True
+
+
+def _newton_step(prob: _Problem, beams: list[Line3D], ranges: list[tuple[float, float]],
+                 results: list[FitResult], h: float,
+                 max_step: float) -> tuple[list[FitResult], float]:
+    """One Newton step of all the beams' ``t`` together on the joint loss.
+
+    Coordinate descent converges linearly where the beams' halos overlap (on the 4-beam
+    shot of ``benchmarks/multibeam.md`` each round's largest move was 0.6 times the last
+    one's, 3.3 mm to 0.1 mm in 8 rounds). The joint loss is expanded to second order
+    (:func:`_joint_expansion`); the step ``-H^-1 g`` is taken when ``H`` is positive
+    definite, scaled to at most ``max_step`` and kept in the ranges, and halved (at most
+    3 times) until the loss decreases. Each beam's result gets the new ``t``, point and
+    ``m`` (what the next round's searches use); the rest stays that of its last search,
+    which the next round replaces.
+
+    Returns
+    -------
+    results : list of FitResult
+        Updated (the same when no step was taken).
+    step : float
+        The largest move (mm), 0 when no step was taken.
+    """
+    lit, t0, f0, g, H, loss = _joint_expansion(prob, beams, results, h)
+    if not lit or not _positive_definite(H):
+        return results, 0.0  # nothing joint, or not a minimum's neighbourhood
     step = -np.linalg.solve(H, g)
     big = float(np.max(np.abs(step)))
     if big > max_step > 0:
@@ -295,6 +330,23 @@ def _newton_step(prob: _Problem, beams: list[Line3D], ranges: list[tuple[float, 
             return out, float(np.max(np.abs(t1 - t0)))
         step *= 0.5
     return results, 0.0
+
+
+def _joint_inflation(prob: _Problem, beams: list[Line3D], results: list[FitResult],
+                     h: float) -> list[float]:
+    """Per beam, how much wider its ``t`` is with the other beams' ``t`` free than with
+    them fixed: ``sqrt(H_bb (H^-1)_bb)`` of the joint loss's Hessian at the results
+    (:func:`_joint_expansion`; 1 for a beam without light, or where ``H`` is not
+    positive definite). Each beam's ``t_sigma`` comes from its own search with the others
+    held, which is the conditional width; where halos overlap the points trade off."""
+    out = [1.0] * len(results)
+    lit, _, _, _, H, _ = _joint_expansion(prob, beams, results, h)
+    if not lit or not _positive_definite(H):
+        return out
+    cov = np.linalg.inv(H)
+    for k, b in enumerate(lit):
+        out[b] = float(np.sqrt(max(H[k, k] * cov[k, k], 1.0)))
+    return out
 
 
 def rank_assignments(views: list[FitView], lines: list[Line3D],
