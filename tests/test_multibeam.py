@@ -143,10 +143,24 @@ def two_beams(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_two_unknown_beams_joint_fit(two_beams):
+def test_two_unknown_beams_joint_fit(two_beams, monkeypatch):
+    from scatterscan.estimate import multifit
+
     d, sim = two_beams
     settings = ReconstructSettings(fit=FitSettings(n_pixels=1500))
+    alone = []  # the searches of a line alone (no other beam's halo in the model)
+    real_search = multifit._search
+
+    def spy(prob, beam, lo, hi, s):
+        if prob.extra is None and prob.hint is None:
+            alone.append((tuple(beam.point), tuple(beam.direction)))
+        return real_search(prob, beam, lo, hi, s)
+
+    monkeypatch.setattr(multifit, "_search", spy)
     res = reconstruct_scan(d / "unknown", d / "out", settings=settings)
+    # 2 x 2 trails: 4 candidate lines, each fitted alone once (the first ranking and the
+    # start of both pairings' quick joint fits); the final fit starts from the winner's
+    assert len(alone) == len(set(alone)) == 4
     assert [r.key for r in res.rows] == ["m01:1", "m01:2"]
     ev = evaluate(d / "out" / "points.csv", sim.truth_csv)["summary"]
     assert ev["n_ok"] == ev["n"] == 2

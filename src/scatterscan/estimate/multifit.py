@@ -401,14 +401,23 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
     quick = replace(settings, coarse_step_mm=2 * settings.coarse_step_mm, fine_step_mm=1.0,
                     fine_halfwidth_mm=settings.coarse_step_mm)
     ranges = [(float(t0), float(max(t1, t0 + 1.0))) for t0, t1 in t_ranges]
+    alone: dict[int, FitResult] = {}
+
+    def alone_fit(i: int) -> FitResult:
+        """Line ``i`` fitted alone over these pixels (the others' halos left out): the
+        first step of every quick joint fit with it, computed once."""
+        if i not in alone:
+            prob.beam = lines[i]
+            alone[i] = _search(prob, lines[i], *ranges[i], quick)
+        return alone[i]
+
     if len(assignments) > joint_top and screen_pixels > 0:
         first = _screen(prob.subset(screen_pixels), lines, ranges, assignments, quick)
     else:
         # 1. every candidate line alone: a first ranking (each line's halo at its own minimum)
         cols = []
-        for line, (t0, t1) in zip(lines, ranges, strict=True):
-            prob.beam = line
-            res = _search(prob, line, t0, t1, quick)
+        for i in range(len(lines)):
+            res = alone_fit(i)
             cols.append(prob.basis(res.point, res.m) if np.linalg.norm(res.m) > 0 else None)
         first = [_joint_loss(prob, [cols[i] for i in a]) for a in assignments]
     # 2. the best few: a (quick) joint fit each, on the same pixels, scored the same way
@@ -419,11 +428,13 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
     fits: dict[int, tuple[list[FitResult], dict]] = {}
     for k in top:
         a = assignments[k]
-        # from the lines' fits alone on these pixels (started from the screen's short
-        # joint fit instead, on the 4-beam shot of benchmarks/multibeam.md the wrong
-        # pairing won: 15 mm off)
+        # from the lines' fits alone on these pixels, each computed once for all the
+        # pairings (the descent's own first step, the same numbers); started from the
+        # screen's short joint fit instead, on the 4-beam shot of benchmarks/multibeam.md
+        # the wrong pairing won (15 mm off)
         fits[k] = _descent(prob, [lines[i] for i in a], [ranges[i] for i in a], quick,
-                           rounds=3, tol_mm=quick.fine_step_mm)
+                           rounds=3, tol_mm=quick.fine_step_mm,
+                           start=[alone_fit(i) for i in a])
         losses[k] = _fit_loss(prob, fits[k][0])
     ranked = [losses[k] if k in top else float("inf") for k in range(len(assignments))]
     best = int(np.argmin(ranked))
