@@ -18,7 +18,8 @@ Here a shot may hold ``N`` beams (a multi-beam projector, a diffractive element)
    their lines are only reported). When beams lie close together, give ``lasers``.
 3. **Points.** All trails' bands and the object masks are left out; the beams' points
    are found together by the joint fit of their superposed halos
-   (:func:`scatterscan.estimate.multifit.fit_points`).
+   (:func:`scatterscan.estimate.multifit.fit_points`), started from the matching's quick
+   joint fit of the winning assignment when the model matched the trails.
 
 Each beam gives its own row (``beam`` column, 1-based in the order of ``lasers`` or, for
 unknown beams, of the first camera's trails by brightness); a beam that fails gets its
