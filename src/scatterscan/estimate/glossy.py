@@ -53,6 +53,7 @@ from scipy.optimize import minimize
 
 from ..geometry.lines import Line3D
 from ..physics.halo import Lobe, halo_radiance
+from .curvature import central_expansion, marginal_widening
 
 __all__ = ["LOBE_EXPONENTS", "glossy_loss", "glossy_search", "incident", "lobe_inflation",
            "refine_lobe"]
@@ -269,25 +270,14 @@ def lobe_inflation(prob, beam: Line3D, t: float, n: NDArray, e: float, reflected
     e1, e2 = _frame(n)
     h = np.array([max(float(t_sigma), 0.02), _HESSIAN_STEPS[0], _HESSIAN_STEPS[0],
                   _HESSIAN_STEPS[1]])
-    dim = h.size
-    cache: dict[tuple[int, ...], float] = {} if loss is None else {(0,) * dim: float(loss)}
+    at_fit = {} if loss is None else {(0,) * h.size: float(loss)}
 
     def f(k: tuple[int, ...]) -> float:  # loss at the offsets k (in steps) from the fit
-        if k not in cache:
-            v = np.asarray(k, float) * h
-            cache[k] = glossy_loss(prob, beam.at(t + v[0]), _normal(n, e1, e2, v[1:3]),
-                                   float(e * np.exp(v[3])), reflected)[0]
-        return cache[k]
+        if k in at_fit:
+            return at_fit[k]
+        v = np.asarray(k, float) * h
+        return glossy_loss(prob, beam.at(t + v[0]), _normal(n, e1, e2, v[1:3]),
+                           float(e * np.exp(v[3])), reflected)[0]
 
-    unit = np.eye(dim, dtype=int)
-    f0 = f((0,) * dim)
-    H = np.empty((dim, dim))
-    for i in range(dim):
-        H[i, i] = (f(tuple(unit[i])) - 2 * f0 + f(tuple(-unit[i]))) / h[i] ** 2
-        for j in range(i):
-            pp, mm = tuple(unit[i] + unit[j]), tuple(-unit[i] - unit[j])
-            H[i, j] = H[j, i] = (f(pp) - f(tuple(unit[i])) - f(tuple(unit[j])) + 2 * f0
-                                 - f(tuple(-unit[i])) - f(tuple(-unit[j])) + f(mm)) / (2 * h[i] * h[j])
-    if not np.all(np.linalg.eigvalsh(H) > 0):
-        return float("nan")
-    return float(np.sqrt(H[0, 0] * np.linalg.inv(H)[0, 0]))
+    widening = marginal_widening(central_expansion(f, h)[2])
+    return float("nan") if widening is None else float(widening[0])

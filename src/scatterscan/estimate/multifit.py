@@ -47,6 +47,7 @@ from numpy.typing import NDArray
 from ..geometry.lines import Line3D
 from ..geometry.primitives import Surfaces, empty_surfaces
 from ..physics.medium import Medium
+from .curvature import central_expansion, marginal_widening
 from .modelfit import FitResult, FitSettings, FitView, _Problem, _search
 
 __all__ = ["fit_points", "rank_assignments"]
@@ -237,8 +238,8 @@ def _joint_expansion(prob: _Problem, beams: list[Line3D], results: list[FitResul
     """The joint loss ``F(t_1 ... t_B)`` of the lit beams near their results, to second
     order: every lit beam's halo at its ``t``, clamped with its current ``m``, all ``m``
     and the cameras' constants solved together (the model each beam's search sees), by
-    central differences of step ``h`` (``3 B`` halo bases, ``1 + 2 B + 2 B (B - 1)``
-    solves).
+    central differences of step ``h`` (:func:`~scatterscan.estimate.curvature.
+    central_expansion`: ``3 B`` halo bases, ``1 + 2 B + B (B - 1)`` solves).
 
     Returns
     -------
@@ -264,28 +265,11 @@ def _joint_expansion(prob: _Problem, beams: list[Line3D], results: list[FitResul
         x, r2 = prob.solve(np.concatenate([column(k, float(t)) for k, t in enumerate(ts)], axis=1))
         return float(r2.sum()), x
 
-    n = len(lit)
-    if n < 2:
+    if len(lit) < 2:
         return [], t0, float("nan"), np.zeros(0), np.zeros((0, 0)), loss
-    f0, _ = loss(t0)
-    e = np.eye(n) * h
-    fp = np.array([loss(t0 + e[k])[0] for k in range(n)])
-    fm = np.array([loss(t0 - e[k])[0] for k in range(n)])
-    g = (fp - fm) / (2 * h)
-    H = np.diag((fp - 2 * f0 + fm) / h**2)
-    for a in range(n):
-        for b in range(a + 1, n):
-            H[a, b] = H[b, a] = (loss(t0 + e[a] + e[b])[0] - loss(t0 + e[a] - e[b])[0]
-                                 - loss(t0 - e[a] + e[b])[0] + loss(t0 - e[a] - e[b])[0]) / (4 * h * h)
+    f0, g, H = central_expansion(lambda k: loss(t0 + h * np.asarray(k, float))[0],
+                                 np.full(len(lit), h))
     return lit, t0, f0, g, H, loss
-
-
-def _positive_definite(H: NDArray) -> bool:
-    try:
-        np.linalg.cholesky(H)
-    except np.linalg.LinAlgError:
-        return False
-    return True
 
 
 def _newton_step(prob: _Problem, beams: list[Line3D], ranges: list[tuple[float, float]],
@@ -310,7 +294,7 @@ def _newton_step(prob: _Problem, beams: list[Line3D], ranges: list[tuple[float, 
         The largest move (mm), 0 when no step was taken.
     """
     lit, t0, f0, g, H, loss = _joint_expansion(prob, beams, results, h)
-    if not lit or not _positive_definite(H):
+    if not lit or marginal_widening(H) is None:
         return results, 0.0  # nothing joint, or not a minimum's neighbourhood
     step = -np.linalg.solve(H, g)
     big = float(np.max(np.abs(step)))
@@ -341,11 +325,10 @@ def _joint_inflation(prob: _Problem, beams: list[Line3D], results: list[FitResul
     held, which is the conditional width; where halos overlap the points trade off."""
     out = [1.0] * len(results)
     lit, _, _, _, H, _ = _joint_expansion(prob, beams, results, h)
-    if not lit or not _positive_definite(H):
-        return out
-    cov = np.linalg.inv(H)
-    for k, b in enumerate(lit):
-        out[b] = float(np.sqrt(max(H[k, k] * cov[k, k], 1.0)))
+    widening = marginal_widening(H) if lit else None
+    if widening is not None:
+        for k, b in enumerate(lit):
+            out[b] = float(widening[k])
     return out
 
 
