@@ -245,9 +245,8 @@ def reconstruct_multibeam(scan: Scan, shot_id: str, masks: dict[str, np.ndarray]
                                            surfaces=screens, settings=settings.fit,
                                            rounds=settings.joint_rounds,
                                            start=start["results"] if use else None,  # type: ignore[index]
-                                           start_move_mm=max(start["last_move_mm"],  # type: ignore[index]
-                                                             start["coarse_step_mm"])
-                                           if use else float("inf"))
+                                           start_move_mm=start["move_mm"] if use  # type: ignore[index]
+                                           else float("inf"))
             except ValueError as e:
                 raise ShotError("no_fit", str(e)) from None
             if use:

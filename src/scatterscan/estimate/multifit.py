@@ -363,9 +363,10 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
     fit : dict
         The winner's quick joint fit, a start for :func:`fit_points`: ``results`` (one
         FitResult per line of the assignment, in its order; None when no quick joint fit
-        ran, i.e. for a single assignment), ``last_move_mm`` (its last round's largest
-        move), ``coarse_step_mm`` (its coarse step) and ``independent_t_mm`` (each line's
-        fit alone, as :func:`fit_points` reports it).
+        ran, i.e. for a single assignment), ``move_mm`` (how far it may be from a finer
+        fit's points, :func:`fit_points`'s ``start_move_mm``: its last round's largest
+        move, at least its coarse step) and ``independent_t_mm`` (each line's fit alone,
+        as :func:`fit_points` reports it).
     """
     settings = FitSettings() if settings is None else settings
     surfaces = empty_surfaces() if surfaces is None else surfaces
@@ -421,12 +422,12 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
         losses[k] = _fit_loss(prob, fits[k][0])
     ranked = [losses[k] if k in top else float("inf") for k in range(len(assignments))]
     best = int(np.argmin(ranked))
-    fit: dict = {"results": None, "last_move_mm": float("inf"),
-                 "coarse_step_mm": quick.coarse_step_mm, "independent_t_mm": None}
+    fit: dict = {"results": None, "move_mm": float("inf"), "independent_t_mm": None}
     if best in fits:
         res, info = fits[best]
-        fit.update(results=res, last_move_mm=info["moves_mm"][-1] if info["moves_mm"] else
-                   float("inf"), independent_t_mm=info["independent_t_mm"])
+        last = info["moves_mm"][-1] if info["moves_mm"] else float("inf")
+        fit.update(results=res, move_mm=max(last, quick.coarse_step_mm),
+                   independent_t_mm=info["independent_t_mm"])
     return best, losses, fit
 
 
