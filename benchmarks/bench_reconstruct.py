@@ -12,7 +12,12 @@ time to merely read the images, as a Markdown table (also written to
 reconstructed once first, untimed, so that compiling (or loading) the Numba kernels is
 not in the times; the read and each reconstruction are timed ``--repeat`` times
 (default 2), in turn (read, fit, paper, read, ...), and the fastest run of each counts
-(on a shared machine one time varies by 2x, and the host's speed drifts over minutes).
+(on a shared machine one time varies by 2x, and the host's speed drifts over minutes);
+the last column gives each round's ratio (a read and the reconstructions right after it).
+*shot* is the sum of the shot's stages in ``report.json`` (what "s/shot" is in the other
+tables); *total* is the whole ``reconstruct_scan`` of the one-shot scan, which also
+loads the manifest, decodes the cameras' mask files and writes the results (costs of
+a scan, not of each of its shots).
 ``--profile`` runs the fit of the largest size under pyinstrument and appends its call
 tree (functions over 2 % of the time).
 """
@@ -41,7 +46,8 @@ def main() -> None:
     args = ap.parse_args()
     sizes = [(1024, 768)] + ([(4948, 3280)] if args.full else [])
     lines = ["| size | estimator | read images | images → radiance | trail | beam | medium | estimate "
-             "| total | total / read |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "| shot | total | shot / read | total / read | total / read, each round |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for w, h in sizes:
         scan = args.work / f"wp-{w}x{h}"
         if not scan.exists():
@@ -55,8 +61,10 @@ def main() -> None:
         s = load_scan(scan)
         reads = []
         best: dict[str, tuple[float, dict]] = {}
+        rounds: dict[str, list[float]] = {"fit": [], "paper": []}
         # the read and the two reconstructions in turn, --repeat times: each one's fastest
-        # run comes from the same minutes of the (shared, drifting) host
+        # run comes from the same minutes of the (shared, drifting) host, and each round's
+        # ratio compares a read with the reconstructions right after it
         for _ in range(args.repeat):
             t = time.perf_counter()
             for files in s.shot_files(s.shot_ids[0]).values():
@@ -68,16 +76,24 @@ def main() -> None:
                 t = time.perf_counter()
                 reconstruct_scan(scan, out, model=model)
                 total = time.perf_counter() - t
+                rounds[model].append(total / reads[-1])
                 if model not in best or total < best[model][0]:
                     rep = json.loads((out / "report.json").read_text())["shots"][0]
                     best[model] = (total, rep["timings_s"])
         t_read = min(reads)
         for model in ("fit", "paper"):
             total, tm = best[model]
+            # the shot's own stages (report.json's timings_s; what "s/shot" is elsewhere):
+            # the total less the scan's one-off costs (its manifest, decoding its masks,
+            # writing the results)
+            shot = sum(tm.values())
+            r = sorted(rounds[model])
             lines.append(f"| {w}x{h} | {model} | {t_read:.2f} s | {tm.get('images', 0):.2f} s | "
                          f"{tm.get('trail', 0):.2f} s | {tm.get('beam', 0):.3f} s | "
                          f"{tm.get('medium', 0):.2f} s | {tm.get('estimate', 0):.2f} s | "
-                         f"{total:.2f} s | {total / t_read:.1f}x |")
+                         f"{shot:.2f} s | {total:.2f} s | {shot / t_read:.1f}x | "
+                         f"{total / t_read:.1f}x | {r[0]:.1f}–{r[-1]:.1f}x, median "
+                         f"{r[len(r) // 2]:.1f}x |")
             print(lines[-1], flush=True)
     text = "\n".join(lines) + "\n"
     if args.profile:

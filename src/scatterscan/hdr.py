@@ -267,18 +267,23 @@ def _clip_radiance(rad: np.ndarray) -> tuple[np.ndarray, int, float, float, int]
     rad = np.ascontiguousarray(rad)
     if rad.dtype != np.float32:
         raise TypeError(f"radiance must be float32 (an HDR's), got {rad.dtype}")
-    out, bad, neg_mag, pos_mag, neg = _clip_float32(rad, rad.view(np.uint32))
+    # the output allocated by NumPy, not inside the kernel: NumPy asks Linux for
+    # transparent huge pages (``madvise``), while a Numba allocation faults in each 4 KiB
+    # page (a 4948 x 3280 float64 image: 32 000 page faults). Two full-size images take
+    # 0.03 s instead of 0.08 s in two threads (docs/performance.md)
+    out = np.empty(rad.shape)
+    bad, neg_mag, pos_mag, neg = _clip_float32(rad, rad.view(np.uint32), out)
     mags = np.array([neg_mag, pos_mag], np.uint32).view(np.float32).astype(np.float64)
     return out, int(bad), -float(mags[0]), float(mags[1]), int(neg)
 
 
 @nb.njit(cache=True, nogil=True)
-def _clip_float32(rad: np.ndarray, bits: np.ndarray):  # pragma: no cover - compiled
-    """:func:`_clip_radiance` of float32 values (``bits``: their uint32 view): the
-    counts, and the largest magnitude of the negative and of the positive values as
-    float32 bit patterns (for non-negative floats the bits order as the values)."""
+def _clip_float32(rad: np.ndarray, bits: np.ndarray, out: np.ndarray):  # pragma: no cover - compiled
+    """:func:`_clip_radiance` of float32 values (``bits``: their uint32 view) into the
+    float64 ``out`` of the same shape: the counts, and the largest magnitude of the
+    negative and of the positive values as float32 bit patterns (for non-negative floats
+    the bits order as the values)."""
     h, w = rad.shape
-    out = np.empty((h, w))
     bad, neg, lo, top = 0, 0, 0, 0
     for r in range(h):
         row, orow, brow = rad[r], out[r], bits[r]
@@ -297,5 +302,5 @@ def _clip_float32(rad: np.ndarray, bits: np.ndarray):  # pragma: no cover - comp
         neg += nn
         top = max(top, rt)
         lo = max(lo, rl)
-    return out, bad, lo, top, neg
+    return bad, lo, top, neg
 
