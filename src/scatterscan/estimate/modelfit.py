@@ -409,42 +409,49 @@ def _within(pu: float, pv: float, a0: float, a1: float, ab0: float, ab1: float, 
     return math.hypot(dx, dy) <= r_px
 
 
-@nb.njit(cache=True, nogil=True)
 def _near_segment(a0: float, a1: float, ab0: float, ab1: float, L2: float, r_px: float,
                   u0: int, u1: int, v0: int, v1: int, excluded: NDArray,
-                  image: NDArray) -> NDArray:  # pragma: no cover - compiled
+                  image: NDArray) -> NDArray:
     """Row-major indices of the pixels of ``[v0, v1] x [u0, u1]`` within ``r_px`` of the
-    segment ``a + s ab`` (``s`` in [0, 1]), not excluded, finite (ascending)."""
-    H, W = image.shape
+    segment ``a + s ab`` (``s`` in [0, 1]), not excluded, finite (ascending).
+
+    One pass over the rows' spans into a NumPy array as long as the spans (millions
+    of pixels at full size: NumPy's allocation gets huge pages, a Numba one faults in
+    each 4 KiB page); the result is its first part."""
+    spans = _stadium_spans(a0, a1, ab0, ab1, L2, r_px, u0, u1, v0, v1)
+    out = np.empty(int(np.maximum(spans[:, 1] - spans[:, 0] + 1, 0).sum()), np.int64)
+    n = _fill_near_segment(a0, a1, ab0, ab1, L2, r_px, v0, spans, excluded, image, out)
+    return out[:n]
+
+
+@nb.njit(cache=True, nogil=True)
+def _stadium_spans(a0: float, a1: float, ab0: float, ab1: float, L2: float, r_px: float,
+                   u0: int, u1: int, v0: int, v1: int) -> NDArray:  # pragma: no cover - compiled
+    """:func:`_stadium_span` of each row ``v0 ... v1``, as ``(rows, 2)``."""
     nr = v1 - v0 + 1
-    r2_lo, r2_hi = r_px * r_px * (1.0 - 1e-9), r_px * r_px * (1.0 + 1e-9)
     spans = np.empty((nr, 2), np.int64)
     for i in range(nr):
         spans[i, 0], spans[i, 1] = _stadium_span(float(v0 + i), a0, a1, ab0, ab1, L2, r_px, u0, u1)
-    counts = np.zeros(nr + 1, np.int64)
-    for i in range(nr):
+    return spans
+
+
+@nb.njit(cache=True, nogil=True)
+def _fill_near_segment(a0: float, a1: float, ab0: float, ab1: float, L2: float, r_px: float,
+                       v0: int, spans: NDArray, excluded: NDArray, image: NDArray,
+                       out: NDArray) -> int:  # pragma: no cover - compiled
+    """:func:`_near_segment`'s pixels of the rows' ``spans`` into ``out``; how many."""
+    W = image.shape[1]
+    r2_lo, r2_hi = r_px * r_px * (1.0 - 1e-9), r_px * r_px * (1.0 + 1e-9)
+    k = 0
+    for i in range(spans.shape[0]):
         v = v0 + i
         pv = float(v)
-        n = 0
         for u in range(spans[i, 0], spans[i, 1] + 1):
-            pu = float(u)
-            if _within(pu, pv, a0, a1, ab0, ab1, L2, r_px, r2_lo, r2_hi) and \
-                    not excluded[v, u] and math.isfinite(image[v, u]):
-                n += 1
-        counts[i + 1] = n
-    offs = np.cumsum(counts)
-    out = np.empty(offs[-1], np.int64)
-    for i in range(nr):
-        v = v0 + i
-        pv = float(v)
-        k = offs[i]
-        for u in range(spans[i, 0], spans[i, 1] + 1):
-            pu = float(u)
-            if _within(pu, pv, a0, a1, ab0, ab1, L2, r_px, r2_lo, r2_hi) and \
+            if _within(float(u), pv, a0, a1, ab0, ab1, L2, r_px, r2_lo, r2_hi) and \
                     not excluded[v, u] and math.isfinite(image[v, u]):
                 out[k] = v * W + u
                 k += 1
-    return out
+    return k
 
 
 @nb.njit(cache=True, inline="always")
