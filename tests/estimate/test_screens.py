@@ -45,3 +45,72 @@ def test_spot_hidden_edge_cases():
     assert seen and mx == img[mask].max()
     img[25, 55] = np.nan
     assert np.isnan(_band_and_mask_max(img, mask, trail)[1])  # as np.max
+
+
+# ------------------------------------------------------------ screens from the masks
+
+
+@pytest.fixture(scope="module")
+def occluded_views():
+    """The `occluded-plate` rig at 1024 x 768: cameras and their masks of everything in
+    the tank (one ray per pixel centre, as a binary mask holds), the sheets' top edge at
+    y = -10 mm and the plate's top corner 1.8 mm above it."""
+    from scatterscan.simulate.render import check_scene, object_masks
+    from scatterscan.simulate.scenes import builtin_scene
+
+    scene = builtin_scene("occluded-plate", 1024, 768, shots=1)
+    surfaces, prim_body, _, cams = check_scene(scene)
+    masks = [object_masks(scene, c, surfaces, prim_body, roles=("target", "occluder"), ss=1)
+             for c in cams]
+    plate = next(b for b in scene.bodies if b.role == "target").geometry.vertices()
+    return cams, masks, float(plate[:, 1].max())
+
+
+@pytest.mark.parametrize("stride_px", [4, 8])
+def test_screens_outline_the_sheets_at_their_top_edge(occluded_views, stride_px):
+    """The faces' top edges lie on the sheets' (within half a pixel), not on the plate's
+    corner seen above them (another depth) nor on the nearest grid row inside."""
+    from scatterscan.estimate.screens import screens_from_masks
+
+    cams, masks, plate_top = occluded_views
+    assert plate_top > -10.0 + 1.5  # the plate's corner is seen above the sheets
+    box = (np.full(3, -300.0), np.full(3, 300.0))
+    scr, info = screens_from_masks(cams, masks, [True, True], box, stride_px=stride_px)
+    assert [f["planar_faces"] for f in info] == [1, 1]
+    px_mm = 1.0 / abs(cams[0].K[1, 1])
+    P = scr.polys[:, :3].reshape(-1, 3)
+    top = P[P[:, 1] > -100.0]
+    assert top.size
+    np.testing.assert_allclose(top[:, 1], -10.0, atol=0.5 * px_mm)
+    # the front face on the front sheet's plane, the side face on the side sheet's
+    n = np.cross(scr.polys[:, 1] - scr.polys[:, 0], scr.polys[:, 2] - scr.polys[:, 0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    front = np.abs(n[:, 2]) > 0.99
+    assert front.any() and (~front).any()
+    np.testing.assert_allclose(scr.polys[front, :3, 2], 110.0, atol=0.5)
+    np.testing.assert_allclose(scr.polys[~front, :3, 0], 110.0, atol=0.5)
+
+
+def test_close_seams_overlaps_the_faces_whichever_side_a_corner_lies():
+    """Two faces meeting at a right angle end ``overlap_mm`` past each other's plane:
+    a corner short of the other plane moves across it, one already past stays past."""
+    from scatterscan.estimate.screens import _close_seams
+
+    def face(P, n):
+        P = np.asarray(P, float)
+        n = np.asarray(n, float)
+        return (P, [], n, float(P[0] @ n))
+
+    # a: the plane z = 110, x from -150 to 109.7 (short of b) / 110.2 (past b)
+    # b: the plane x = 110, z from -150 to 110
+    for x_end in (109.7, 110.2):
+        a = face([[-150, -10, 110], [x_end, -10, 110], [x_end, -188, 110], [-150, -188, 110]],
+                 [0, 0, 1])
+        b = face([[110, -10, -150], [110, -10, 110], [110, -188, 110], [110, -188, -150]],
+                 [1, 0, 0])
+        faces = [a, b]
+        _close_seams(faces, overlap_mm=0.5)
+        xs = faces[0][0][:, 0]
+        np.testing.assert_allclose(sorted(xs), [-150, -150, 110.5, 110.5])
+        # b's corners at z = 110 lie on a's plane: past it, away from b's centre (z < 110)
+        np.testing.assert_allclose(sorted(faces[1][0][:, 2]), [-150, -150, 110.5, 110.5])

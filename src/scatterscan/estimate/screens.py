@@ -152,8 +152,15 @@ def _offset_polygon(poly: NDArray, dist: float) -> NDArray:
     return out
 
 
-def _face_polygons(cam: Camera, mask: NDArray, uv: NDArray, X: NDArray, stride_px: int):
-    """Faces of one camera: planar outlines ``[(P3 (k,3), tris, n, c)]`` and curved triangles."""
+def _face_polygons(cam: Camera, mask: NDArray, uv: NDArray, X: NDArray, stride_px: int,
+                   others: list[Camera], other_masks: list[NDArray]):
+    """Faces of one camera: planar outlines ``[(P3 (k,3), tris, n, c)]`` and curved triangles.
+
+    A planar face's region is the mask's pixels about the grid points on the plane (a
+    ``stride_px`` grid), less the pixels near its edge where the hull is not on the
+    plane (:func:`_on_plane`): there the grid's spacing would let the region spill
+    into a neighbouring part of the mask at another depth, e.g. the top of the object
+    seen above a sheet."""
     if X.shape[0] < 10:
         return [], []
     # robust plane: refit on the points within 1 mm (ragged mask edges give outliers)
@@ -170,15 +177,27 @@ def _face_polygons(cam: Camera, mask: NDArray, uv: NDArray, X: NDArray, stride_p
     if rms < 1.0 and inl.mean() > 0.9:
         uv = uv[inl]
         # planar: outline of the face region on the plane
+        # the mask's pixels within a grid step of a grid point on the plane (a full
+        # square about each: 9 points of a smaller one left rows out, and the face's edge
+        # fell up to 2 px inside the mask's)
         region = np.zeros(mask.shape, np.uint8)
         ui = uv.astype(int)
-        half = stride_px // 2 + 1
-        for du in (-half, 0, half):
-            for dv in (-half, 0, half):
-                region[np.clip(ui[:, 1] + dv, 0, mask.shape[0] - 1),
-                       np.clip(ui[:, 0] + du, 0, mask.shape[1] - 1)] = 1
+        half = stride_px
+        region[ui[:, 1], ui[:, 0]] = 1
+        region = cv2.dilate(region, np.ones((2 * half + 1, 2 * half + 1), np.uint8))
         region &= mask.astype(np.uint8)
         region = cv2.morphologyEx(region, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+        # the pixels within reach of the region's edge (those the square may have added
+        # beyond the plane's part of the mask: up to ``half`` px from a grid point on the
+        # plane), each tested
+        edge_px = half + 2
+        inner = cv2.erode(region, cv2.getStructuringElement(
+            cv2.MORPH_ELLIPSE, (2 * edge_px + 1, 2 * edge_px + 1)))
+        rows, cols = np.nonzero(region & (1 - inner))
+        if rows.size:
+            pix = np.stack([cols, rows], -1).astype(np.float64)
+            off = ~_on_plane(cam, pix, c, n, others, other_masks)
+            region[rows[off], cols[off]] = 0
         contours, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         for cnt in contours:
             if cv2.contourArea(cnt) < 4 * stride_px**2:
@@ -207,15 +226,34 @@ def _face_polygons(cam: Camera, mask: NDArray, uv: NDArray, X: NDArray, stride_p
     return faces, tris
 
 
+def _on_plane(cam: Camera, uv: NDArray, c: NDArray, n: NDArray, others: list[Camera],
+              other_masks: list[NDArray], depth_mm: float = 1.0) -> NDArray:
+    """Whether the hull is on the plane ``(x - c) . n = 0`` at the pixels ``uv``: the
+    point ``depth_mm`` beyond the plane along each pixel's ray lies inside every other
+    camera's mask. (The plane's own point lies on those masks' edges: a hull face is
+    where the rays enter the other cameras' silhouettes.) Where the object behind the
+    face's part of the mask is elsewhere, e.g. far behind a sheet, it does not."""
+    o, d = cam.rays(uv)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = ((c - o) @ n) / (d @ n)
+    X = o + (s + depth_mm)[:, None] * d
+    ok = np.isfinite(X).all(-1)
+    out = np.zeros(uv.shape[0], bool)
+    out[ok] = _inside_masks(X[ok], others, other_masks)
+    return out
+
+
 def _close_seams(faces, tol_mm: float = 2.0, overlap_mm: float = 0.5) -> None:
     """Where a face's corner lies within ``tol_mm`` of another face's plane, push it across.
 
     Two hull faces meet along an edge; pixel quantisation leaves a slit between their
     outlines through which light would leak. Each such corner moves within its own
-    plane until it is ``overlap_mm`` past the other plane; corners far from every
+    plane until it is ``overlap_mm`` past the other plane (on the side away from its
+    own face's centre; a corner already that far past stays); corners far from every
     other face (the outer edges that set the shadows) do not move.
     """
     for i, (P, _, n_a, _) in enumerate(faces):
+        centre = P.mean(0)
         for j, (Q, _, n_b, c_b) in enumerate(faces):
             if i == j or abs(float(n_a @ n_b)) > 0.98:
                 continue
@@ -225,13 +263,14 @@ def _close_seams(faces, tol_mm: float = 2.0, overlap_mm: float = 0.5) -> None:
             if un < 1e-6:
                 continue
             u /= un
+            # the face's side of b's plane (its centre's); past the plane is the other side
+            side = 1.0 if float(centre @ n_b - c_b) >= 0 else -1.0
             for k in range(len(P)):
                 h = float(P[k] @ n_b - c_b)
-                if abs(h) < tol_mm and np.all(P[k] >= lo) and np.all(P[k] <= hi):
-                    step = -np.sign(h) * (abs(h) + overlap_mm) / abs(float(u @ n_b))
-                    if h == 0:
-                        step = overlap_mm / abs(float(u @ n_b))
-                    P[k] = P[k] + step * u
+                if abs(h) < tol_mm and np.all(P[k] >= lo) and np.all(P[k] <= hi) \
+                        and -side * h < overlap_mm:
+                    # along u the distance to b's plane changes by u . n_b per mm
+                    P[k] = P[k] + (-side * overlap_mm - h) / float(u @ n_b) * u
 
 
 def screens_from_masks(cams: list[Camera], masks: list[NDArray], hidden: list[bool], box,
@@ -264,7 +303,7 @@ def screens_from_masks(cams: list[Camera], masks: list[NDArray], hidden: list[bo
         others = [c for j, c in enumerate(cams) if j != i]
         om = [m for j, m in enumerate(masks) if j != i]
         uv, X = hull_face_points(cam, masks[i], others, om, box, stride_px)
-        f, t = _face_polygons(cam, masks[i], uv, X, stride_px)
+        f, t = _face_polygons(cam, masks[i], uv, X, stride_px, others, om)
         info.append({"camera": cam.name, "planar_faces": len(f), "curved_triangles": len(t),
                      "face_points": int(X.shape[0])})
         faces.extend(f)
