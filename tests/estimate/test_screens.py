@@ -114,3 +114,28 @@ def test_close_seams_overlaps_the_faces_whichever_side_a_corner_lies():
         np.testing.assert_allclose(sorted(xs), [-150, -150, 110.5, 110.5])
         # b's corners at z = 110 lie on a's plane: past it, away from b's centre (z < 110)
         np.testing.assert_allclose(sorted(faces[1][0][:, 2]), [-150, -150, 110.5, 110.5])
+
+
+def test_screens_are_kept_for_the_same_masks_only(occluded_views):
+    """A second call with the same cameras, masks and arguments gets the kept result;
+    another mask (the sheets' top edge 3 px lower in both views) is computed anew."""
+    from scatterscan.estimate import screens as S
+
+    cams, masks, _ = occluded_views
+    box = (np.full(3, -300.0), np.full(3, 300.0))
+    S._CACHE.clear()
+    a, info_a = S.screens_from_masks(cams, masks, [True, True], box, stride_px=8)
+    b, info_b = S.screens_from_masks(cams, [m.copy() for m in masks], [True, True], box,
+                                     stride_px=8)
+    assert b is a and info_b == info_a and info_b is not info_a
+    lower = [m.copy() for m in masks]
+    for m in lower:  # the sheets' first row: the first nearly as wide as the widest
+        cnt = m.sum(axis=1)
+        top = int(np.argmax(cnt > 0.9 * cnt.max()))
+        m[: top + 3] = False
+    c, _ = S.screens_from_masks(cams, lower, [True, True], box, stride_px=8)
+    assert c is not a
+    assert c.polys[:, :3, 1].max() < a.polys[:, :3, 1].max() - 0.5
+    d, _ = S.screens_from_masks(cams, masks, [True, False], box, stride_px=8)  # other flags
+    assert d is not a and d.polys.shape[0] < a.polys.shape[0]
+    assert len(S._CACHE) == 3

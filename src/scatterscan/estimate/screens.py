@@ -16,6 +16,11 @@ the height field (slower: every triangle is a blocker).
 
 from __future__ import annotations
 
+import copy
+import hashlib
+import threading
+from collections import OrderedDict
+
 import cv2
 import numba as nb
 import numpy as np
@@ -274,13 +279,20 @@ def _close_seams(faces, tol_mm: float = 2.0, overlap_mm: float = 0.5) -> None:
 
 
 def screens_from_masks(cams: list[Camera], masks: list[NDArray], hidden: list[bool], box,
-                       stride_px: int = 4, margins_px: list[int] | None = None
+                       stride_px: int | None = None, margins_px: list[int] | None = None
                        ) -> tuple[Surfaces, list[dict]]:
     """Blockers of reflected light: the hull faces seen by the cameras where the spot is hidden.
 
     ``margins_px``: how much each mask was dilated beyond the object (a generous mask
     is right for excluding pixels, but the blockers' edges set the shadow edges, so
-    the masks are eroded back by that much first).
+    the masks are eroded back by that much first). ``stride_px``: the grid of each
+    camera's mask on which the hull's depth is found (default: 4 px per 1024 px of the
+    camera's width, at least 4: the same grid on the scene at every resolution; a planar
+    face's edges are then refined pixel by pixel).
+
+    The scan's masks are the same for every shot, so the result of the last few calls
+    is kept (per process, by the content of the cameras, masks and arguments): the
+    shots after the first get it at the cost of hashing their masks.
 
     Returns
     -------
@@ -289,6 +301,44 @@ def screens_from_masks(cams: list[Camera], masks: list[NDArray], hidden: list[bo
     info : list of dict
         Per camera: number of triangles, planarity.
     """
+    key = _screens_key(cams, masks, hidden, box, stride_px, margins_px)
+    with _CACHE_LOCK:
+        if key in _CACHE:
+            _CACHE.move_to_end(key)
+            surf, info = _CACHE[key]
+            return surf, copy.deepcopy(info)
+    surf, info = _screens_from_masks(cams, masks, hidden, box, stride_px, margins_px)
+    with _CACHE_LOCK:
+        _CACHE[key] = (surf, copy.deepcopy(info))
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    return surf, info
+
+
+#: screens of the last calls of :func:`screens_from_masks`, by :func:`_screens_key`
+_CACHE: OrderedDict[bytes, tuple[Surfaces, list[dict]]] = OrderedDict()
+_CACHE_SIZE = 4
+_CACHE_LOCK = threading.Lock()
+
+
+def _screens_key(cams, masks, hidden, box, stride_px, margins_px) -> bytes:
+    """A digest of everything :func:`screens_from_masks` depends on."""
+    h = hashlib.blake2b(digest_size=20)
+    for cam, m in zip(cams, masks, strict=True):
+        h.update(repr((cam.name, cam.model, cam.width, cam.height, cam.wall)).encode())
+        for a in (cam.K, cam.R, cam.t, cam.dist):
+            h.update(np.ascontiguousarray(a, np.float64).tobytes())
+        m = np.ascontiguousarray(m, bool)
+        h.update(repr(m.shape).encode())
+        h.update(m.tobytes())
+    h.update(repr(([bool(x) for x in hidden], stride_px, margins_px)).encode())
+    for b in box:
+        h.update(np.ascontiguousarray(b, np.float64).tobytes())
+    return h.digest()
+
+
+def _screens_from_masks(cams, masks, hidden, box, stride_px, margins_px):
+    """:func:`screens_from_masks`, computed."""
     if margins_px is not None:
         masks = [cv2.erode(m.astype(np.uint8), cv2.getStructuringElement(
             cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))).astype(bool) if k > 0 else m
@@ -302,8 +352,9 @@ def screens_from_masks(cams: list[Camera], masks: list[NDArray], hidden: list[bo
             continue
         others = [c for j, c in enumerate(cams) if j != i]
         om = [m for j, m in enumerate(masks) if j != i]
-        uv, X = hull_face_points(cam, masks[i], others, om, box, stride_px)
-        f, t = _face_polygons(cam, masks[i], uv, X, stride_px, others, om)
+        stride = int(stride_px) if stride_px else max(4, int(round(4 * cam.width / 1024)))
+        uv, X = hull_face_points(cam, masks[i], others, om, box, stride)
+        f, t = _face_polygons(cam, masks[i], uv, X, stride, others, om)
         info.append({"camera": cam.name, "planar_faces": len(f), "curved_triangles": len(t),
                      "face_points": int(X.shape[0])})
         faces.extend(f)
