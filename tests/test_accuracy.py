@@ -45,11 +45,14 @@ def test_white_plate_masked(white_plate):
 
 
 def test_occluded_plate_by_subtraction(tmp_path):
+    """The issue's targets are median <= 0.5 mm, max <= 1.5 mm; these shots now give
+    0.11 / 0.12 mm (0.42 / 1.15 before the screens' edges were refined and the fit
+    averaged the pixels crossed by a shadow's edge over their footprints)."""
     ev = _run(tmp_path, "occluded-plate", shots=3)
     s = ev["summary"]
     assert s["n_ok"] == s["n"] == 3
-    assert s["median_3d_mm"] <= 0.5
-    assert s["max_3d_mm"] <= 1.5
+    assert s["median_3d_mm"] <= 0.2
+    assert s["max_3d_mm"] <= 0.4
 
 
 def test_bracketed_white_plate_close_to_float(tmp_path, white_plate):

@@ -339,3 +339,33 @@ def test_problem_leaves_out_a_camera_whose_rays_all_miss_the_tank():
     assert prob.n_pixels == {"front": 300, "away": 0, "side": 300}
     assert prob.onehot.shape == (600, 2)
     np.testing.assert_array_equal(np.unique(prob.cam), [0, 2])
+
+
+def test_problem_has_pixel_footprints_only_with_polygon_blockers():
+    """With polygon blockers each pixel also has its 3 x 3 sub-pixel rays (the middle one
+    its centre ray), kept aligned by ``subset``. Without polygons there are none."""
+    from scatterscan.estimate.modelfit import FOOTPRINT_SS, _Problem
+    from scatterscan.geometry.lines import Line3D
+    from scatterscan.geometry.primitives import Surfaces, empty_surfaces
+    from scatterscan.physics.medium import Medium
+
+    img, excluded = _image(0)
+    views = [FitView(_RayCam("front"), img, excluded), FitView(_RayCam("side"), img, excluded)]
+    beam = Line3D(np.array([100.0, 80.0, 50.0]), np.array([0.6, 0.8, 0.0]))
+    seg = beam.at(np.array([0.0, 100.0]))
+    box = (np.zeros(3), np.full(3, 1000.0))
+    e = empty_surfaces()
+    sheet = Surfaces(np.array([[[0, 0, 500.0], [900, 0, 500], [900, 50, 500], [0, 50, 500]]]),
+                     np.array([4]), np.array([-1]), e.groups, e.disks, e.spheres)
+    plain = _Problem(views, beam, seg, Medium(), box, e, FitSettings(n_pixels=300))
+    assert plain.o_sub is None
+    prob = _Problem(views, beam, seg, Medium(), box, sheet, FitSettings(n_pixels=300))
+    k = FOOTPRINT_SS**2
+    assert k == 9 and prob.o_sub.shape == (600, k, 3) and prob.sf_sub.shape == (600, k)
+    np.testing.assert_array_equal(prob.o_sub[:, k // 2], prob.o)
+    np.testing.assert_array_equal(prob.sn_sub[:, k // 2], prob.sn)
+    # the sub-rays are the pixel's footprint: +-1/3 px about the centre (1 px per mm here)
+    np.testing.assert_allclose(np.ptp(prob.o_sub[:, :, :2], axis=1), 2.0 / 3.0)
+    sub = prob.subset(100)
+    assert sub.o_sub.shape == (200, k, 3)
+    np.testing.assert_array_equal(sub.o_sub[:, k // 2], sub.o)

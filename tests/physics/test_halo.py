@@ -353,3 +353,68 @@ def test_importing_the_halo_module_is_fast():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert float(r.stdout) < 10.0
+
+
+# ------------------------------------------- the basis over a pixel's footprint
+
+
+def _edge_pixel(yv, p=0.3):
+    """A pixel's 3 x 3 sub-rays (``p`` mm apart) along -z at ``x = 60``, ``y = yv``: the
+    rays run parallel to the top edge (``y = 0``, along z) of a sheet in the plane
+    ``x = 50``, seen from a spot behind it at ``(0, -30, 0)``; a ray is in the sheet's
+    shadow exactly where ``y < 6``."""
+    from scatterscan.geometry.camera import subpixel_offsets
+
+    off = subpixel_offsets(3) * 3 * p  # sub-rays p apart
+    o = np.array([[60.0 + du, yv + dv, 300.0] for du, dv in off])
+    d = np.tile([0.0, 0.0, -1.0], (9, 1))
+    sn = np.zeros(9)
+    sf = np.full(9, 600.0)
+    return o, d, sn, sf
+
+
+_EDGE_SPOT = np.array([0.0, -30.0, 0.0])
+_EDGE_SHEET = [[50.0, 0.0, -400.0], [50.0, 0.0, 400.0], [50.0, -400.0, 400.0],
+               [50.0, -400.0, -400.0]]  # wider than the tank: a ray is all lit or all dark
+
+
+def test_footprint_basis_is_the_centre_ray_away_from_shadow_edges():
+    from scatterscan.physics.halo import halo_basis_footprint
+
+    surfaces = _rect_surfaces(_EDGE_SHEET)
+    for yv in (20.0, -20.0):  # lit / in the shadow, all sub-rays alike
+        o, d, sn, sf = _edge_pixel(yv)
+        got = halo_basis_footprint(o[None], d[None], sn[None], sf[None], _EDGE_SPOT, MEDIUM,
+                                   surfaces, n_nodes=32)
+        want = halo_basis(o[4:5], d[4:5], sn[4:5], sf[4:5], _EDGE_SPOT, MEDIUM, surfaces,
+                          n_nodes=32)
+        np.testing.assert_array_equal(got, want)
+    assert np.all(want == 0.0)  # the last one is dark
+
+
+def test_footprint_basis_is_the_mean_of_the_sub_rays_across_an_edge():
+    """Where the shadow's edge runs along the pixel, the centre ray's basis is a step of
+    the spot's position (all lit or all dark); the footprint's is the mean of its 9
+    sub-rays: the lit one times the fraction of its sub-rays above the shadow's edge
+    (``y >= 0.6 x - 30``: it slants across the pixel's columns)."""
+    from scatterscan.physics.halo import halo_basis_footprint
+
+    surfaces = _rect_surfaces(_EDGE_SHEET)
+    lit = halo_basis(*(a[4:5] for a in _edge_pixel(6.5)), _EDGE_SPOT, MEDIUM, surfaces,
+                     n_nodes=32)[0]
+    assert np.all(lit != 0.0)
+    fractions, expected = [], []
+    for yv in (5.5, 5.8, 6.05, 6.2, 6.5):  # sub-rows at yv - 0.3, yv, yv + 0.3
+        o, d, sn, sf = _edge_pixel(yv)
+        got = halo_basis_footprint(o[None], d[None], sn[None], sf[None], _EDGE_SPOT, MEDIUM,
+                                   surfaces, n_nodes=32)[0]
+        each = halo_basis(o, d, sn, sf, _EDGE_SPOT, MEDIUM, surfaces, n_nodes=32)
+        centre = each[4]
+        if 5.7 < yv < 6.3:
+            np.testing.assert_allclose(got, each.mean(axis=0), rtol=1e-12)
+        else:
+            np.testing.assert_array_equal(got, centre)
+        fractions.append(float(got[0] / lit[0]))
+        expected.append(float(np.mean(o[:, 1] >= 0.6 * o[:, 0] - 30.0)))
+    assert 0.0 < expected[1] < expected[2] < expected[3] < 1.0  # the edge crosses the pixel
+    np.testing.assert_allclose(fractions, expected, atol=0.02)

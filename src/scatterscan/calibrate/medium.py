@@ -44,7 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 
 from ..detect.trail import Trail2D, TrailError, detect_trail
-from ..geometry.camera import Camera
+from ..geometry.camera import Camera, subpixel_offsets
 from ..geometry.lines import Line3D, ray_line_closest
 from ..geometry.primitives import box_intervals
 from ..physics.medium import Medium
@@ -268,10 +268,6 @@ def subpixel_rays(fwhm_px: float, most: int) -> int:
     return int(min(most, max(1, np.ceil(8.0 / max(float(fwhm_px), 1e-3)))))
 
 
-def _subpixel_offsets(ss: int) -> NDArray[np.float64]:
-    g = (np.arange(ss) + 0.5) / ss - 0.5
-    return np.stack(np.meshgrid(g, g, indexing="xy"), axis=-1).reshape(-1, 2)
-
 
 class _Model:
     """Per-slice model sums for a medium, through :func:`trail_radiance`."""
@@ -284,7 +280,7 @@ class _Model:
         self.segment = BeamSegment(beam.at(t_lo), beam.direction, t_hi - t_lo, 1.0, width_mm)
         self.rays = []
         for p, n_sub in zip(profiles, ss, strict=True):
-            off = _subpixel_offsets(n_sub)
+            off = subpixel_offsets(n_sub)
             cam = cameras[p.camera]
             counts = np.array([len(q) for q in p.pixels])
             uv = (np.concatenate(p.pixels)[:, None, :] + off[None]).reshape(-1, 2)

@@ -38,10 +38,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..detect.trail import Trail2D
-from ..geometry.camera import Camera
+from ..geometry.camera import Camera, subpixel_offsets
 from ..geometry.lines import Line3D
 from ..geometry.primitives import Surfaces, box_intervals, empty_surfaces
-from ..physics.halo import halo_basis
+from ..physics.halo import halo_basis, halo_basis_footprint
 from ..physics.medium import Medium
 from ..threads import per_camera_or_raise
 
@@ -570,6 +570,12 @@ def _irls(A: NDArray, y: NDArray, gain: NDArray, y_floor: float, rel: float, v0:
     return x, rho2
 
 
+#: Sub-pixel rays per axis of a pixel's footprint where a polygon's shadow edge crosses it
+#: (:func:`~scatterscan.physics.halo.halo_basis_footprint`; the simulator's ``ss_halo``); 1:
+#: centre rays only
+FOOTPRINT_SS = 3
+
+
 class _Problem:
     """Stacked pixels of all views and the weighted least-squares solve per candidate."""
 
@@ -579,7 +585,7 @@ class _Problem:
         self.medium = medium
         self.surfaces = surfaces
         self.beam = beam
-        O, D, SN, SF, Y, CAM, A = [], [], [], [], [], [], []
+        O, D, SN, SF, Y, CAM, A, SUB = [], [], [], [], [], [], [], []
         self.names = []
         self.n_pixels = {}
         self.gains = {}
@@ -591,6 +597,10 @@ class _Problem:
         draws = [_draw_pixels(cands[ci], v.image.shape[1], settings.n_pixels, rng)
                  for ci, v in enumerate(views)]
 
+        # with polygon blockers, each pixel's footprint too (FOOTPRINT_SS^2 sub-pixel rays):
+        # a shadow's edge along a pixel makes its centre ray a step function of the spot
+        footprint = surfaces is not None and surfaces.polys.shape[0] > 0 and FOOTPRINT_SS > 1
+
         def camera_pixels(ci):
             v, uv = views[ci], draws[ci]
             o, d = v.camera.rays(uv)
@@ -598,7 +608,16 @@ class _Problem:
             keep = sf > sn
             o, d, sn, sf, uv = o[keep], d[keep], sn[keep], sf[keep], uv[keep]
             rr, cc = np.round(uv[:, 1]).astype(int), np.round(uv[:, 0]).astype(int)
-            return o, d, sn, sf, v.image[rr, cc], _noise_gain_at(v.image, v.excluded, rr, cc)
+            sub = None
+            if footprint:
+                off = subpixel_offsets(FOOTPRINT_SS)
+                o9, d9 = v.camera.rays((uv[:, None, :] + off[None]).reshape(-1, 2))
+                sn9, sf9 = box_intervals(o9, d9, *box)
+                k = off.shape[0]
+                sub = (o9.reshape(-1, k, 3), d9.reshape(-1, k, 3), sn9.reshape(-1, k),
+                       sf9.reshape(-1, k))
+            return (o, d, sn, sf, v.image[rr, cc], _noise_gain_at(v.image, v.excluded, rr, cc),
+                    sub)
 
         drawn = [ci for ci in range(len(views)) if draws[ci].shape[0] > 0]
         pixels = per_camera_or_raise(camera_pixels, drawn)
@@ -608,7 +627,9 @@ class _Problem:
                 # this fit (its name would have no pixels, nor a column of the model)
                 self.n_pixels[v.camera.name] = 0
                 continue
-            o, d, sn, sf, y, gain = pixels[ci]
+            o, d, sn, sf, y, gain, sub = pixels[ci]
+            if sub is not None:
+                SUB.append(sub)
             O.append(o)
             D.append(d)
             SN.append(sn)
@@ -628,6 +649,9 @@ class _Problem:
         self.y = np.concatenate(Y)
         self.cam = np.concatenate(CAM)
         self.gain = np.concatenate(A)
+        if SUB:
+            self.o_sub, self.d_sub, self.sn_sub, self.sf_sub = (
+                np.concatenate([t[k] for t in SUB]) for k in range(4))
         cams = np.unique(self.cam)
         self.onehot = (self.cam[:, None] == cams[None, :]).astype(np.float64)
         ymax = float(np.max(np.abs(self.y))) if self.y.size else 1.0
@@ -653,7 +677,7 @@ class _Problem:
         sub.__dict__.update(self.__dict__)
         for name in ("o", "d", "sn", "sf", "y", "cam", "gain", "onehot"):
             setattr(sub, name, getattr(self, name)[keep])
-        for name in ("extra", "double"):
+        for name in ("extra", "double", "o_sub", "d_sub", "sn_sub", "sf_sub"):
             v = getattr(self, name)
             if v is not None:
                 setattr(sub, name, v[keep])
@@ -678,9 +702,22 @@ class _Problem:
     #: ``FitSettings.double_scattering``); None: single scattering only
     double: NDArray | None = None
 
+    #: each pixel's sub-pixel rays ``(N, K, 3)``, ``(N, K)`` (:data:`FOOTPRINT_SS`), when the
+    #: blockers have polygons (:func:`~scatterscan.physics.halo.halo_basis_footprint`);
+    #: None: the centre rays only
+    o_sub: NDArray | None = None
+    d_sub: NDArray | None = None
+    sn_sub: NDArray | None = None
+    sf_sub: NDArray | None = None
+
     def basis(self, P, clamp):
-        G = halo_basis(self.o, self.d, self.sn, self.sf, P, self.medium, self.surfaces,
-                       clamp=clamp, n_nodes=self.settings.n_nodes)
+        if self.o_sub is not None:
+            G = halo_basis_footprint(self.o_sub, self.d_sub, self.sn_sub, self.sf_sub, P,
+                                     self.medium, self.surfaces, clamp=clamp,
+                                     n_nodes=self.settings.n_nodes)
+        else:
+            G = halo_basis(self.o, self.d, self.sn, self.sf, P, self.medium, self.surfaces,
+                           clamp=clamp, n_nodes=self.settings.n_nodes)
         return G if self.double is None else G + self.double
 
     def double_basis(self, P, clamp, box):
@@ -1009,6 +1046,9 @@ def _search(prob, beam, t0, t1, settings) -> FitResult:
     coarse = prob.subset(settings.coarse_pixels) if settings.coarse_pixels > 0 else prob
     if 0 < settings.coarse_nodes < settings.n_nodes:
         coarse = coarse.with_settings(replace(settings, n_nodes=settings.coarse_nodes))
+    if coarse.o_sub is not None:  # the coarse scan on the pixels' centre rays
+        coarse = coarse.with_settings(coarse.settings)
+        coarse.o_sub = coarse.d_sub = coarse.sn_sub = coarse.sf_sub = None
     cams_all = np.unique(prob.cam)
     scale = np.array([np.sum(prob.cam == c) / max(np.sum(coarse.cam == c), 1) for c in cams_all])
     for i, t in enumerate(grid):

@@ -29,7 +29,7 @@ from .refraction import FlatWall, refract_rays, unrefract_points
 
 CameraModel = Literal["orthographic", "pinhole"]
 
-__all__ = ["Camera", "CameraModel"]
+__all__ = ["Camera", "CameraModel", "subpixel_offsets"]
 
 
 def _as3x3(a: ArrayLike, name: str) -> NDArray[np.float64]:
@@ -322,3 +322,11 @@ class Camera:
         if self.model == "pinhole":
             d["dist"] = self.dist.tolist()
         return d
+
+
+def subpixel_offsets(ss: int) -> NDArray[np.float64]:
+    """The ``ss x ss`` sub-pixel grid of a pixel's footprint: offsets ``(du, dv)`` from
+    its centre, ``(ss^2, 2)``, row-major (``v`` slowest); the mean over rays through
+    them is a box filter over the pixel. For odd ``ss`` the middle one is the centre."""
+    g = (np.arange(ss) + 0.5) / ss - 0.5
+    return np.stack(np.meshgrid(g, g, indexing="xy"), axis=-1).reshape(-1, 2)

@@ -36,7 +36,8 @@ import numpy as np
 
 from ..geometry.primitives import poly_shadow_interval, segment_blocked_curved
 
-__all__ = ["gauss_legendre_table", "halo_radiance", "halo_basis", "halo_point_source", "Lobe"]
+__all__ = ["gauss_legendre_table", "halo_radiance", "halo_basis", "halo_basis_footprint",
+           "halo_point_source", "Lobe"]
 
 NMAX = 512
 
@@ -439,6 +440,97 @@ def halo_basis(origins, dirs, s_near, s_far, spot, medium, surfaces, clamp=None,
                       _f64(spot), np.zeros(3), np.zeros(3), 0.0, np.zeros(3), 1, mc,
                       medium.sigma_t, medium.sigma_s, medium.g, surfaces.polys, surfaces.poly_nv,
                       surfaces.disks, surfaces.spheres, n_nodes, glx, glw, 3)
+
+
+def halo_basis_footprint(origins, dirs, s_near, s_far, spot, medium, surfaces, clamp=None,
+                         n_nodes: int = 64, centre: int | None = None,
+                         tol: float = 1e-3) -> np.ndarray:
+    """:func:`halo_basis` over each pixel's footprint where a shadow edge crosses it.
+
+    ``origins``, ``dirs`` ``(N, K, 3)`` and ``s_near``, ``s_far`` ``(N, K)`` are ``K``
+    sub-pixel rays per pixel (e.g. :func:`~scatterscan.geometry.camera.subpixel_offsets`,
+    ``centre`` the index of the pixel's centre ray, default ``K // 2``). A pixel is the
+    basis of its centre ray where every sub-ray sees the same shadows (as many lit
+    pieces, the same lit fraction of its ray within ``tol``), the mean over its
+    ``K`` sub-rays elsewhere: the box filter the simulator applies where the halo is not
+    smooth. A single ray is a step function of the spot's position where a shadow's
+    edge runs along the pixel (a view ray parallel to an occluder's edge is either all
+    lit or all dark), and so is the loss of a fit.
+
+    Returns
+    -------
+    (N, 3) ndarray
+    """
+    mc = np.zeros(3) if clamp is None else _f64(clamp)
+    o = _f64(origins)
+    N, K = o.shape[0], o.shape[1]
+    n_nodes = int(min(n_nodes, NMAX))
+    glx, glw = _gl_tables(n_nodes)
+    c = K // 2 if centre is None else int(centre)
+    return _halo_many_footprint(o, _f64(dirs).reshape(N, K, 3), _f64(s_near).reshape(N, K),
+                                _f64(s_far).reshape(N, K), c, float(tol), _f64(spot), mc,
+                                medium.sigma_t, medium.sigma_s, medium.g, surfaces.polys,
+                                surfaces.poly_nv, surfaces.disks, surfaces.spheres, n_nodes,
+                                glx, glw)
+
+
+@nb.njit(cache=True, parallel=True)
+def _halo_many_footprint(o, d, sn, sf, centre, tol, p0, mclamp, sigma_t, sigma_s, g, polys,
+                         poly_nv, disks, spheres, n_nodes, glx, glw):  # pragma: no cover
+    """:func:`halo_basis_footprint`: per pixel, the sub-rays' shadows compared with the
+    centre ray's, then one or ``K`` rays integrated (mode 1)."""
+    N, K = o.shape[0], o.shape[1]
+    res = np.zeros((N, 3))
+    chunk = 64
+    nchunks = (N + chunk - 1) // chunk
+    P = polys.shape[0]
+    cones = _poly_cones(p0, polys, poly_nv)
+    zero3 = np.zeros(3)
+    lobe = np.zeros(3)
+    for ch in nb.prange(nchunks):
+        lo = np.empty(P + 1)
+        hi = np.empty(P + 1)
+        pieces = np.empty((P + 1, 2))
+        w = np.empty(3)
+        x = np.empty(3)
+        acc = np.empty(3)
+        for i in range(ch * chunk, min(N, (ch + 1) * chunk)):
+            kc = _visible_pieces(p0, o[i, centre], d[i, centre], sn[i, centre], sf[i, centre],
+                                 polys, poly_nv, cones, lo, hi, pieces)
+            fc = _lit_fraction(pieces, kc, sn[i, centre], sf[i, centre])
+            rough = False
+            for j in range(K):
+                if j == centre:
+                    continue
+                kj = _visible_pieces(p0, o[i, j], d[i, j], sn[i, j], sf[i, j], polys, poly_nv,
+                                     cones, lo, hi, pieces)
+                if kj != kc or abs(_lit_fraction(pieces, kj, sn[i, j], sf[i, j]) - fc) > tol:
+                    rough = True
+                    break
+            if not rough:
+                _halo_ray(o[i, centre], d[i, centre], sn[i, centre], sf[i, centre], p0, zero3,
+                          zero3, 0.0, lobe, 1, mclamp, sigma_t, sigma_s, g, polys, poly_nv, cones,
+                          disks, spheres, n_nodes, glx, glw, res[i], lo, hi, pieces, w, x)
+                continue
+            for j in range(K):
+                _halo_ray(o[i, j], d[i, j], sn[i, j], sf[i, j], p0, zero3, zero3, 0.0, lobe, 1,
+                          mclamp, sigma_t, sigma_s, g, polys, poly_nv, cones, disks, spheres,
+                          n_nodes, glx, glw, acc, lo, hi, pieces, w, x)
+                res[i, 0] += acc[0] / K
+                res[i, 1] += acc[1] / K
+                res[i, 2] += acc[2] / K
+    return res
+
+
+@nb.njit(cache=True, inline="always")
+def _lit_fraction(pieces, k, sn, sf):  # pragma: no cover - compiled
+    """The fraction of ``[sn, sf]`` that ``k`` lit pieces cover (1 for an empty ray)."""
+    if sf <= sn:
+        return 1.0
+    tot = 0.0
+    for j in range(k):
+        tot += pieces[j, 1] - pieces[j, 0]
+    return tot / (sf - sn)
 
 
 @nb.njit(cache=True, parallel=True)

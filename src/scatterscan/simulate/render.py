@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..geometry.camera import Camera
+from ..geometry.camera import Camera, subpixel_offsets
 from ..geometry.primitives import Surfaces, box_intervals, first_hit, first_hits
 from ..geometry.refraction import attach_wall
 from ..physics.halo import Lobe, halo_radiance
@@ -136,11 +136,6 @@ def view_rays(camera: Camera, uv: np.ndarray, scene: Scene, surfaces: Surfaces):
     return o, d, sn, sf, pid
 
 
-def _subpixel_offsets(ss: int) -> np.ndarray:
-    g = (np.arange(ss) + 0.5) / ss - 0.5
-    return np.stack(np.meshgrid(g, g, indexing="xy"), axis=-1).reshape(-1, 2)
-
-
 def beam_footprint(camera: Camera, geo: ShotGeometry, scene: Scene) -> np.ndarray:
     """Boolean ``(H, W)``: pixels within reach of the beam (8 sigma + 3 px) or the lit spot."""
     H, W = camera.height, camera.width
@@ -183,7 +178,7 @@ def render_camera(scene: Scene, camera: Camera, geo: ShotGeometry, surfaces: Sur
     trail = np.zeros((H, W), np.float64)
     m = geo.body.material
     lobe = Lobe(m.rho_d, m.rho_g, m.exponent)
-    off_t = _subpixel_offsets(settings.ss_trail)
+    off_t = subpixel_offsets(settings.ss_trail)
     near = beam_footprint(camera, geo, scene)
 
     def _halo(uv):
@@ -221,7 +216,7 @@ def render_camera(scene: Scene, camera: Camera, geo: ShotGeometry, surfaces: Sur
             vv, uu = np.mgrid[0:H, 0:W]
             flag |= np.hypot(uu - uv0[0], vv - uv0[1]) < settings.spot_radius_px
         idx = np.flatnonzero(flag)
-        off_h = _subpixel_offsets(settings.ss_halo)
+        off_h = subpixel_offsets(settings.ss_halo)
         step = max(1, settings.tile_rows * W // off_h.shape[0])
         flat = halo.reshape(-1)
         for k in range(0, idx.size, step):
@@ -370,7 +365,7 @@ def object_masks(scene: Scene, camera: Camera, surfaces: Surfaces, prim_body: li
     H, W = camera.height, camera.width
     out = np.zeros((H, W), bool)
     body_role = np.array([scene.bodies[b].role in roles for b in prim_body] + [False])
-    off = _subpixel_offsets(ss)
+    off = subpixel_offsets(ss)
     for r0 in range(0, H, 128):
         r1 = min(H, r0 + 128)
         vv, uu = np.mgrid[r0:r1, 0:W].astype(np.float64)
