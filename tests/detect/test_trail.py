@@ -242,6 +242,22 @@ def test_trail_missing_the_mask() -> None:
     assert err.value.reason == "trail_misses_mask"
 
 
+@pytest.mark.parametrize("rows", [[20], [20, 40]])
+def test_trail_beside_brighter_lines_that_miss_the_mask(rows) -> None:
+    """Lines brighter and longer than the trail whose extensions miss the object mask
+    (as a straight edge of the halo, e.g. an occluder's shadow seen edge-on, looks):
+    the trail is the best line that meets the mask, looked for again without them when
+    every Hough peak is theirs (each such line holds several: two of them held all 4)."""
+    img, mask, p_end, d = synthetic_shot(60.0, seed=3)
+    vv, uu = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]].astype(np.float64)
+    sig = FWHM / (2.0 * np.sqrt(2.0 * np.log(2.0)))
+    img = img.astype(np.float64)
+    for r in rows:  # across the image above the spot, 3x the trail's peak
+        img += 3.0 * np.exp(-0.5 * ((vv - r) / sig) ** 2) * ((uu > 10) & (uu < SHAPE[1] - 10))
+    trail = detect_trail(img.astype(np.float32), mask)
+    check_line(trail, p_end, d, tol_deg=0.2, tol_px=0.2)
+
+
 def test_nan_is_a_value_error() -> None:
     img, mask, _, _ = synthetic_shot(10.0)
     img[3, 4] = np.nan

@@ -48,6 +48,11 @@ or in units of the trail's own measured width.
    trail beside a photon-starved region, where the log residual is noisy, may be in
    A only in part but keeps its whole run). The candidate whose run has the most
    support in A wins; its run must be at least ``min_length_px`` and 4 FWHMs long.
+   The winner is the best candidate whose line, extended, meets the object mask (the
+   beam goes on to the hidden spot). When none does, steps 6-8 run again on C without
+   the pixels near the lines found, up to ``SKIP_ROUNDS`` times. A straight edge of the
+   halo can hold every Hough peak of the first search: an occluder's shadow seen
+   edge-on, where each view ray is all lit or all dark.
 9. If the background scale is under 2 FWHMs of the trail found (or nothing is found),
    it is doubled and the search repeated (at most twice).
 10. The line is extended past both ends of the run; the end whose extension meets the
@@ -56,6 +61,7 @@ or in units of the trail's own measured width.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -224,6 +230,11 @@ class _Fit:
     votes: int
 
 
+#: Further Hough searches, each without the lines found before, when every line found
+#: misses the object mask (:func:`detect_trail`)
+SKIP_ROUNDS = 3
+
+
 def detect_trail(
     image: ArrayLike,
     object_mask: ArrayLike,
@@ -260,7 +271,10 @@ def detect_trail(
         Shortest acceptable trail (px): the Hough threshold, and the least number of
         significant 1 px slices (also at least 4 FWHMs). Default 10.
     max_candidates : int, optional
-        Distinct Hough peaks refined.
+        Distinct Hough peaks refined. The trail is the best refined line whose extension
+        meets the mask. When none does, the Hough search is repeated without the pixels
+        near the lines found (at most :data:`SKIP_ROUNDS` times): a straight edge of the
+        halo, e.g. an occluder's shadow seen edge-on, can hold all the first peaks.
     trail_mask_width : float, optional
         Width of ``trail_mask`` in FWHMs (plus 1 px each side).
     presmooth_px : float, optional
@@ -314,18 +328,31 @@ def detect_trail(
     else:
         scales = [float(background_sigma_px)]
     error = TrailError("no_trail", "no line-like structure outside the mask")
-    found: tuple[_Fit, float] | None = None
+    found: tuple[list[_Fit], float] | None = None
     for sigma_bg in scales:
         try:
-            found = _find_line(img, log_img, valid, sigma_bg, k, min_length_px, max_candidates)
+            found = _find_line(img, log_img, valid, sigma_bg, k, min_length_px, max_candidates,
+                               meets=lambda f: _meets_mask(f, mask))
         except TrailError as exc:
             error = exc
             continue
-        if _BG_PER_FWHM * found[0].width <= sigma_bg:
+        if _BG_PER_FWHM * found[0][0].width <= sigma_bg:
             break  # the background scale is wide enough for this trail
     if found is None:
         raise error
-    return _orient(found[0], mask, k, found[1], trail_mask_width)
+    # the best line whose extension meets the mask (the beam goes on to the hidden spot):
+    # a straight edge of the halo, e.g. an occluder's shadow seen edge-on, may score higher
+    fits, noise = found
+    first: TrailError | None = None
+    for fit in fits:
+        try:
+            return _orient(fit, mask, k, noise, trail_mask_width)
+        except TrailError as exc:
+            if exc.reason != "trail_misses_mask":
+                raise
+            first = first or exc
+    assert first is not None
+    raise first
 
 
 def pyramid_factor(shape: tuple[int, ...], max_side_px: int | None = 1600,
@@ -459,13 +486,39 @@ def _find_line(
     k: float,
     min_length_px: float | None,
     max_candidates: int,
-) -> tuple[_Fit, float]:
-    """Regions A, B, C at one background scale, Hough candidates, the best refined fit."""
+    meets: Callable[[_Fit], bool] | None = None,
+) -> tuple[list[_Fit], float]:
+    """Regions A, B, C at one background scale, Hough candidates, the refined fits long
+    enough to be a trail, best first (and the noise level). With ``meets`` (whether a
+    fit's extension meets the object mask): when no fit does, Hough again on region C
+    without the pixels near the fits so far (up to :data:`SKIP_ROUNDS` times), and the
+    first round's fits if none ever does."""
     z, noise = _significance(log_img, valid, sigma_bg, k)
     region_a = valid & (z > k)
     open_d = _opening_diameter(region_a)
     region_c = region_a & ~_open(region_a, open_d)
     min_len = 10.0 if min_length_px is None else float(min_length_px)
+    fits = _line_fits(img, valid, region_a, region_c, min_len, open_d, max_candidates)
+    if meets is None or any(meets(f) for f in fits):
+        return fits, noise
+    skipped = list(fits)
+    for _ in range(SKIP_ROUNDS):
+        for f in skipped:  # each fit's band: its width and the opening's
+            rows, cols, _ = _line_pixels(region_c.shape, f.line, 2.0 * f.width + open_d)
+            region_c[rows, cols] = False
+        try:
+            more = _line_fits(img, valid, region_a, region_c, min_len, open_d, max_candidates)
+        except TrailError:
+            break
+        if any(meets(f) for f in more):
+            return more, noise
+        skipped = more
+    return fits, noise
+
+
+def _line_fits(img: FloatArray, valid: BoolArray, region_a: BoolArray, region_c: BoolArray,
+               min_len: float, open_d: int, max_candidates: int) -> list[_Fit]:
+    """Hough candidates of region C refined; the fits long enough, best first."""
     candidates = _hough_candidates(region_c, valid, min_len, open_d, max_candidates)
     if not candidates:
         raise TrailError("no_trail", "no line-like structure (Hough) outside the mask")
@@ -476,13 +529,22 @@ def _find_line(
             fits.append(_refine(img, valid, region_a, ln, votes, open_d))
         else:  # a weaker peak of a line already refined: keep the larger vote count
             fits[twin] = replace(fits[twin], votes=max(fits[twin].votes, votes))
-    best = max(fits, key=lambda f: (f.support, f.n_used, f.votes))
+    ranked = sorted(fits, key=lambda f: (f.support, f.n_used, f.votes), reverse=True)
+    best = ranked[0]
     if best.n_used < max(min_len, 4.0 * best.width):
         raise TrailError(
             "no_trail",
             f"the best run of significant slices is {best.n_used} px, FWHM {best.width:.1f} px",
         )
-    return best, noise
+    return [f for f in ranked if f.n_used >= max(min_len, 4.0 * f.width)]
+
+
+def _meets_mask(fit: _Fit, mask: BoolArray) -> bool:
+    """Whether the fit's line, extended beyond either end, meets the mask (as :func:`_orient`)."""
+    line = fit.line
+    ta, tb = fit.t_range
+    return (_first_hit(mask, line.p0 + tb * line.d, line.d) is not None
+            or _first_hit(mask, line.p0 + ta * line.d, -line.d) is not None)
 
 
 def _covers(fit: _Fit, line: _Line, tol_px: float) -> bool:

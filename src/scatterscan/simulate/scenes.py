@@ -19,7 +19,8 @@ keep the same horizontal field (``4948x3280`` is the paper's DSLR size).
 * ``white-plate-2beams``, ``white-plate-4beams``: the same 12 points lit 2 (or 4)
   at a time by beams from one laser unit (6 or 3 shots with ``beams = 2`` or 4).
 * ``occluded-plate``: the same plate hidden from both cameras by black matte
-  sheets covering the tank below y = -10 mm (like Fig. 9b), just above the plate;
+  sheets covering the tank below y = -10 mm (like Fig. 9b), at the plate's top edge
+  (its top corner rises 1.8 mm above them, seen by both cameras);
   6 points 30-70 mm below the sheets' top edge; no mask file, only bright
   ``background``/``foreground`` images for background subtraction.
 * ``spoon``: a concave metal bowl (spherical cap, glossy and partly mirror-like).
@@ -188,8 +189,9 @@ def white_plate_beams(k: int):
 
 
 def occluded_plate(width=1024, height=768, shots=None):
-    # black sheets up to y = -10 mm: just above the plate's top edge, so they hide the
-    # plate from both cameras; the halo is seen above them, 30-70 mm from the spots
+    # black sheets up to y = -10 mm, at the plate's top edge: they hide the plate (but for
+    # its top corner, 1.8 mm above them) from both cameras; the halo is seen above them,
+    # 30-70 mm from the spots
     black = dict(rho_d=0.03, room_albedo=0.03)
     top, bottom = -10.0, -300.0
     h = top - bottom
