@@ -350,6 +350,13 @@ def _halo_ray(o, d, sn, sf, p0, n, wi, E, lobe, mode, mclamp, sigma_t, sigma_s, 
                 out[0] += wt
 
 
+@nb.njit(cache=True, inline="always")
+def _ray_buffers(P):  # pragma: no cover - compiled
+    """Scratch buffers of :func:`_halo_ray` for ``P`` polygons: ``lo``, ``hi`` (P + 1,),
+    ``pieces`` (P + 1, 2), ``w``, ``x`` (3,)."""
+    return np.empty(P + 1), np.empty(P + 1), np.empty((P + 1, 2)), np.empty(3), np.empty(3)
+
+
 @nb.njit(cache=True, parallel=True)
 def _halo_many(origins, dirs, s_near, s_far, p0, n, wi, E, lobe, mode, mclamp, sigma_t, sigma_s,
                g, polys, poly_nv, disks, spheres, n_nodes, glx, glw, nout):
@@ -360,11 +367,7 @@ def _halo_many(origins, dirs, s_near, s_far, p0, n, wi, E, lobe, mode, mclamp, s
     P = polys.shape[0]
     cones = _poly_cones(p0, polys, poly_nv)
     for c in nb.prange(nchunks):
-        lo = np.empty(P + 1)
-        hi = np.empty(P + 1)
-        pieces = np.empty((P + 1, 2))
-        w = np.empty(3)
-        x = np.empty(3)
+        lo, hi, pieces, w, x = _ray_buffers(P)
         for i in range(c * chunk, min(N, (c + 1) * chunk)):
             _halo_ray(origins[i], dirs[i], s_near[i], s_far[i], p0, n, wi, E, lobe, mode, mclamp,
                       sigma_t, sigma_s, g, polys, poly_nv, cones, disks, spheres, n_nodes, glx,
@@ -488,11 +491,7 @@ def _halo_many_footprint(o, d, sn, sf, centre, tol, p0, mclamp, sigma_t, sigma_s
     zero3 = np.zeros(3)
     lobe = np.zeros(3)
     for ch in nb.prange(nchunks):
-        lo = np.empty(P + 1)
-        hi = np.empty(P + 1)
-        pieces = np.empty((P + 1, 2))
-        w = np.empty(3)
-        x = np.empty(3)
+        lo, hi, pieces, w, x = _ray_buffers(P)
         acc = np.empty(3)
         for i in range(ch * chunk, min(N, (ch + 1) * chunk)):
             kc = _visible_pieces(p0, o[i, centre], d[i, centre], sn[i, centre], sf[i, centre],
