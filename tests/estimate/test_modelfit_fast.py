@@ -343,7 +343,8 @@ def test_problem_leaves_out_a_camera_whose_rays_all_miss_the_tank():
 
 def test_problem_has_pixel_footprints_only_with_polygon_blockers():
     """With polygon blockers each pixel also has its 3 x 3 sub-pixel rays (the middle one
-    its centre ray), kept aligned by ``subset``. Without polygons there are none."""
+    its centre ray), kept aligned by ``subset`` and dropped by ``centre_rays`` (the coarse
+    scan's). Without polygons there are none."""
     from scatterscan.estimate.modelfit import FOOTPRINT_SS, _Problem
     from scatterscan.geometry.lines import Line3D
     from scatterscan.geometry.primitives import Surfaces, empty_surfaces
@@ -369,3 +370,6 @@ def test_problem_has_pixel_footprints_only_with_polygon_blockers():
     sub = prob.subset(100)
     assert sub.o_sub.shape == (200, k, 3)
     np.testing.assert_array_equal(sub.o_sub[:, k // 2], sub.o)
+    centre = prob.centre_rays()  # the coarse scan's: no footprints, prob untouched
+    assert centre.o_sub is None and centre.sf_sub is None and prob.o_sub is not None
+    assert plain.centre_rays() is plain

@@ -539,12 +539,19 @@ def _line_fits(img: FloatArray, valid: BoolArray, region_a: BoolArray, region_c:
     return [f for f in ranked if f.n_used >= max(min_len, 4.0 * f.width)]
 
 
-def _meets_mask(fit: _Fit, mask: BoolArray) -> bool:
-    """Whether the fit's line, extended beyond either end, meets the mask (as :func:`_orient`)."""
+def _mask_hits(fit: _Fit, mask: BoolArray
+               ) -> tuple[tuple[float, FloatArray] | None, tuple[float, FloatArray] | None]:
+    """Where the fit's line, extended beyond its far end (along ``d``) and beyond its near
+    end (along ``-d``), first meets the mask (:func:`_first_hit`; None: never)."""
     line = fit.line
     ta, tb = fit.t_range
-    return (_first_hit(mask, line.p0 + tb * line.d, line.d) is not None
-            or _first_hit(mask, line.p0 + ta * line.d, -line.d) is not None)
+    return (_first_hit(mask, line.p0 + tb * line.d, line.d),
+            _first_hit(mask, line.p0 + ta * line.d, -line.d))
+
+
+def _meets_mask(fit: _Fit, mask: BoolArray) -> bool:
+    """Whether the fit's line, extended beyond either end, meets the mask."""
+    return any(h is not None for h in _mask_hits(fit, mask))
 
 
 def _covers(fit: _Fit, line: _Line, tol_px: float) -> bool:
@@ -1289,8 +1296,7 @@ def _orient(fit: _Fit, mask: BoolArray, k: float, noise: float, band_fwhm: float
     line = fit.line
     ta, tb = fit.t_range
     ends = [line.p0 + ta * line.d, line.p0 + tb * line.d]
-    hit_fwd = _first_hit(mask, ends[1], line.d)
-    hit_back = _first_hit(mask, ends[0], -line.d)
+    hit_fwd, hit_back = _mask_hits(fit, mask)
     if hit_fwd is None and hit_back is None:
         raise TrailError("trail_misses_mask", "the trail's extension never meets the object mask")
     forward = hit_back is None or (hit_fwd is not None and hit_fwd[0] <= hit_back[0])

@@ -690,6 +690,15 @@ class _Problem:
         out.settings = settings
         return out
 
+    def centre_rays(self) -> _Problem:
+        """A view of the same pixels without their footprints (:attr:`o_sub`): each pixel
+        its centre ray; ``self`` when it has none."""
+        if self.o_sub is None:
+            return self
+        out = self.with_settings(self.settings)
+        out.o_sub = out.d_sub = out.sn_sub = out.sf_sub = None
+        return out
+
     #: the glossy model's fixed normal, exponent and beam hypothesis ``(n, e, reflected)``
     #: (:mod:`scatterscan.estimate.glossy`): when set, every evaluation is that model's;
     #: None: the Lambertian model
@@ -1046,9 +1055,7 @@ def _search(prob, beam, t0, t1, settings) -> FitResult:
     coarse = prob.subset(settings.coarse_pixels) if settings.coarse_pixels > 0 else prob
     if 0 < settings.coarse_nodes < settings.n_nodes:
         coarse = coarse.with_settings(replace(settings, n_nodes=settings.coarse_nodes))
-    if coarse.o_sub is not None:  # the coarse scan on the pixels' centre rays
-        coarse = coarse.with_settings(coarse.settings)
-        coarse.o_sub = coarse.d_sub = coarse.sn_sub = coarse.sf_sub = None
+    coarse = coarse.centre_rays()  # the coarse scan on the pixels' centre rays
     cams_all = np.unique(prob.cam)
     scale = np.array([np.sum(prob.cam == c) / max(np.sum(coarse.cam == c), 1) for c in cams_all])
     for i, t in enumerate(grid):
