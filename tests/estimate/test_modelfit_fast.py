@@ -342,9 +342,9 @@ def test_problem_leaves_out_a_camera_whose_rays_all_miss_the_tank():
 
 
 def test_problem_has_pixel_footprints_only_with_polygon_blockers():
-    """With polygon blockers each pixel also has its 3 x 3 sub-pixel rays (the middle one
+    """With a few polygon blockers each pixel also has its 3 x 3 sub-pixel rays (the middle one
     its centre ray), kept aligned by ``subset`` and dropped by ``centre_rays`` (the coarse
-    scan's). Without polygons there are none."""
+    scan's). Without polygons, or with more than FOOTPRINT_MAX_POLYGONS, there are none."""
     from scatterscan.estimate.modelfit import FOOTPRINT_SS, _Problem
     from scatterscan.geometry.lines import Line3D
     from scatterscan.geometry.primitives import Surfaces, empty_surfaces
@@ -373,3 +373,9 @@ def test_problem_has_pixel_footprints_only_with_polygon_blockers():
     centre = prob.centre_rays()  # the coarse scan's: no footprints, prob untouched
     assert centre.o_sub is None and centre.sf_sub is None and prob.o_sub is not None
     assert plain.centre_rays() is plain
+    # a curved hull face's hundreds of triangles: centre rays only
+    from scatterscan.estimate.modelfit import FOOTPRINT_MAX_POLYGONS
+    n = FOOTPRINT_MAX_POLYGONS + 1
+    many = Surfaces(np.repeat(sheet.polys, n, axis=0), np.full(n, 4), np.full(n, -1), e.groups,
+                    e.disks, e.spheres)
+    assert _Problem(views, beam, seg, Medium(), box, many, FitSettings(n_pixels=300)).o_sub is None

@@ -575,6 +575,12 @@ def _irls(A: NDArray, y: NDArray, gain: NDArray, y_floor: float, rel: float, v0:
 #: centre rays only
 FOOTPRINT_SS = 3
 
+#: Footprints only with at most this many blocker polygons. Planar screens (sheets) are a
+#: few triangles; a curved visual-hull face is hundreds, and on the `sweep` scene's 50
+#: shots with such a face (243 triangles, 512 x 384) footprints made the estimate 3x
+#: slower (median 5.4 -> 15.9 s) for the same points (median error 0.0224 -> 0.0223 mm)
+FOOTPRINT_MAX_POLYGONS = 64
+
 
 class _Problem:
     """Stacked pixels of all views and the weighted least-squares solve per candidate."""
@@ -597,9 +603,11 @@ class _Problem:
         draws = [_draw_pixels(cands[ci], v.image.shape[1], settings.n_pixels, rng)
                  for ci, v in enumerate(views)]
 
-        # with polygon blockers, each pixel's footprint too (FOOTPRINT_SS^2 sub-pixel rays):
-        # a shadow's edge along a pixel makes its centre ray a step function of the spot
-        footprint = surfaces is not None and surfaces.polys.shape[0] > 0 and FOOTPRINT_SS > 1
+        # with a few polygon blockers (sheets), each pixel's footprint too (FOOTPRINT_SS^2
+        # sub-pixel rays): a shadow's edge along a pixel makes its centre ray a step of the
+        # spot's position
+        footprint = (surfaces is not None and 0 < surfaces.polys.shape[0] <= FOOTPRINT_MAX_POLYGONS
+                     and FOOTPRINT_SS > 1)
 
         def camera_pixels(ci):
             v, uv = views[ci], draws[ci]
