@@ -730,7 +730,9 @@ def _spot_hidden(images, masks, trails, saturated, n) -> bool:
 
     if n in saturated and bool(np.any(saturated[n] & masks[n])):
         return False
-    return spot_hidden(images[n], masks[n], trails[n].trail_mask) if n in trails else True
+    if n not in trails:
+        return True
+    return spot_hidden(images[n], masks[n], trails[n].trail_mask, trail_box=trails[n].mask_slices)
 
 
 def _screens(images, masks, trails, cams, box, mask_info, saturated=None, hidden=None):

@@ -36,6 +36,20 @@ def test_spot_hidden_equals_the_indexing_version(spot):
     assert spot_hidden(img, mask, trail) == (spot <= 100 * np.percentile(img[trail & ~mask], 99))
 
 
+@pytest.mark.parametrize("spot", [1.0, 1e3, 1e4, 1e7])
+def test_spot_hidden_on_the_trails_box_equals_the_whole_image(spot):
+    img, mask, trail = _scene(int(spot), spot)
+    box = (slice(28, 32), slice(0, 60))  # holds every trail pixel
+    assert spot_hidden(img, mask, trail, trail_box=box) == _reference(img, mask, trail)
+    # the spot outshines the trail only when the mask's own box is searched in full
+    img2 = img.copy()
+    img2[39, 69] = 1e9  # the mask's last corner
+    assert not spot_hidden(img2, mask, trail, trail_box=box)
+    empty = np.zeros_like(mask)
+    assert spot_hidden(img, empty, trail, trail_box=box) == _reference(img, empty, trail)
+    assert spot_hidden(img, mask, np.zeros_like(trail), trail_box=box)
+
+
 def test_spot_hidden_edge_cases():
     img, mask, trail = _scene(0, 1e7)
     assert spot_hidden(img, mask, np.zeros_like(trail))  # no trail outside the mask

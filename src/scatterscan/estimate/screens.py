@@ -376,15 +376,26 @@ def _screens_from_masks(cams, masks, hidden, box, stride_px, margins_px):
                     np.zeros((0, 7)), np.zeros((0, 8))), info
 
 
-def spot_hidden(image: NDArray, mask: NDArray, trail_mask: NDArray, ratio: float = 100.0) -> bool:
+def spot_hidden(image: NDArray, mask: NDArray, trail_mask: NDArray, ratio: float = 100.0,
+                trail_box: tuple[slice, slice] | None = None) -> bool:
     """Whether the lit spot is hidden: nothing in the mask outshines the trail ``ratio``-fold.
 
     A directly visible spot is ~1e5 times brighter than the trail; a hidden one
-    leaves the mask no brighter than the halo.
+    leaves the mask no brighter than the halo. ``trail_box``: slices that hold every
+    pixel of ``trail_mask`` (e.g. :attr:`~scatterscan.detect.trail.Trail2D.mask_slices`);
+    the trail's pixels are then looked for there only, and the mask's on its bounding
+    box (the same result: a 16 Mpx image is not scanned twice).
     """
     image = np.ascontiguousarray(image, np.float64)
-    band, inside, any_mask = _band_and_mask_max(image, np.ascontiguousarray(mask, bool),
-                                                np.ascontiguousarray(trail_mask, bool))
+    mask = np.ascontiguousarray(mask, bool)
+    trail_mask = np.ascontiguousarray(trail_mask, bool)
+    if trail_box is None:
+        band, inside, any_mask = _band_and_mask_max(image, mask, trail_mask)
+    else:
+        band = _band_and_mask_max(image[trail_box], mask[trail_box], trail_mask[trail_box])[0]
+        x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
+        box = (slice(y, y + h), slice(x, x + w))
+        _, inside, any_mask = _band_and_mask_max(image[box], mask[box], np.zeros((h, w), bool))
     if band.size == 0:
         return True
     trail_level = float(np.percentile(band, 99))
