@@ -324,6 +324,12 @@ class Camera:
         return d
 
 
+#: Sub-pixel rays per axis of a pixel's halo footprint: the simulator's default
+#: (``RenderSettings.ss_halo``) and the fit's where a shadow's edge crosses a pixel
+#: (``estimate.modelfit.FOOTPRINT_SS``), one number so that the two box filters agree
+HALO_SUBPIXELS = 3
+
+
 def subpixel_offsets(ss: int) -> NDArray[np.float64]:
     """The ``ss x ss`` sub-pixel grid of a pixel's footprint: offsets ``(du, dv)`` from
     its centre, ``(ss^2, 2)``, row-major (``v`` slowest); the mean over rays through

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..geometry.camera import Camera, subpixel_offsets
+from ..geometry.camera import HALO_SUBPIXELS, Camera, subpixel_offsets
 from ..geometry.primitives import Surfaces, box_intervals, first_hit, first_hits
 from ..geometry.refraction import attach_wall
 from ..physics.halo import Lobe, halo_radiance
@@ -56,7 +56,7 @@ class RenderSettings:
     """
 
     n_nodes: int = 32
-    ss_halo: int = 3
+    ss_halo: int = HALO_SUBPIXELS
     ss_trail: int = 4
     tile_rows: int = 64
     edge_tol: float = 0.05
