@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..detect.trail import Trail2D
-from ..geometry.camera import Camera, subpixel_offsets
+from ..geometry.camera import HALO_SUBPIXELS, Camera, subpixel_offsets
 from ..geometry.lines import Line3D
 from ..geometry.primitives import Surfaces, box_intervals, empty_surfaces
 from ..physics.halo import halo_basis, halo_basis_footprint
@@ -571,9 +571,9 @@ def _irls(A: NDArray, y: NDArray, gain: NDArray, y_floor: float, rel: float, v0:
 
 
 #: Sub-pixel rays per axis of a pixel's footprint where a polygon's shadow edge crosses it
-#: (:func:`~scatterscan.physics.halo.halo_basis_footprint`; the simulator's ``ss_halo``); 1:
-#: centre rays only
-FOOTPRINT_SS = 3
+#: (:func:`~scatterscan.physics.halo.halo_basis_footprint`; the simulator's ``ss_halo``,
+#: both :data:`~scatterscan.geometry.camera.HALO_SUBPIXELS`); 1: centre rays only
+FOOTPRINT_SS = HALO_SUBPIXELS
 
 #: Footprints only with at most this many blocker polygons. Planar screens (sheets) are a
 #: few triangles; a curved visual-hull face is hundreds, and on the `sweep` scene's 50
