@@ -305,6 +305,70 @@ def test_fine_walk_equals_the_whole_lattice_on_single_minimum_curves(n, start, c
     _check_walk(lattice, start, centres, widths[: len(centres)])
 
 
+def _extended(lattice, bounds):
+    """The lattice continued in its steps to ``bounds`` (the points the walk may take)."""
+    step = lattice[1] - lattice[0]
+    k_lo = -int(np.floor((lattice[0] - bounds[0]) / step + 1e-9))
+    k_hi = lattice.size + int(np.floor((bounds[1] - lattice[-1]) / step + 1e-9))
+    k = np.arange(k_lo, k_hi)
+    return np.where((k >= 0) & (k < lattice.size), lattice[np.clip(k, 0, lattice.size - 1)],
+                    lattice[0] + k * step)
+
+
+def test_fine_walk_goes_past_the_lattice_to_a_total_minimum_beyond_it():
+    """The coarse scan's minimum 4.5 mm from the fine one (the lattice's half-width is 3):
+    with the search's range as bounds, the walk continues past the lattice's end in its
+    steps until the minimum has 2 neighbours on each side; without, it stops at the end."""
+    lattice = np.arange(9.0, 15.0 + 1e-9, 0.25)  # about a coarse minimum at 12
+    at, log = _curves([7.4, 7.5], [10.0, 10.0])
+    t, loss, _, _ = _fine_walk(at, lattice, 12.0)
+    assert t[int(np.argmin(loss))] == 9.0  # stuck at the end: no parabola
+    at, log = _curves([7.4, 7.5], [10.0, 10.0])
+    t, loss, m, per = _fine_walk(at, lattice, 12.0, bounds=(4.0, 135.0))
+    assert len(log) == t.size  # each point once
+    full = _extended(lattice, (4.0, 135.0))
+    jb = int(np.argmin([at(float(x))[0] for x in full]))
+    assert t[int(np.argmin(loss))] == full[jb] == 7.5
+    assert set(full[jb - 2:jb + 3]) <= set(t)
+    assert t[0] == 7.0 and t[-1] == 12.5
+    np.testing.assert_array_equal(m[:, 0], t)
+    np.testing.assert_allclose(np.diff(t), 0.25, rtol=0, atol=1e-12)
+
+
+def test_fine_walk_stops_at_the_bounds_and_ignores_a_camera_beyond_the_lattice():
+    lattice = np.arange(9.0, 15.0 + 1e-9, 0.25)
+    at, _ = _curves([2.0], [10.0])  # the total's minimum below the bounds
+    t, loss, _, _ = _fine_walk(at, lattice, 12.0, bounds=(8.0, 20.0))
+    assert t[0] == 8.0 and t[int(np.argmin(loss))] == 8.0
+    # a camera's own minimum past the lattice still extends the walk to the lattice's
+    # end only, as without bounds
+    at, _ = _curves([12.1, 12.0, 19.0], [50.0, 50.0, 0.1])
+    t, _, _, _ = _fine_walk(at, lattice, 12.0, bounds=(4.0, 135.0))
+    assert t[-1] == 15.0
+
+
+@settings(max_examples=200, deadline=None)
+@given(n=st.integers(2, 40), start=st.floats(-5, 5), centres=st.lists(st.floats(-12, 12), min_size=1,
+       max_size=4), widths=st.lists(st.floats(0.01, 100.0), min_size=4, max_size=4),
+       below=st.floats(0.0, 8.0), above=st.floats(0.0, 8.0))
+def test_fine_walk_with_bounds_finds_the_extended_lattices_minimum(n, start, centres, widths,
+                                                                  below, above):
+    """With bounds, the total's minimum and its parabola's points are those of the whole
+    lattice continued to the bounds; the points are the lattice's own where they overlap."""
+    lattice = -3.0 + 0.25 * np.arange(n)
+    bounds = (float(lattice[0]) - below, float(lattice[-1]) + above)
+    at, log = _curves(centres, widths[: len(centres)])
+    t, loss, _, _ = _fine_walk(at, lattice, start, bounds=bounds)
+    assert len(log) == t.size  # each point once
+    full = _extended(lattice, bounds)
+    full_loss = np.array([at(float(x))[0] for x in full])
+    jb = int(np.argmin(full_loss))
+    assert t[int(np.argmin(loss))] == full[jb]
+    assert set(full[max(0, jb - 2):jb + 3]) <= set(t)
+    inside = t[(t >= lattice[0]) & (t <= lattice[-1])]
+    assert set(inside) <= set(lattice)
+
+
 class _RayCam(_Cam):
     """A `_Cam` with rays along +z (or -z: away from the tank) from z = -100."""
 

@@ -1010,7 +1010,7 @@ def _refine_jointly(prob: _Problem, res: FitResult, trails: list[TrailLine],
     return res
 
 
-def _fine_walk(at, lattice: NDArray, start: float):
+def _fine_walk(at, lattice: NDArray, start: float, bounds: tuple[float, float] | None = None):
     """The part of the fine scan's ``lattice`` that its results depend on.
 
     ``at(t)`` gives ``(loss, m, per-camera losses)``. Starting from the 5 lattice points
@@ -1023,31 +1023,50 @@ def _fine_walk(at, lattice: NDArray, start: float):
     whole lattice, with 5-9 of its 25 points evaluated on the scans measured
     (docs/estimator-fit.md, "Search").
 
+    ``bounds`` (the search's range): where the *total* loss's minimum is at an end of
+    the lattice (the coarse scan's minimum was more than the lattice's half-width from
+    the fine one), the lattice goes on past that end in the same steps, up to
+    ``bounds``, until the minimum has its 2 neighbours on either side (a camera's own
+    minimum never extends it). Without this the point stayed at the lattice's end,
+    without a parabola or a sigma (2 of 64 `sweep` shots at 512 x 384, one 1.5 mm off).
+
     Returns
     -------
     t, loss, m, per-camera losses : ndarray
         Of the evaluated interval, in lattice order.
     """
     n = lattice.size
+    step = float(lattice[1] - lattice[0]) if n > 1 else 0.0
+    k_lo, k_hi = 0, n  # the lattice's points are lattice[0] + k step, k in [k_lo, k_hi)
+    if bounds is not None and step > 0:
+        k_lo = -int(np.floor((float(lattice[0]) - bounds[0]) / step + 1e-9))
+        k_hi = n + max(0, int(np.floor((bounds[1] - float(lattice[-1])) / step + 1e-9)))
+
+    def t_of(k: int) -> float:
+        return float(lattice[k]) if 0 <= k < n else float(lattice[0] + k * step)
+
     done: dict[int, tuple] = {}
     i0 = int(np.argmin(np.abs(lattice - start)))
     lo, hi = max(0, i0 - 2), min(n, i0 + 3)
     while True:
         for i in range(lo, hi):
             if i not in done:
-                done[i] = at(float(lattice[i]))
+                done[i] = at(t_of(i))
         loss = np.array([done[i][0] for i in range(lo, hi)])
         per = np.array([done[i][2] for i in range(lo, hi)]).reshape(hi - lo, -1)
         jb = lo + int(np.argmin(loss))
         ends = lo + np.argmin(per, axis=0) if per.shape[1] else np.array([], int)
-        left = lo > 0 and (jb - 2 < lo or bool(np.any(ends == lo)))
-        right = hi < n and (jb + 3 > hi or bool(np.any(ends == hi - 1)))
+        # a camera's minimum at the interval's end extends it within the lattice only
+        left = (lo > 0 and (jb - 2 < lo or bool(np.any(ends == lo)))) or \
+            (k_lo <= lo - 1 < 0 and jb - 2 < lo)
+        right = (hi < n and (jb + 3 > hi or bool(np.any(ends == hi - 1)))) or \
+            (n <= hi < k_hi and jb + 3 > hi)
         if not (left or right):
             break
         lo -= int(left)
         hi += int(right)
     idx = range(lo, hi)
-    return (lattice[lo:hi].copy(), loss, np.array([done[i][1] for i in idx]).reshape(-1, 3),
+    return (np.array([t_of(i) for i in idx]), loss, np.array([done[i][1] for i in idx]).reshape(-1, 3),
             per)
 
 
@@ -1084,7 +1103,7 @@ def _search(prob, beam, t0, t1, settings) -> FitResult:
         loss, m, r2 = prob.evaluate(t, ms[ib])
         return loss, m, np.array([r2[prob.cam == c].sum() for c in cams])
 
-    fine, fchi, fms, fper = _fine_walk(at, lattice, grid[ib])
+    fine, fchi, fms, fper = _fine_walk(at, lattice, grid[ib], (t0, t1))
     jb = int(np.argmin(fchi))
     t_best = float(fine[jb])
     curvature = float("nan")
