@@ -46,15 +46,56 @@ from ..physics.medium import Medium
 from ..threads import per_camera_or_raise
 
 __all__ = ["FitView", "FitSettings", "FitResult", "TrailLine", "fit_point", "noise_gain",
-           "SIGMA_CALIBRATION"]
+           "SIGMA_CALIBRATION", "SIGMA_FLOOR_PX", "sigma_floor_mm", "with_sigma_floor"]
 
-#: Factor on the statistical width of the chi-square minimum that makes the 1-sigma
-#: interval hold the truth 68 % of the time. Calibrated once on simulated scans (the
-#: `sweep` benchmark, 62 shots at 512 x 384: 1.0 held it 40 %, 1.5 66 %) and checked on
-#: the other built-in scenes by ``benchmarks/bench_accuracy.py``; never on the Mitsuba
-#: sample. The statistical width alone is too narrow because the fit's residual error is
-#: not only photon noise (quadrature and sampling of the model, the beam's own error).
-SIGMA_CALIBRATION = 1.5
+#: Factor on the statistical width of the chi-square minimum that, with the floor
+#: :data:`SIGMA_FLOOR_PX`, makes the 1-sigma interval hold the truth 68 % of the time;
+#: both set on simulated scans (``benchmarks/bench_uncertainty.py``,
+#: ``benchmarks/uncertainty.md``: 206 points of the `sweep`, `white-plate` (also
+#: bracketed) and `glossy-plate` at two sizes, none of them the scans that check it)
+#: and checked on the other built-in scenes by ``benchmarks/bench_accuracy.py``; never
+#: on the Mitsuba sample. The statistical width alone is a little too narrow because
+#: the fit's residual error is not only photon noise (quadrature and sampling of the
+#: model, the beam's own error). It was 1.5 without a floor, set on the `sweep` alone
+#: before later changes to the fit made its errors smaller: then the calibration sets'
+#: intervals held the truth in 79 % of the points (46-88 % per set); now in 69 %
+#: (63-72 %).
+SIGMA_CALIBRATION = 1.1
+
+#: A floor on the 1-sigma width, in pixels of the beam's image at the point (the
+#: cameras combined, :func:`sigma_floor_mm`), added in quadrature: errors of the model on
+#: the scale of a pixel that no number of photons averages away. A bracketed HDR shot has
+#: so many photons that its statistical width is 3-4 um, while its errors are 5-6 um
+#: (without a floor, with the former factor 1.5, its interval held the truth in 25-42 %
+#: of the shots of three 12-shot scans). Set with
+#: ``SIGMA_CALIBRATION`` (``benchmarks/bench_uncertainty.py``): 0.02 px is 5 um at 1024 x
+#: 768 (3 px/mm).
+SIGMA_FLOOR_PX = 0.02
+
+
+def sigma_floor_mm(cameras: list[Camera], P: NDArray, direction: NDArray) -> float:
+    """:data:`SIGMA_FLOOR_PX` in mm along the beam at ``P``: ``SIGMA_FLOOR_PX / L``, with
+    ``L = sqrt(sum_c L_c^2)`` the cameras' pixels per mm of the beam's image there (each
+    camera's information adds); 0 when no camera sees ``P``."""
+    P = np.asarray(P, float)
+    d = np.asarray(direction, float)
+    d = d / np.linalg.norm(d)
+    L2 = 0.0
+    for cam in cameras:
+        uv = cam.project(np.stack([P - 0.5 * d, P + 0.5 * d]))
+        step = float(np.sum((uv[1] - uv[0]) ** 2))
+        if np.isfinite(step):
+            L2 += step
+    return SIGMA_FLOOR_PX / float(np.sqrt(L2)) if L2 > 0 else 0.0
+
+
+def with_sigma_floor(res: FitResult, cameras: list[Camera], direction: NDArray) -> FitResult:
+    """``res`` with its ``t_sigma`` and :func:`sigma_floor_mm` at its point added in
+    quadrature (a NaN width stays NaN)."""
+    if not np.isfinite(res.t_sigma):
+        return res
+    return replace(res, t_sigma=float(np.hypot(res.t_sigma, sigma_floor_mm(cameras, res.point,
+                                                                          direction))))
 
 
 @dataclass
@@ -930,7 +971,7 @@ def fit_point(views: list[FitView], beam: Line3D, t_range: tuple[float, float], 
                 break
     if settings.joint_beam and trails is not None and len(trails) >= 2 and np.linalg.norm(res.m) > 0:
         res = _refine_jointly(prob, res, trails, settings)
-    return res
+    return with_sigma_floor(res, [v.camera for v in views], beam.direction)
 
 
 @dataclass

@@ -48,7 +48,7 @@ from ..geometry.lines import Line3D
 from ..geometry.primitives import Surfaces, empty_surfaces
 from ..physics.medium import Medium
 from .curvature import central_expansion, marginal_widening
-from .modelfit import FitResult, FitSettings, FitView, _Problem, _search
+from .modelfit import FitResult, FitSettings, FitView, _Problem, _search, with_sigma_floor
 
 __all__ = ["fit_points", "rank_assignments"]
 
@@ -125,7 +125,8 @@ def fit_points(views: list[FitView], beams: list[Line3D], t_ranges: list[tuple[f
     -------
     results : list of FitResult
         One per beam, in the order of ``beams``; each ``t_sigma`` is widened by its
-        ``sigma_inflation`` (the other beams' points free, :func:`_joint_inflation`).
+        ``sigma_inflation`` (the other beams' points free, :func:`_joint_inflation`), and
+        the floor of :func:`~scatterscan.estimate.modelfit.with_sigma_floor` added.
     info : dict
         ``rounds`` run, ``moves_mm`` (largest move per round), ``newton_mm`` (each joint
         Newton step's largest move), ``sigma_inflation`` (per beam; with ``rounds > 0``),
@@ -162,6 +163,9 @@ def fit_points(views: list[FitView], beams: list[Line3D], t_ranges: list[tuple[f
         results = [replace(r, t_sigma=r.t_sigma * f) for r, f in zip(results, inflation,
                                                                      strict=True)]
         info["sigma_inflation"] = inflation
+    if len(results) == len(beams):  # and the floor of the widths (modelfit.SIGMA_FLOOR_PX)
+        cams = [v.camera for v in views]
+        results = [with_sigma_floor(r, cams, b.direction) for r, b in zip(results, beams, strict=True)]
     info["n_pixels"] = prob.n_pixels
     return results, info
 
