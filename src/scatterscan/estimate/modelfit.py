@@ -946,7 +946,11 @@ def fit_point(views: list[FitView], beam: Line3D, t_range: tuple[float, float], 
     seg = beam.at(np.array([t0, t1]))
     prob = _Problem(views, beam, seg, medium, (np.asarray(box[0]), np.asarray(box[1])),
                     surfaces, settings)
-    res = _search(prob, beam, t0, t1, settings)
+    # the one search over the whole range may walk past its fine window; the narrowed
+    # searches below, and a joint fit's searches with other beams' halos held
+    # (:mod:`~scatterscan.estimate.multifit`, where a window's end can face another beam's
+    # point: a 4-beam shot's point went 30 mm off), stay in their windows
+    res = _search(prob, beam, t0, t1, settings, walk_past=True)
     if settings.gloss_exponents and res.reduced_chi2 > settings.gloss_trigger:
         from .glossy import glossy_search
 
@@ -1111,7 +1115,10 @@ def _fine_walk(at, lattice: NDArray, start: float, bounds: tuple[float, float] |
             per)
 
 
-def _search(prob, beam, t0, t1, settings) -> FitResult:
+def _search(prob, beam, t0, t1, settings, walk_past: bool = False) -> FitResult:
+    """The coarse scan, the fine walk (past its window up to ``[t0, t1]`` when
+    ``walk_past``: :func:`_fine_walk`'s ``bounds``) and the parabola: the point on
+    ``beam`` in ``[t0, t1]``."""
     n = max(2, int(np.ceil((t1 - t0) / settings.coarse_step_mm)) + 1)
     grid = np.linspace(t0, t1, n)
     chi = np.empty(n)
@@ -1144,7 +1151,7 @@ def _search(prob, beam, t0, t1, settings) -> FitResult:
         loss, m, r2 = prob.evaluate(t, ms[ib])
         return loss, m, np.array([r2[prob.cam == c].sum() for c in cams])
 
-    fine, fchi, fms, fper = _fine_walk(at, lattice, grid[ib], (t0, t1))
+    fine, fchi, fms, fper = _fine_walk(at, lattice, grid[ib], (t0, t1) if walk_past else None)
     jb = int(np.argmin(fchi))
     t_best = float(fine[jb])
     curvature = float("nan")
