@@ -67,7 +67,7 @@ def test_statistical_width_equals_the_scatter_over_noise(tmp_path):
     files = scan.shot_files(scan.shot_ids[0])
     clean = {cam: np.asarray(read_image(f[0][0]).data, np.float64) for cam, f in files.items()}
     masks, info = camera_masks(scan)
-    settings = ReconstructSettings(estimate_medium=False)
+    settings = ReconstructSettings(estimate_medium=False, max_trails=1)  # the fit only
     rng = np.random.default_rng(7)
     points, widths, dirs = [], [], []
     for _ in range(K):
