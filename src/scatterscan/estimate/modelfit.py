@@ -58,8 +58,8 @@ __all__ = ["FitView", "FitSettings", "FitResult", "TrailLine", "fit_point", "noi
 #: the fit's residual error is not only photon noise (quadrature and sampling of the
 #: model, the beam's own error). It was 1.5 without a floor, set on the `sweep` alone
 #: before later changes to the fit made its errors smaller: then the calibration sets'
-#: intervals held the truth in 79 % of the points (46-88 % per set); now in 69 %
-#: (63-72 %).
+#: intervals held the truth in 79 % of the points (46-88 % per set); now in 68 %
+#: (61-72 %).
 SIGMA_CALIBRATION = 1.1
 
 #: A floor on the 1-sigma width, in pixels of the beam's image at the point (the
