@@ -1101,11 +1101,10 @@ def _fine_walk(at, lattice: NDArray, start: float, bounds: tuple[float, float] |
         per = np.array([done[i][2] for i in range(lo, hi)]).reshape(hi - lo, -1)
         jb = lo + int(np.argmin(loss))
         ends = lo + np.argmin(per, axis=0) if per.shape[1] else np.array([], int)
-        # a camera's minimum at the interval's end extends it within the lattice only
-        left = (lo > 0 and (jb - 2 < lo or bool(np.any(ends == lo)))) or \
-            (k_lo <= lo - 1 < 0 and jb - 2 < lo)
-        right = (hi < n and (jb + 3 > hi or bool(np.any(ends == hi - 1)))) or \
-            (n <= hi < k_hi and jb + 3 > hi)
+        # the total's minimum extends the interval up to [k_lo, k_hi), a camera's minimum
+        # at the interval's end within the lattice [0, n) only
+        left = (jb - 2 < lo and lo > k_lo) or (lo > 0 and bool(np.any(ends == lo)))
+        right = (jb + 3 > hi and hi < k_hi) or (hi < n and bool(np.any(ends == hi - 1)))
         if not (left or right):
             break
         lo -= int(left)
