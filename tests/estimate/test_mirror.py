@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -118,6 +120,30 @@ def test_one_view_crossing_meets_the_other_cameras_trail_plane():
     assert mp is not None and mp.mode == "ray-plane"
     np.testing.assert_allclose(mp.point, P, atol=1e-6)
     assert mp.sigma_mm > 0
+
+
+def test_one_view_crossing_needs_a_second_trail_of_substance():
+    """Rule 3 rests on one view's crossing: a short segment (a tenth of the trail's Hough
+    votes, as the one the detector found in a halo of the `sweep` scene) is not taken
+    for a reflected beam; a quarter of the votes or more is."""
+    P = np.array([5.0, -10.0, 3.0])
+    d1 = np.array([0.5, 0.8, 0.3]) / np.linalg.norm([0.5, 0.8, 0.3])
+    d2 = np.array([-0.6, 0.7, 0.4]) / np.linalg.norm([-0.6, 0.7, 0.4])
+    cams = {"front": _ortho("front", FRONT), "side": _ortho("side", SIDE)}
+    masks = {n: _mask(c.project(P), r=30) for n, c in cams.items()}
+    for votes, ok in ((12, False), (24, False), (25, True), (160, True)):
+        front = _project_trails(cams["front"], P, [d1, d2])
+        front[1] = replace(front[1], hough_votes=votes)
+        found = {"front": front, "side": _project_trails(cams["side"], P, [d1])}
+        mp = mirror_point(found, cams, masks)
+        assert (mp is not None) is ok, votes
+        if ok:
+            assert mp.mode == "ray-plane"
+            np.testing.assert_allclose(mp.point, P, atol=1e-6)
+    # the ratio follows the settings
+    front[1] = replace(front[1], hough_votes=12)
+    found = {"front": front, "side": _project_trails(cams["side"], P, [d1])}
+    assert mirror_point(found, cams, masks, MirrorSettings(single_view_votes_ratio=0.1)) is not None
 
 
 def test_no_second_trail_no_mirror_point():

@@ -25,7 +25,14 @@ more pixels beyond the trails' ends.
 3. One camera with a crossing: its view ray meets the plane back-projected from a
    trail of the other camera (every trail's line holds the point); the plane the ray
    meets most steeply is used (at least ``min_angle_deg``), and the point must
-   project onto that camera's object mask beyond the trail's end.
+   project onto that camera's object mask beyond the trail's end. No second view
+   checks this crossing, so both of its trails must be lines of substance: the weaker
+   one's Hough votes at least ``single_view_votes_ratio`` of the stronger one's. A
+   reflected beam runs from the object to the tank wall, a line as long as the
+   incident trail (0.6-1.7 times its votes on the built-in spoon's and CD-R's
+   one-view crossings, 0.24 and more on their two-view ones); a short segment the
+   detector picked out of a halo (a 35 px one with 0.12 of the trail's votes, on a
+   white sphere of the ``sweep`` scene) is not one.
 
 Which trail is the incident beam does not matter: the point is on both lines. The
 surface normal is the bisector of the two beams' directions away from the point
@@ -65,6 +72,9 @@ class MirrorSettings:
     reach_px: float = 400.0
     end_tol_px: float = 3.0
     max_reprojection_px: float = 2.0
+    #: a one-view crossing's weaker trail needs this fraction of the stronger one's
+    #: Hough votes (rule 3)
+    single_view_votes_ratio: float = 0.25
 
 
 def pixel_scale(shape: tuple[int, ...]) -> float:
@@ -245,6 +255,9 @@ def mirror_point(found: dict[str, list[Trail2D]], cams: dict[str, Camera],
     # one camera's crossing, on the plane of a trail of another camera
     for a in names:
         for xa, sa, ia in crossings[a]:
+            votes = sorted(found[a][i].hough_votes for i in ia)
+            if votes[0] < settings.single_view_votes_ratio * votes[1]:
+                continue
             oa, da = cams[a].rays(xa)
             for b, trs in found.items():
                 if b == a or b not in cams or b not in masks:
