@@ -16,12 +16,18 @@ Two tables:
    and the render/write ratio; then the top 5 of a cProfile of the render by own time
    (the bottleneck).
 
+3. The scan's truth mask of each camera (16 sub-pixel rays per pixel,
+   ``render.object_masks``): traced only within the bounds of the targets' outline
+   against every pixel (``cull=False``), side by side, with a check that the masks are
+   equal; at 1024 x 768 for three scenes, and at ``--big-size`` with ``--masks-big``.
+   ``--masks-only`` runs this part alone.
+
 Numba's JIT (or cache load) is warmed up on a small image first and is not timed.
 
 Usage::
 
     python benchmarks/bench_simulate.py [--quick] [--shot 0] [--repeat 3] [--big-size 4948x3280]
-        [--tracemalloc]
+        [--tracemalloc] [--masks-only] [--masks-big]
 """
 
 from __future__ import annotations
@@ -196,6 +202,34 @@ def _warm_up() -> float:
     return time.perf_counter() - t0
 
 
+def mask_table(big: tuple[int, int] | None) -> None:
+    from scatterscan.simulate.render import check_scene, object_masks
+
+    print("## 3. The truth mask of each camera (16 sub-pixel rays per pixel): traced within "
+          "the targets' outline bounds vs every pixel\n")
+    head = (f"{'scene':<15} {'size':>11} {'camera':<6} {'culled':>8} {'every px':>9} "
+            f"{'ratio':>6} {'equal':>6}")
+    print(head)
+    print("-" * len(head))
+    runs = [(n, 1024, 768) for n in ("white-plate", "occluded-plate", "spoon")]
+    if big is not None:
+        runs.append(("white-plate", *big))
+    for name, w, h in runs:
+        scene = builtin_scene(name, w, h, shots=1)
+        surfaces, prim_body, _, cams = check_scene(scene)
+        for cam in cams:
+            t = time.perf_counter()
+            fast = object_masks(scene, cam, surfaces, prim_body)
+            t_fast = time.perf_counter() - t
+            t = time.perf_counter()
+            full = object_masks(scene, cam, surfaces, prim_body, cull=False)
+            t_full = time.perf_counter() - t
+            print(f"{name:<15} {f'{w}x{h}':>11} {cam.name:<6} {t_fast:>7.2f}s {t_full:>8.2f}s "
+                  f"{t_full / t_fast:>5.1f}x {str(np.array_equal(fast, full)):>6}")
+            sys.stdout.flush()
+    print()
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="skip the 4948 x 3280 part (2)")
@@ -204,9 +238,16 @@ def main(argv=None) -> int:
     ap.add_argument("--big-size", default="4948x3280", help="WxH of part (2)")
     ap.add_argument("--tracemalloc", action="store_true",
                     help="part (2): also a render under tracemalloc (slow)")
+    ap.add_argument("--masks-only", action="store_true", help="run part (3) alone")
+    ap.add_argument("--masks-big", action="store_true",
+                    help="part (3): also a camera's mask at --big-size (minutes)")
     ap.add_argument("--part2-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     big = tuple(int(x) for x in args.big_size.lower().split("x"))
+    if args.masks_only:
+        _warm_up()
+        mask_table(big if args.masks_big else None)
+        return 0
 
     if args.part2_only:
         _warm_up()
@@ -224,6 +265,7 @@ def main(argv=None) -> int:
         r = subprocess.run(cmd, check=False)  # a fresh process: its own peak RSS
         if r.returncode:
             return r.returncode
+    mask_table(big if args.masks_big else None)
     return 0
 
 

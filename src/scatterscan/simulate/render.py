@@ -359,21 +359,96 @@ def _direct_spot(scene, geo, lobe, medium, o, d, sn, sf, pid, surfaces=None) -> 
     return out
 
 
+def _outline_points(surfaces: Surfaces, prim_body: list[int], keep: np.ndarray,
+                    n: int = 64) -> np.ndarray:
+    """Points ``(N, 3)`` on the outlines of every primitive whose body is kept
+    (``keep[body]``): a polygon's edges, a disk's rim, and the edges of a sphere's (or
+    cap's) bounding box, ``n`` points to an edge or rim; empty when there is none.
+
+    A ray that meets such a primitive but not its inside (a polygon's or disk's face,
+    the box's inside) touches that outline: a ray tangent to a convex shape touches its
+    boundary, which for a flat one is its edge. The image of the primitive is therefore
+    bounded by the image of its outline.
+    """
+    P, D = surfaces.n_polys, surfaces.n_disks
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    pts = [np.zeros((0, 3))]
+    for pid, b in enumerate(prim_body):
+        if not keep[b]:
+            continue
+        if pid < P:
+            v = surfaces.polys[pid, : int(surfaces.poly_nv[pid])]
+            pts += [v[i] + s * (v[(i + 1) % len(v)] - v[i]) for i in range(len(v))]
+        elif pid < P + D:
+            c, nrm, r = surfaces.disks[pid - P, :3], surfaces.disks[pid - P, 3:6], surfaces.disks[pid - P, 6]
+            e1 = np.cross(nrm, [1.0, 0, 0] if abs(nrm[0]) < 0.9 else [0, 1.0, 0])
+            e1 /= np.linalg.norm(e1)
+            e2 = np.cross(nrm, e1)
+            a = np.linspace(0.0, 2 * np.pi, 4 * n)[:, None]
+            pts.append(c + r * (np.cos(a) * e1 + np.sin(a) * e2))
+        else:
+            c, r = surfaces.spheres[pid - P - D, :3], surfaces.spheres[pid - P - D, 3]
+            lo, hi = c - r, c + r
+            corners = np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]]
+                                for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+            pts += [corners[i] + s * (corners[j] - corners[i])
+                    for i in range(8) for j in range(i + 1, 8)
+                    if int(np.sum(corners[i] != corners[j])) == 1]
+    return np.concatenate(pts)
+
+
+def _outline_image_bounds(camera: Camera, pts: np.ndarray, margin_px: float = 4.0
+                          ) -> tuple[int, int, int, int] | None:
+    """Pixel rows ``r0:r1`` and columns ``c0:c1`` (half-open, clipped to the image) that
+    hold the image of the outline points ``pts`` (projected through the wall, with
+    distortion), widened by ``margin_px`` (the curve between the points) and the pixel's
+    half-width; None when that is outside the image."""
+    if not len(pts):
+        return None
+    uv = camera.project(pts)
+    if not np.isfinite(uv).all():
+        return 0, camera.height, 0, camera.width  # behind a pinhole: no bound
+    pad = margin_px + 0.5
+    c0 = max(0, int(np.floor(uv[:, 0].min() - pad)))
+    c1 = min(camera.width, int(np.ceil(uv[:, 0].max() + pad)) + 1)
+    r0 = max(0, int(np.floor(uv[:, 1].min() - pad)))
+    r1 = min(camera.height, int(np.ceil(uv[:, 1].max() + pad)) + 1)
+    if r0 >= r1 or c0 >= c1:
+        return None
+    return r0, r1, c0, c1
+
+
 def object_masks(scene: Scene, camera: Camera, surfaces: Surfaces, prim_body: list[int],
-                 roles=("target",), ss: int = 4) -> np.ndarray:
-    """Boolean ``(H, W)``: pixels where any sub-pixel ray hits a body of the given roles."""
+                 roles=("target",), ss: int = 4, cull: bool = True) -> np.ndarray:
+    """Boolean ``(H, W)``: pixels where any sub-pixel ray hits a body of the given roles.
+
+    With ``cull`` only the pixels within the bounds of those bodies' image are traced
+    (:func:`_outline_points`, :func:`_outline_image_bounds`; no other pixel's ray can
+    meet them): the same mask, for less work.
+    """
     H, W = camera.height, camera.width
     out = np.zeros((H, W), bool)
-    body_role = np.array([scene.bodies[b].role in roles for b in prim_body] + [False])
+    keep = np.array([b.role in roles for b in scene.bodies] + [False])
+    body_role = np.array([keep[b] for b in prim_body] + [False])
+    rows, cols = (0, H), (0, W)
+    if cull:
+        bounds = _outline_image_bounds(camera, _outline_points(surfaces, prim_body, keep))
+        if bounds is None:
+            return out
+        rows, cols = bounds[:2], bounds[2:]
     off = subpixel_offsets(ss)
-    for r0 in range(0, H, 128):
-        r1 = min(H, r0 + 128)
-        vv, uu = np.mgrid[r0:r1, 0:W].astype(np.float64)
+    for r0 in range(rows[0], rows[1], 128):
+        r1 = min(rows[1], r0 + 128)
+        vv, uu = np.mgrid[r0:r1, cols[0]:cols[1]].astype(np.float64)
         base = np.stack([uu.ravel(), vv.ravel()], axis=-1)
-        uv = (base[:, None, :] + off[None]).reshape(-1, 2)
-        _, _, _, _, pid = view_rays(camera, uv, scene, surfaces)
-        hit = body_role[pid]  # pid -1 -> last entry False
-        out[r0:r1] = hit.reshape(-1, off.shape[0]).any(axis=1).reshape(r1 - r0, W)
+        # a pixel whose first sub-pixel ray hits is in the mask; the others' rest decide
+        hit = body_role[view_rays(camera, base + off[0], scene, surfaces)[4]]  # pid -1: False
+        rest = np.flatnonzero(~hit)
+        if rest.size and len(off) > 1:
+            uv = (base[rest, None, :] + off[None, 1:]).reshape(-1, 2)
+            pid = view_rays(camera, uv, scene, surfaces)[4]
+            hit[rest] = body_role[pid].reshape(rest.size, len(off) - 1).any(axis=1)
+        out[r0:r1, cols[0]:cols[1]] = hit.reshape(r1 - r0, cols[1] - cols[0])
     return out
 
 
@@ -409,6 +484,8 @@ def room_light(scene: Scene, camera: Camera, surfaces: Surfaces, prim_body: list
     enough.
     """
     H, W = camera.height, camera.width
+    if not with_objects:
+        return np.full((H, W), np.float32(scene.room_light), np.float32)
     img = np.empty((H, W))
     albedo = np.array([scene.bodies[b].material.albedo_room for b in prim_body] + [1.0])
     for r0 in range(0, H, 128):
@@ -417,12 +494,11 @@ def room_light(scene: Scene, camera: Camera, surfaces: Surfaces, prim_body: list
         uv = np.stack([uu.ravel(), vv.ravel()], axis=-1)
         o, d, sn, sf, pid = view_rays(camera, uv, scene, surfaces)
         val = np.full(uv.shape[0], scene.room_light)
-        if with_objects:
-            hit = np.nonzero(pid >= 0)[0]
-            x = o[hit] + sf[hit, None] * d[hit]
-            n = _normals_at(surfaces, pid[hit], x)
-            shade = 0.35 + 0.65 * np.abs(np.sum(n * d[hit], axis=1))
-            val[hit] = albedo[pid[hit]] * scene.room_light * shade
+        hit = np.nonzero(pid >= 0)[0]
+        x = o[hit] + sf[hit, None] * d[hit]
+        n = _normals_at(surfaces, pid[hit], x)
+        shade = 0.35 + 0.65 * np.abs(np.sum(n * d[hit], axis=1))
+        val[hit] = albedo[pid[hit]] * scene.room_light * shade
         img[r0:r1] = val.reshape(r1 - r0, W)
     return img.astype(np.float32)
 

@@ -111,7 +111,8 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
         masks = {}
         for cam in cams:
             (tmp / cam.name).mkdir()
-            masks[cam.name] = object_masks(scene, cam, surfaces, prim_body, roles=("target",))
+            if scene.occlusion == "mask" or bracket:  # the mask file, the bracket's gain
+                masks[cam.name] = object_masks(scene, cam, surfaces, prim_body, roles=("target",))
             bg = room_light(scene, cam, surfaces, prim_body, with_objects=False)
             fg = room_light(scene, cam, surfaces, prim_body, with_objects=True)
             room_gain = 2.0**14 / scene.room_light
