@@ -246,7 +246,7 @@ def detect_trail(
     max_candidates: int = 4,
     trail_mask_width: float = 3.0,
     presmooth_px: float = 1.0,
-    max_side_px: int | None = 1600,
+    max_side_px: int | None = 800,
     search_side_px: int = 800,
     pyramid: tuple[ArrayLike, ArrayLike] | None = None,
 ) -> Trail2D:
@@ -355,7 +355,7 @@ def detect_trail(
     raise first
 
 
-def pyramid_factor(shape: tuple[int, ...], max_side_px: int | None = 1600,
+def pyramid_factor(shape: tuple[int, ...], max_side_px: int | None = 800,
                    search_side_px: int = 800) -> int:
     """The reduction ``f`` of :func:`detect_trail`'s pyramid search for an image of
     ``shape`` (1: searched at full resolution)."""
