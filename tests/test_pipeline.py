@@ -322,3 +322,30 @@ def test_other_beam_band_outside_the_image_is_empty():
     band = _other_beam_band(cam, np.array([0.0, -40.0, 0.0]), np.array([0.0, -1.0, 0.0]), box,
                             (120, 240), 3.0)
     assert not band.any()
+
+
+def test_pairing_breaks_a_tie_of_contained_parts_by_how_well_they_coincide():
+    """Two trails per view (a mirror's reflected beam brighter than the incident one in
+    both), the reflected beam's visible parts in the two views apart along it (an
+    inconsistent pair), the incident beam's side-view part within its front-view part:
+    overlap 1. The front incident trail with the side's reflected one also has its part
+    within the other (overlap 1, on a line no beam follows); the pair whose parts
+    coincide most is the incident beam's (as on the 1024 x 768 `cd-r` shot c03, where
+    the other pair gave a wrong beam and a poor fit)."""
+    from scatterscan.pipeline import _pair_trails
+
+    from .estimate.test_mirror import FRONT, SIDE, _ortho, _project_trails
+
+    cams = {"front": _ortho("front", FRONT), "side": _ortho("side", SIDE)}
+    P = np.array([-10.5, -18.3, -10.6])
+    d1 = np.array([0.8124422884800279, -0.4440091576576896, -0.3778801341767572])  # incident
+    d2 = np.array([-0.7196305617535536, -0.2457275088914573, 0.6494227020702801])  # reflected
+    front = (_project_trails(cams["front"], P, [d2], (20.0, 60.0))
+             + _project_trails(cams["front"], P, [d1], (30.0, 150.0)))
+    side = (_project_trails(cams["side"], P, [d2], (120.0, 200.0))
+            + _project_trails(cams["side"], P, [d1], (40.0, 120.0)))
+    out = _pair_trails({"front": front, "side": side}, cams, known_beam=False)
+    assert out["front"] is front[1] and out["side"] is side[1]
+    # one trail per view: the brightest, whatever the overlap
+    out = _pair_trails({"front": front[:1], "side": side[:1]}, cams, known_beam=False)
+    assert out["front"] is front[0] and out["side"] is side[0]

@@ -674,7 +674,9 @@ def _pair_trails(found: dict[str, list[Trail2D]], cams: dict[str, Camera],
 
     Two cameras' trails of the same beam cover the same part of the 3D beam; a pair
     of different beams (incident in one view, reflected in the other) does not.
-    Among consistent pairs the brighter (the incident beam) wins.
+    Among consistent pairs the brighter (the incident beam) wins, then the one whose
+    parts overlap most, then (when one part lies within the other for several pairs,
+    an overlap of 1 each) the one whose parts coincide most (intersection over union).
     """
     names = list(found)
     if known_beam or len(names) < 2:
@@ -694,8 +696,10 @@ def _pair_trails(found: dict[str, list[Trail2D]], cams: dict[str, Camera],
                 X, _ = ray_line_closest(beam, cams[n], np.array([tr.start, tr.end]))
                 spans.append(sorted(beam.param(X).tolist()))
             (a0, a1), (b0, b1) = spans
-            overlap = (min(a1, b1) - max(a0, b0)) / max(min(a1 - a0, b1 - b0), 1e-9)
-            key = (overlap > 0.5, i + j == 0, overlap)
+            common = min(a1, b1) - max(a0, b0)
+            overlap = common / max(min(a1 - a0, b1 - b0), 1e-9)
+            iou = max(common, 0.0) / max(max(a1, b1) - min(a0, b0), 1e-9)
+            key = (overlap > 0.5, i + j == 0, overlap, iou)
             if best_key is None or key > best_key:
                 best, best_key = (i, j), key
     out = {n: v[0] for n, v in found.items()}
