@@ -29,8 +29,8 @@ more pixels beyond the trails' ends.
    checks this crossing, so both of its trails must be lines of substance: the weaker
    one's Hough votes at least ``single_view_votes_ratio`` of the stronger one's. A
    reflected beam runs from the object to the tank wall, a line as long as the
-   incident trail (0.6-1.7 times its votes on the built-in spoon's and CD-R's
-   one-view crossings, 0.24 and more on their two-view ones); a short segment the
+   incident trail (0.55-1.5 times its votes on the built-in spoon's and CD-R's
+   one-view crossings at 1024 x 768, 0.53-1.3 on their two-view ones); a short segment the
    detector picked out of a halo (a 35 px one with 0.12 of the trail's votes, on a
    white sphere of the ``sweep`` scene) is not one.
 

@@ -58,9 +58,11 @@ __all__ = ["FitView", "FitSettings", "FitResult", "TrailLine", "fit_point", "noi
 #: the fit's residual error is not only photon noise (quadrature and sampling of the
 #: model, the beam's own error). It was 1.5 without a floor, set on the `sweep` alone
 #: before later changes to the fit made its errors smaller: then the calibration sets'
-#: intervals held the truth in 79 % of the points (46-88 % per set); now in 68 %
-#: (61-72 %).
-SIGMA_CALIBRATION = 1.1
+#: intervals held the truth in 79 % of the points (46-88 % per set). Then 1.1 with a
+#: floor of 0.02 px (68 %, 61-72 %); after the 1024 x 768 trail search moved to the
+#: pyramid level those gave 65 % (54-75 %: the bracketed set 54 %), and the grid's best
+#: became 1.0 with 0.03 px: 68 % (64-69 %).
+SIGMA_CALIBRATION = 1.0
 
 #: A floor on the 1-sigma width, in pixels of the beam's image at the point (the
 #: cameras combined, :func:`sigma_floor_mm`), added in quadrature: errors of the model on
@@ -68,9 +70,9 @@ SIGMA_CALIBRATION = 1.1
 #: so many photons that its statistical width is 3-4 um, while its errors are 5-6 um
 #: (without a floor, with the former factor 1.5, its interval held the truth in 25-42 %
 #: of the shots of three 12-shot scans). Set with
-#: ``SIGMA_CALIBRATION`` (``benchmarks/bench_uncertainty.py``): 0.02 px is 5 um at 1024 x
-#: 768 (3 px/mm).
-SIGMA_FLOOR_PX = 0.02
+#: ``SIGMA_CALIBRATION`` (``benchmarks/bench_uncertainty.py``): 0.03 px is 7 um at 1024 x
+#: 768 (3 px/mm; it was 0.02 px).
+SIGMA_FLOOR_PX = 0.03
 
 
 def sigma_floor_mm(cameras: list[Camera], P: NDArray, direction: NDArray) -> float:
