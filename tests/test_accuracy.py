@@ -98,11 +98,19 @@ def test_mirror_like_targets(tmp_path, name):
     assert row.status == "ok" and shot["estimate"]["glossy"] is True
     truth = {r.key: np.array(r.xyz) for r in read_truth_csv(tmp_path / f"{name}.truth.csv").rows}
     assert np.linalg.norm(np.array(row.xyz) - truth[scan.shot_ids[0]]) < 1.0
-    # the third shot's reflected beam is not detected in the side view: its light was in
-    # that view's pixels (reduced chi2 9.2, poor_fit) until the refit without its band
+    # the third shot: both views see both trails; the side view's brighter one is the
+    # reflected beam, and the pairing takes the incident ones (the pair whose visible
+    # parts coincide most), which the halo fit needs
     row, shot = reconstruct_shot(scan, scan.shot_ids[2], masks, ReconstructSettings(mirror=False),
                                  info)
     assert row.status == "ok", shot.get("reason")
+    assert np.linalg.norm(np.array(row.xyz) - truth[scan.shot_ids[2]]) < 1.0
+    # without the search for further trails the reflected beam's light stays in both views'
+    # pixels (reduced chi2 17 on the first shot, poor_fit) until the glossy fit is repeated
+    # without the band of the beam it predicts
+    row, shot = reconstruct_shot(scan, scan.shot_ids[0], masks,
+                                 ReconstructSettings(mirror=False, max_trails=1), info)
+    assert row.status == "ok", shot.get("reason")
     other = shot["estimate"]["other_beam"]
     assert other["kept"] is True and other["reduced_chi2_before"] > 3.0
-    assert np.linalg.norm(np.array(row.xyz) - truth[scan.shot_ids[2]]) < 1.0
+    assert np.linalg.norm(np.array(row.xyz) - truth[scan.shot_ids[0]]) < 1.0
