@@ -29,7 +29,7 @@ from .detect.trail import (
     reduce_image,
     refine_coarse_trail,
 )
-from .estimate.mirror import mirror_point
+from .estimate.mirror import mirror_point, span_overlap
 from .estimate.modelfit import FitSettings, FitView, TrailLine, fit_point
 from .estimate.ratio import RatioSettings
 from .geometry.camera import Camera
@@ -691,14 +691,7 @@ def _pair_trails(found: dict[str, list[Trail2D]], cams: dict[str, Camera],
                 beam = intersect_planes(pa, pb)
             except ValueError:
                 continue
-            spans = []
-            for n, tr in ((a, ta), (b, tb)):
-                X, _ = ray_line_closest(beam, cams[n], np.array([tr.start, tr.end]))
-                spans.append(sorted(beam.param(X).tolist()))
-            (a0, a1), (b0, b1) = spans
-            common = min(a1, b1) - max(a0, b0)
-            overlap = common / max(min(a1 - a0, b1 - b0), 1e-9)
-            iou = max(common, 0.0) / max(max(a1, b1) - min(a0, b0), 1e-9)
+            overlap, iou = span_overlap(beam, cams[a], ta, cams[b], tb)
             key = (overlap > 0.5, i + j == 0, overlap, iou)
             if best_key is None or key > best_key:
                 best, best_key = (i, j), key

@@ -55,7 +55,8 @@ from ..detect.trail import Trail2D
 from ..geometry.camera import Camera
 from ..geometry.lines import backproject_line, closest_points, intersect_planes, ray_line_closest
 
-__all__ = ["MirrorSettings", "MirrorPoint", "pixel_scale", "trail_crossing", "mirror_point"]
+__all__ = ["MirrorSettings", "MirrorPoint", "pixel_scale", "trail_crossing", "mirror_point",
+           "span_overlap"]
 
 
 @dataclass(frozen=True)
@@ -154,6 +155,19 @@ def _span(line, cam: Camera, tr: Trail2D) -> tuple[float, float]:
     return a, b
 
 
+def span_overlap(line, cam_a: Camera, tr_a: Trail2D, cam_b: Camera,
+                 tr_b: Trail2D) -> tuple[float, float]:
+    """How two views' trails cover the 3D ``line``: the parameter spans of their visible
+    parts (``start`` to ``end``) on it, and ``(overlap, iou)`` of those spans: their
+    common length over the shorter one (1 when one lies within the other; negative when
+    they are apart) and over their union (0 when apart)."""
+    (a0, a1), (b0, b1) = _span(line, cam_a, tr_a), _span(line, cam_b, tr_b)
+    common = min(a1, b1) - max(a0, b0)
+    overlap = common / max(min(a1 - a0, b1 - b0), 1e-9)
+    iou = max(common, 0.0) / max(max(a1, b1) - min(a0, b0), 1e-9)
+    return overlap, iou
+
+
 def _normal(P: NDArray, cams: dict[str, Camera], a: str, b: str, ta: tuple[Trail2D, Trail2D],
             tb: tuple[Trail2D, Trail2D]) -> NDArray[np.float64]:
     """Bisector of the two beams' 3D directions away from ``P`` (two views with two trails
@@ -169,8 +183,7 @@ def _normal(P: NDArray, cams: dict[str, Camera], a: str, b: str, ta: tuple[Trail
                 pa = backproject_line(cams[a], ta[i].point, ta[i].direction)
                 pb = backproject_line(cams[b], tb[j].point, tb[j].direction)
                 line = intersect_planes(pa, pb, min_angle_deg=5.0)
-                (a0, a1), (b0, b1) = _span(line, cams[a], ta[i]), _span(line, cams[b], tb[j])
-                overlap = (min(a1, b1) - max(a0, b0)) / max(min(a1 - a0, b1 - b0), 1e-9)
+                overlap, _ = span_overlap(line, cams[a], ta[i], cams[b], tb[j])
                 worst = min(worst, overlap)
                 lines.append((line, ta[i]))
         except ValueError:
