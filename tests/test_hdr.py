@@ -214,14 +214,30 @@ def test_clip_radiance_equals_numpy(bad, shift) -> None:
     rad[3, 4] = -0.0
     if bad is not None:
         rad[5, 6] = bad
+    img = rad.astype(np.float64)  # before: the clip is in place
     out, n_bad, lo, hi, n_neg = _clip_radiance(rad)
-    img = rad.astype(np.float64)
+    assert out is rad and out.dtype == np.float32  # no new full-size array
     assert n_bad == int((~np.isfinite(img)).sum())
     if bad is None:
         np.testing.assert_array_equal(out, np.maximum(img, 0.0))
-        assert np.signbit(out[3, 4]) == np.signbit(np.maximum(img, 0.0)[3, 4])
+        assert not np.signbit(out[3, 4])  # +0 for -0, as np.maximum(x, 0.0)
         assert (lo, hi) == (min(float(img.min()), 0.0), max(float(img.max()), 0.0))
         assert n_neg == int((img < 0).sum())
+
+
+def test_clip_radiance_copies_a_read_only_or_strided_radiance() -> None:
+    from scatterscan.hdr import _clip_radiance
+
+    base = np.random.default_rng(2).normal(0.0, 1.0, (12, 20)).astype(np.float32)
+    ro = base.copy()
+    ro.flags.writeable = False
+    for rad in (ro, base[:, ::2]):
+        before = rad.copy()
+        out, _, lo, _, n_neg = _clip_radiance(rad)
+        assert out is not rad and out.flags.c_contiguous
+        np.testing.assert_array_equal(rad, before)  # the input is left as it was
+        np.testing.assert_array_equal(out, np.maximum(before, 0))
+        assert lo == float(min(before.min(), 0)) and n_neg == int((before < 0).sum())
 
 
 def test_clip_radiance_takes_the_hdr_float32_only() -> None:

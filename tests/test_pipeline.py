@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
+import json
 import re
 
 import numpy as np
@@ -235,18 +237,33 @@ def test_further_trails_of_a_large_image_are_found_on_its_pyramid_level():
     """A full-size image (searched on a pyramid level): a second trail that ends where
     the first does (a mirror's reflected beam) is found on the reduced image with the
     first one's band filled, and refined at full resolution onto its true line."""
-    from scipy import special
-
     from scatterscan.detect.trail import pyramid_factor
     from scatterscan.pipeline import _detect_trails
 
     h, w = 1000, 1700
     assert pyramid_factor((h, w)) == 3
+    img, mask, spot, lines = _two_trail_image(h, w)
+    found = _detect_trails(img, mask, 2)
+    assert len(found) == 2
+    for tr, d in zip(found, lines, strict=True):  # brightest first
+        cross = tr.direction[0] * d[1] - tr.direction[1] * d[0]
+        assert abs(np.degrees(np.arcsin(min(1.0, abs(cross))))) < 0.1
+        assert abs(tr.distance(spot)) < 0.3
+        assert abs(tr.distance(spot - 400.0 * d)) < 0.5
+        assert tr.trail_mask.shape == (h, w)
+        assert tr.trail_mask[tr.mask_slices].sum() == tr.trail_mask.sum() > 0  # the box holds it
+
+
+def _two_trail_image(h, w):
+    """A noisy ``h x w`` halo with two trails ending at a masked spot (the brighter at
+    25 degrees, a fainter at 160): ``(image, mask, spot, the trails' directions)``."""
+    from scipy import special
+
     rng = np.random.default_rng(0)
     vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
-    spot = np.array([900.3, 620.7])
+    spot = np.array([900.3 * w / 1700, 620.7 * h / 1000])
     r = np.hypot(uu - spot[0], vv - spot[1])
-    mask = r <= 60.0
+    mask = r <= 60.0 * w / 1700
     img = 0.3 * 60.0 / np.maximum(r, 1.0) + 0.02
     sig = 4.0 / 2.3548
     lines = []
@@ -260,15 +277,70 @@ def test_further_trails_of_a_large_image_are_found_on_its_pyramid_level():
         lines.append(d)
     gain = 1.0 / (0.03**2 * 0.3)
     img = (rng.poisson(img * gain) / gain).astype(np.float64)
-    found = _detect_trails(img, mask, 2)
-    assert len(found) == 2
-    for tr, d in zip(found, lines, strict=True):  # brightest first
-        cross = tr.direction[0] * d[1] - tr.direction[1] * d[0]
-        assert abs(np.degrees(np.arcsin(min(1.0, abs(cross))))) < 0.1
-        assert abs(tr.distance(spot)) < 0.3
-        assert abs(tr.distance(spot - 400.0 * d)) < 0.5
-        assert tr.trail_mask.shape == (h, w)
-        assert tr.trail_mask[tr.mask_slices].sum() == tr.trail_mask.sum() > 0  # the box holds it
+    return img, mask, spot, lines
+
+
+def _same_trails(a, b):
+    assert len(a) == len(b) > 0
+    for x, y in zip(a, b, strict=True):
+        for k in ("point", "direction", "start", "end", "trail_mask"):
+            np.testing.assert_array_equal(getattr(x, k), getattr(y, k), err_msg=k)
+        assert (x.width_px, x.hough_votes, x.residual_rms_px, x.noise_sigma) == \
+            (y.width_px, y.hough_votes, y.residual_rms_px, y.noise_sigma)
+
+
+@pytest.mark.parametrize("shape", [(1000, 1700), (300, 500)])
+def test_a_float32_radiance_gives_its_float64_copys_trails(shape):
+    """The stages take the HDR's float32 radiance as it is (no float64 copy of a
+    full-size image): trails found on the pyramid level (and refined at full resolution)
+    or at full resolution, their levels and the hidden-spot test equal those of the
+    image's float64 copy exactly."""
+    from scatterscan.detect.trail import pyramid_factor
+    from scatterscan.estimate.screens import spot_hidden
+    from scatterscan.pipeline import _detect_trails, _trail_level
+
+    img, mask, _, _ = _two_trail_image(*shape)
+    assert pyramid_factor(shape) == (3 if shape[1] > 800 else 1)
+    f32 = img.astype(np.float32)
+    f64 = f32.astype(np.float64)
+    t32, t64 = _detect_trails(f32, mask, 2), _detect_trails(f64, mask, 2)
+    _same_trails(t32, t64)
+    for a, b in zip(t32, t64, strict=True):
+        assert _trail_level(f32, a) == _trail_level(f64, b)
+        for ratio in (100.0, 0.5):
+            assert spot_hidden(f32, mask, a.trail_mask, ratio, a.mask_slices) == \
+                spot_hidden(f64, mask, b.trail_mask, ratio, b.mask_slices)
+
+
+@pytest.mark.parametrize("model", ["fit", "paper"])
+def test_reconstruct_shot_with_float32_radiance_equals_its_float64_copy(small_scan, monkeypatch, model):
+    """A whole shot (trails, beam, medium from the trail, either estimator) from the
+    float32 radiance the pipeline now keeps gives the point, sigma and report of the
+    float64 copy it used to make."""
+    from scatterscan import pipeline
+    from scatterscan.scan import load_scan
+
+    scan = load_scan(small_scan)
+    masks, info = pipeline.camera_masks(scan)
+    settings = pipeline.ReconstructSettings(model=model)
+    sid = scan.shot_ids[0]
+    row32, rep32 = pipeline.reconstruct_shot(scan, sid, masks, settings, info)
+    clip = pipeline._clip_radiance
+
+    def as_float64(rad):
+        out, *rest = clip(rad)
+        return (out.astype(np.float64), *rest)
+
+    monkeypatch.setattr(pipeline, "_clip_radiance", as_float64)
+    row64, rep64 = pipeline.reconstruct_shot(scan, sid, masks, settings, info)
+    assert row32.status == row64.status == "ok"
+    for rep in (rep32, rep64):
+        rep.pop("timings_s")
+    # as JSON text: every float to the last digit (and NaN equal to NaN)
+    same = [json.dumps(x, sort_keys=True, default=str) for x in
+            (dataclasses.asdict(row32), dataclasses.asdict(row64), rep32, rep64)]
+    assert same[0] == same[1]
+    assert same[2] == same[3]
 
 
 @pytest.mark.parametrize("margin", [0, 2, 5])

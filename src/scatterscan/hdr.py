@@ -253,34 +253,44 @@ def merge_files(
     )
 
 
+def as_radiance(image: ArrayLike) -> np.ndarray:
+    """A radiance image's array, float32 (an :class:`HDR`'s) or float64 as it is, else as
+    float64: a full-size float32 image is not copied into a float64 one (twice its
+    memory). Code that takes it promotes each value it reads to float64 (exact), so a
+    float32 image gives the results of its float64 copy."""
+    a = np.asarray(image)
+    return a if a.dtype in (np.float32, np.float64) else a.astype(np.float64)
+
+
 def _clip_radiance(rad: np.ndarray) -> tuple[np.ndarray, int, float, float, int]:
-    """``max(rad, 0)`` as float64, and of the float32 radiance ``rad`` (an
-    :class:`HDR`'s): the count of non-finite values, ``min(rad.min(), 0)``,
+    """``max(rad, 0)`` in place (float32), and of the float32 radiance ``rad`` (an
+    :class:`HDR`'s) before it: the count of non-finite values, ``min(rad.min(), 0)``,
     ``max(rad.max(), 0)`` and the count of negative values (the last three meaningful
-    only when all are finite). One branch-free pass on the bit patterns.
+    only when all are finite). One branch-free pass on the bit patterns. ``rad`` is
+    copied first when it is not a writeable C-contiguous array.
 
     Raises
     ------
     TypeError
         ``rad`` is not float32.
     """
-    rad = np.ascontiguousarray(rad)
     if rad.dtype != np.float32:
         raise TypeError(f"radiance must be float32 (an HDR's), got {rad.dtype}")
-    # the output allocated by NumPy, not inside the kernel: NumPy asks Linux for
-    # transparent huge pages (``madvise``), while a Numba allocation faults in each 4 KiB
-    # page (a 4948 x 3280 float64 image: 32 000 page faults). Two full-size images take
-    # 0.03 s instead of 0.08 s in two threads (docs/performance.md)
-    out = np.empty(rad.shape)
-    bad, neg_mag, pos_mag, neg = _clip_float32(rad, rad.view(np.uint32), out)
+    if not (rad.flags.c_contiguous and rad.flags.writeable):
+        rad = np.array(rad, np.float32, order="C")
+    # in place: no new full-size array. (A fresh float64 copy, twice the image's memory,
+    # faulted in 0.25 s per 4948 x 3280 image on the development VM, whose freed memory
+    # goes back to the host: docs/performance.md)
+    bad, neg_mag, pos_mag, neg = _clip_float32(rad, rad.view(np.uint32), rad)
     mags = np.array([neg_mag, pos_mag], np.uint32).view(np.float32).astype(np.float64)
-    return out, int(bad), -float(mags[0]), float(mags[1]), int(neg)
+    return rad, int(bad), -float(mags[0]), float(mags[1]), int(neg)
 
 
 @nb.njit(cache=True, nogil=True)
 def _clip_float32(rad: np.ndarray, bits: np.ndarray, out: np.ndarray):  # pragma: no cover - compiled
-    """:func:`_clip_radiance` of float32 values (``bits``: their uint32 view) into the
-    float64 ``out`` of the same shape: the counts, and the largest magnitude of the
+    """:func:`_clip_radiance` of float32 values (``bits``: their uint32 view) into
+    ``out`` of the same shape (``rad`` itself: in place; each value is read before it is
+    written): the counts, and the largest magnitude of the
     negative and of the positive values as float32 bit patterns (for non-negative floats
     the bits order as the values)."""
     h, w = rad.shape

@@ -221,15 +221,16 @@ def _load_images(scan: Scan, shot_id: str, cams: list[Camera],
             hdr = camera_radiance(scan, files[name], cam)
         except (ImageError, HDRError) as e:
             raise ShotError("bad_image", str(e)) from None
-        rad = np.ascontiguousarray(hdr.radiance)
+        rad = hdr.radiance
         where = files[name][0][0].name
-        # one pass: the checks' numbers and the radiance clipped at 0 as float64
-        img, n_bad, lo, top, n_neg = _clip_radiance(rad)
-        if n_bad:
-            raise ShotError("bad_image", f"{where}: NaN or infinite radiance")
         # a level for the dark / negative checks: the 99.9th percentile of a regular
         # subsample (at most ~1e6 pixels; a full sort of a 16 Mpx image takes a second)
         sub = rad.reshape(-1)[:: max(1, rad.size // 1_000_000)].astype(np.float64)
+        # one pass: the checks' numbers, and the radiance clipped at 0 in place (float32,
+        # the HDR's own array: the stages read it as float64 values, docs/performance.md)
+        img, n_bad, lo, top, n_neg = _clip_radiance(rad)
+        if n_bad:
+            raise ShotError("bad_image", f"{where}: NaN or infinite radiance")
         hi = float(np.percentile(sub, 99.9))
         if hi <= 0 or top <= 0:
             raise ShotError("dark_image", f"{where}: the image is dark (no light)")
@@ -548,7 +549,7 @@ def _trail_info(tr: Trail2D) -> dict:
 
 def _trail_level(img: np.ndarray, tr: Trail2D) -> float:
     box = tr.mask_slices  # the trail's pixels, in the whole image's (row-major) order
-    vals = img[box][tr.trail_mask[box]]
+    vals = np.asarray(img[box][tr.trail_mask[box]], np.float64)
     return float(np.percentile(vals, 90)) if vals.size else 0.0
 
 

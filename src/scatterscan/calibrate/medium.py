@@ -47,6 +47,7 @@ from ..detect.trail import Trail2D, TrailError, detect_trail
 from ..geometry.camera import Camera, subpixel_offsets
 from ..geometry.lines import Line3D, ray_line_closest
 from ..geometry.primitives import box_intervals
+from ..hdr import as_radiance
 from ..physics.medium import Medium
 from ..physics.trail import BeamSegment, trail_radiance
 from ..threads import per_camera
@@ -167,7 +168,7 @@ def trail_profile(image: ArrayLike, camera: Camera, beam: Line3D, trail: Trail2D
     """
     import cv2
 
-    img = np.asarray(image, dtype=np.float64)
+    img = as_radiance(image)  # float32 or float64, not copied: the band's values as float64
     H, W = img.shape
     fwhm = float(trail.width_px)
     w_in = float(inner_px) if inner_px is not None else max(3.0, 2.0 * fwhm + 1.5)
@@ -195,7 +196,7 @@ def trail_profile(image: ArrayLike, camera: Camera, beam: Line3D, trail: Trail2D
         m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))).astype(bool)
         keep &= ~m[uv[:, 1].astype(np.int64) - R0, uv[:, 0].astype(np.int64) - C0]
     uv, delta, along = uv[keep], delta[keep], along[keep]
-    vals = img[uv[:, 1].astype(np.int64), uv[:, 0].astype(np.int64)]
+    vals = np.asarray(img[uv[:, 1].astype(np.int64), uv[:, 0].astype(np.int64)], np.float64)
     edges = np.arange(a0, a1 + 1e-9, slice_px)
     n_sl = len(edges) - 1
     bins = np.digitize(along, edges) - 1
@@ -375,7 +376,7 @@ def estimate_medium(
             raise CalibrationError(f"no camera named {n!r}")
 
     def view(n: str) -> tuple[TrailProfile, Trail2D]:
-        img = np.asarray(images[n], dtype=np.float64)
+        img = as_radiance(images[n])
         m = None if masks is None or n not in masks else np.asarray(masks[n], bool)
         tr = None if trails is None else trails.get(n)
         if tr is None:

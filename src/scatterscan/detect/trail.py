@@ -71,6 +71,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage, optimize, special
 
+from ..hdr import as_radiance
+
 __all__ = ["Trail2D", "TrailError", "TrailReason", "block_any", "detect_trail", "line_sigma_px",
            "pyramid_factor", "reduce_image", "refine_coarse_trail"]
 
@@ -315,6 +317,7 @@ def detect_trail(
                                   background_sigma_px=background_sigma_px,
                                   min_length_px=min_length_px, max_candidates=max_candidates,
                                   trail_mask_width=trail_mask_width, presmooth_px=presmooth_px)
+    img = np.asarray(img, np.float64)  # searched at full resolution: float64 throughout
     valid = ~_dilate(mask, margin_px)
     n_valid = int(valid.sum())
     if n_valid < 100:
@@ -367,7 +370,7 @@ def pyramid_factor(shape: tuple[int, ...], max_side_px: int | None = 800,
 def reduce_image(image: ArrayLike, mask: ArrayLike, f: int) -> tuple[FloatArray, BoolArray]:
     """The pyramid level of :func:`detect_trail`: ``f x f`` block means of ``image`` and
     block "any" of ``mask`` (whole blocks only)."""
-    return _reduce(np.ascontiguousarray(image, np.float64), np.ascontiguousarray(mask, bool), int(f))
+    return _reduce(np.ascontiguousarray(as_radiance(image)), np.ascontiguousarray(mask, bool), int(f))
 
 
 def _detect_on_pyramid(img: FloatArray, mask: BoolArray, f: int,
@@ -402,7 +405,7 @@ def refine_coarse_trail(image: ArrayLike, mask: ArrayLike, coarse: Trail2D, f: i
     TrailError
         ``no_trail`` when too few slices are significant at full resolution.
     """
-    img = np.asarray(image, np.float64)
+    img = as_radiance(image)  # only the band's values are read (as float64)
     mask = np.asarray(mask, bool)
 
     def full(p: FloatArray) -> FloatArray:  # centre of coarse pixel (c, r) -> full-res coords
@@ -564,8 +567,9 @@ def _covers(fit: _Fit, line: _Line, tol_px: float) -> bool:
 
 
 def _validate(image: ArrayLike, object_mask: ArrayLike) -> tuple[FloatArray, BoolArray]:
-    """A finite 2D float64 image and a boolean mask of its shape, or ValueError."""
-    img = np.asarray(image, dtype=np.float64)
+    """A finite 2D float32 or float64 image (:func:`~scatterscan.hdr.as_radiance`: an HDR's
+    float32 radiance is not copied) and a boolean mask of its shape, or ValueError."""
+    img = as_radiance(image)
     if img.ndim != 2:
         raise ValueError(f"image must be 2D (H, W), got shape {img.shape}")
     if not np.isfinite(img).all():
@@ -894,7 +898,8 @@ def _band_outside(img: FloatArray, mask: BoolArray, margin_px: int, exclude: Arr
         ok = ~_dilate(np.ascontiguousarray(mask[r0:r1, c0:c1]), margin_px)[rows - r0, cols - c0]
         if exclude is not None:
             ok &= ~np.asarray(exclude, bool)[rows, cols]
-    return _Band(coords, img[rows, cols], ok, np.zeros(rows.size, bool), (w, h))
+    return _Band(coords, np.asarray(img[rows, cols], np.float64), ok, np.zeros(rows.size, bool),
+                 (w, h))
 
 
 @nb.njit(cache=True, nogil=True)

@@ -108,13 +108,14 @@ class FitView:
     ----------
     camera : Camera
     image : (H, W) ndarray
-        Linear radiance.
+        Linear radiance, float32 (an HDR's, not copied) or float64; its values are read
+        as float64.
     excluded : (H, W) bool ndarray
         Pixels not to fit (object mask, trail band, invalid pixels).
     """
 
     camera: Camera
-    image: NDArray[np.float64]
+    image: NDArray[np.floating]
     excluded: NDArray[np.bool_]
 
 
@@ -667,7 +668,7 @@ class _Problem:
                 k = off.shape[0]
                 sub = (o9.reshape(-1, k, 3), d9.reshape(-1, k, 3), sn9.reshape(-1, k),
                        sf9.reshape(-1, k))
-            return (o, d, sn, sf, v.image[rr, cc], _noise_gain_at(v.image, v.excluded, rr, cc),
+            return (o, d, sn, sf, np.asarray(v.image[rr, cc], np.float64), _noise_gain_at(v.image, v.excluded, rr, cc),
                     sub)
 
         drawn = [ci for ci in range(len(views)) if draws[ci].shape[0] > 0]

@@ -72,6 +72,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..hdr import as_radiance
 from .falloff import FALLOFF_NODES, FalloffGeometry, exact_denominators, ray_distances
 
 __all__ = ["FALLOFFS", "FalloffGeometry", "RatioResult", "RatioSettings", "RayDetail", "paper_scores",
@@ -404,7 +405,7 @@ def _denominators(
 def _validate(
     image: ArrayLike, excluded: ArrayLike, candidates: ArrayLike
 ) -> tuple[FloatArray, BoolArray, FloatArray]:
-    img = np.asarray(image, dtype=np.float64)
+    img = as_radiance(image)  # float32 (an HDR's, not copied) or float64
     if img.ndim != 2 or min(img.shape) < 2:
         raise ValueError(f"image must be 2D (H, W) with H, W >= 2, got shape {img.shape}")
     if not np.isfinite(img).all():
@@ -645,10 +646,11 @@ def _ray_samples(
         y0 = min(int(v), h - 2)
         fx = u - x0
         fy = v - y0
-        top = img[y0, x0]
-        top += fx * (img[y0, x0 + 1] - top)
-        bot = img[y0 + 1, x0]
-        bot += fx * (img[y0 + 1, x0 + 1] - bot)
+        # each value read as float64 (a float32 image gives its float64 copy's results)
+        top = np.float64(img[y0, x0])
+        top += fx * (np.float64(img[y0, x0 + 1]) - top)
+        bot = np.float64(img[y0 + 1, x0])
+        bot += fx * (np.float64(img[y0 + 1, x0 + 1]) - bot)
         vals[q] = top + fy * (bot - top)
     return n
 

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from ..geometry.camera import Camera
 from ..geometry.primitives import Surfaces, box_intervals
+from ..hdr import as_radiance
 
 __all__ = ["hull_face_points", "screens_from_masks", "spot_hidden"]
 
@@ -386,7 +387,7 @@ def spot_hidden(image: NDArray, mask: NDArray, trail_mask: NDArray, ratio: float
     the trail's pixels are then looked for there only, and the mask's on its bounding
     box (the same result: a 16 Mpx image is not scanned twice).
     """
-    image = np.ascontiguousarray(image, np.float64)
+    image = np.ascontiguousarray(as_radiance(image))  # float32 or float64, not copied
     mask = np.ascontiguousarray(mask, bool)
     trail_mask = np.ascontiguousarray(trail_mask, bool)
     if trail_box is None:
