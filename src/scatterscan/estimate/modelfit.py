@@ -138,7 +138,20 @@ class FitSettings:
     rel_floor: float = 0.03
     huber: float = 3.0
     irls: int = 3
-    clamp_passes: int = 4
+    #: at most this many passes of the clamp's active set (:meth:`_Problem.evaluate_point`)
+    clamp_passes: int = 12
+    #: the clamp's active set is settled when the direction of ``m`` moves by less than
+    #: this in ``1 - cos`` between passes (1e-7: 0.026 deg). Where a camera sees the
+    #: surface edge-on, the clamp's plane is a sharp edge of the halo and 1e-3 (2.6 deg,
+    #: at most 4 passes, as before) stopped 1.7 deg off: the point went up to 0.9 mm off
+    #: on the `sweep` (``docs/estimator-fit.md``, "The clamp")
+    clamp_tol: float = 1e-7
+    #: ``clamp_tol`` and ``clamp_passes`` of the coarse scan, which only finds the basin
+    coarse_clamp_tol: float = 1e-3
+    coarse_clamp_passes: int = 4
+    #: a start of the active set stops when its ``m`` comes this close (``1 - cos``) to the
+    #: direction another start settled on (:meth:`_Problem.evaluate`)
+    clamp_stop_tol: float = 1e-3
     #: the glossy model's starting exponents (the best at the Lambertian point starts the
     #: fit of the exponent; :mod:`scatterscan.estimate.glossy`); ``()``: no glossy model
     gloss_exponents: tuple[float, ...] = (10.0, 50.0, 200.0)
@@ -901,11 +914,12 @@ class _Problem:
                 best = (loss, m, r2)
             nm = np.linalg.norm(m)
             if clamp is not None and nm > 0 and \
-                    np.dot(m, clamp) >= 0.999 * nm * np.linalg.norm(clamp):
+                    np.dot(m, clamp) >= (1.0 - self.settings.clamp_tol) * nm * np.linalg.norm(clamp):
                 break
             if nm == 0:
                 break
-            if any(np.dot(m, q) >= 0.999 * nm * np.linalg.norm(q) for q in stop_at
+            if any(np.dot(m, q) >= (1.0 - self.settings.clamp_stop_tol) * nm * np.linalg.norm(q)
+                   for q in stop_at
                    if np.linalg.norm(q) > 0):
                 break
             clamp = m
@@ -1130,9 +1144,11 @@ def _search(prob, beam, t0, t1, settings, walk_past: bool = False) -> FitResult:
     # the coarse scan on a subset of the pixels, its losses scaled to the full set's count
     # (per camera) so that the reported curve and the per-camera minima are comparable
     coarse = prob.subset(settings.coarse_pixels) if settings.coarse_pixels > 0 else prob
+    coarse_settings = replace(settings, clamp_tol=settings.coarse_clamp_tol,
+                              clamp_passes=settings.coarse_clamp_passes)
     if 0 < settings.coarse_nodes < settings.n_nodes:
-        coarse = coarse.with_settings(replace(settings, n_nodes=settings.coarse_nodes))
-    coarse = coarse.centre_rays()  # the coarse scan on the pixels' centre rays
+        coarse_settings = replace(coarse_settings, n_nodes=settings.coarse_nodes)
+    coarse = coarse.with_settings(coarse_settings).centre_rays()  # the coarse scan on the pixels' centre rays
     cams_all = np.unique(prob.cam)
     scale = np.array([np.sum(prob.cam == c) / max(np.sum(coarse.cam == c), 1) for c in cams_all])
     for i, t in enumerate(grid):
