@@ -376,7 +376,12 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
     surfaces = empty_surfaces() if surfaces is None else surfaces
     box = (np.asarray(box[0]), np.asarray(box[1]))
     probs = []
-    few = replace(settings, n_pixels=max(500, settings.n_pixels // len(lines)))
+    # the short joint fits that rank the assignments settle the clamps as the coarse scan
+    # does (2.6 deg, 4 passes): settled to 0.026 deg, the short fit of 4-beam shot m01's
+    # true assignment ended at loss 39650 (2625 settled loosely; another assignment won
+    # at 2857) and two of its beams' points were 30 mm off
+    few = replace(settings, n_pixels=max(500, settings.n_pixels // len(lines)),
+                  clamp_tol=settings.coarse_clamp_tol, clamp_passes=settings.coarse_clamp_passes)
     for line, (t0, t1) in zip(lines, t_ranges, strict=True):
         try:
             probs.append(_Problem(views, line, line.at(np.array([t0, max(t1, t0 + 1.0)])),
