@@ -144,7 +144,7 @@ class FitSettings:
     #: this in ``1 - cos`` between passes (1e-7: 0.026 deg). Where a camera sees the
     #: surface edge-on, the clamp's plane is a sharp edge of the halo and 1e-3 (2.6 deg,
     #: at most 4 passes, as before) stopped 1.7 deg off: the point went up to 0.9 mm off
-    #: on the `sweep` (``docs/estimator-fit.md``, "The clamp")
+    #: on the `sweep` (``docs/estimator-fit.md``, "When the clamp has settled")
     clamp_tol: float = 1e-7
     #: ``clamp_tol`` and ``clamp_passes`` of the coarse scan, which only finds the basin
     coarse_clamp_tol: float = 1e-3
@@ -681,8 +681,8 @@ class _Problem:
                 k = off.shape[0]
                 sub = (o9.reshape(-1, k, 3), d9.reshape(-1, k, 3), sn9.reshape(-1, k),
                        sf9.reshape(-1, k))
-            return (o, d, sn, sf, np.asarray(v.image[rr, cc], np.float64), _noise_gain_at(v.image, v.excluded, rr, cc),
-                    sub)
+            y = np.asarray(v.image[rr, cc], np.float64)  # a float32 image's values as float64
+            return (o, d, sn, sf, y, _noise_gain_at(v.image, v.excluded, rr, cc), sub)
 
         drawn = [ci for ci in range(len(views)) if draws[ci].shape[0] > 0]
         pixels = per_camera_or_raise(camera_pixels, drawn)
@@ -1148,7 +1148,8 @@ def _search(prob, beam, t0, t1, settings, walk_past: bool = False) -> FitResult:
                               clamp_passes=settings.coarse_clamp_passes)
     if 0 < settings.coarse_nodes < settings.n_nodes:
         coarse_settings = replace(coarse_settings, n_nodes=settings.coarse_nodes)
-    coarse = coarse.with_settings(coarse_settings).centre_rays()  # the coarse scan on the pixels' centre rays
+    # the coarse scan on the pixels' centre rays
+    coarse = coarse.with_settings(coarse_settings).centre_rays()
     cams_all = np.unique(prob.cam)
     scale = np.array([np.sum(prob.cam == c) / max(np.sum(coarse.cam == c), 1) for c in cams_all])
     for i, t in enumerate(grid):
