@@ -60,7 +60,7 @@ def test_edge_on_spot_is_found_once_the_clamp_settles(edge_on):
 def test_the_settled_clamp_reaches_the_true_normal_from_the_reversed_beam(edge_on, monkeypatch):
     """At the true point, the active set started from ``-b`` (how every evaluation of the
     search starts) settles on ``m`` along the true normal with no misfit; stopped at
-    2.6 deg it stays 1.7 deg off, its loss 1e5."""
+    2.6 deg it stays 1.9 deg off, its loss 1e5."""
     scan, masks, info, truth = edge_on
     probs = []
     init = modelfit._Problem.__init__

@@ -143,7 +143,7 @@ class FitSettings:
     #: the clamp's active set is settled when the direction of ``m`` moves by less than
     #: this in ``1 - cos`` between passes (1e-7: 0.026 deg). Where a camera sees the
     #: surface edge-on, the clamp's plane is a sharp edge of the halo and 1e-3 (2.6 deg,
-    #: at most 4 passes, as before) stopped 1.7 deg off: the point went up to 0.9 mm off
+    #: at most 4 passes, as before) stopped 1.9 deg off: the point went up to 0.9 mm off
     #: on the `sweep` (``docs/estimator-fit.md``, "When the clamp has settled")
     clamp_tol: float = 1e-7
     #: ``clamp_tol`` and ``clamp_passes`` of the coarse scan, which only finds the basin
