@@ -175,6 +175,12 @@ class FitSettings:
     double_halfwidth_mm: float = 10.0
     double_rounds: int = 2
 
+    def with_coarse_clamp(self) -> FitSettings:
+        """These settings with the coarse scan's clamp (``coarse_clamp_tol``,
+        ``coarse_clamp_passes``): for searches that only screen, the coarse scan's and
+        the short joint fits that rank several beams' trail pairings."""
+        return replace(self, clamp_tol=self.coarse_clamp_tol, clamp_passes=self.coarse_clamp_passes)
+
 
 @dataclass
 class FitResult:
@@ -1144,8 +1150,7 @@ def _search(prob, beam, t0, t1, settings, walk_past: bool = False) -> FitResult:
     # the coarse scan on a subset of the pixels, its losses scaled to the full set's count
     # (per camera) so that the reported curve and the per-camera minima are comparable
     coarse = prob.subset(settings.coarse_pixels) if settings.coarse_pixels > 0 else prob
-    coarse_settings = replace(settings, clamp_tol=settings.coarse_clamp_tol,
-                              clamp_passes=settings.coarse_clamp_passes)
+    coarse_settings = settings.with_coarse_clamp()
     if 0 < settings.coarse_nodes < settings.n_nodes:
         coarse_settings = replace(coarse_settings, n_nodes=settings.coarse_nodes)
     # the coarse scan on the pixels' centre rays

@@ -380,8 +380,7 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
     # does (2.6 deg, 4 passes): settled to 0.026 deg, the short fit of 4-beam shot m01's
     # true assignment ended at loss 39650 (2625 settled loosely; another assignment won
     # at 2857) and two of its beams' points were 30 mm off
-    few = replace(settings, n_pixels=max(500, settings.n_pixels // len(lines)),
-                  clamp_tol=settings.coarse_clamp_tol, clamp_passes=settings.coarse_clamp_passes)
+    few = replace(settings.with_coarse_clamp(), n_pixels=max(500, settings.n_pixels // len(lines)))
     for line, (t0, t1) in zip(lines, t_ranges, strict=True):
         try:
             probs.append(_Problem(views, line, line.at(np.array([t0, max(t1, t0 + 1.0)])),
