@@ -9,7 +9,7 @@ rays through both trails (:func:`~scatterscan.geometry.lines.fit_line_to_rays`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -29,7 +29,7 @@ from ..geometry.lines import (
 from ..io.report import LineInfo
 from ..io.scan import Laser
 
-__all__ = ["Beam", "beam_from_trails", "beam_line", "two_view_line", "MANIFEST_GAP_PX"]
+__all__ = ["Beam", "beam_from_trails", "beam_line", "lateral_covariance", "two_view_line", "MANIFEST_GAP_PX"]
 
 #: A known beam's trail may lie at most this many pixels (at the beam's point) from the
 #: manifest's ``laser``: else the laser or the cameras are wrong (``beam_mismatch``).
@@ -195,3 +195,48 @@ def beam_from_trails(cams: dict[str, Camera], trails: dict[str, Trail2D], laser:
                 raise ShotError("beam_mismatch", f"shot {shot_id}: the trail in {n} is "
                                 f"{g:.1f} mm from the manifest's laser")
     return Beam(line, source, dict(trails), spans, gaps, names, rms)
+
+
+def _shifted(tr: Trail2D, offset_px: float, angle_rad: float) -> Trail2D:
+    """``tr``'s line moved by ``offset_px`` along its normal and turned by ``angle_rad``
+    about its point (its ends moved with it)."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    d = np.array([c * tr.direction[0] - s * tr.direction[1], s * tr.direction[0] + c * tr.direction[1]])
+    n = np.array([-d[1], d[0]])
+    p = tr.point + offset_px * tr.normal
+
+    def moved(x: NDArray) -> NDArray:
+        return p + float((x - tr.point) @ tr.direction) * d
+
+    return replace(tr, point=p, direction=d, normal=n, start=moved(tr.start), end=moved(tr.end))
+
+
+def lateral_covariance(beam: Beam, cams: dict[str, Camera], point: NDArray) -> NDArray[np.float64]:
+    """The 3 x 3 covariance (mm^2) of where the beam passes ``point``, from its trails' fits.
+
+    Each of the two cameras' trail lines has a 1-sigma offset ``rms / sqrt(n)`` and slope
+    ``rms sqrt(12 / n) / L`` (:func:`~scatterscan.detect.trail.line_sigma_px`'s model); the
+    line is recomputed with each moved by a small step, and the covariance is the sum of
+    the squared shifts of its closest point to ``point``, scaled to the 1-sigma of each
+    parameter (first order). A manifest's beam has no trail error: zeros.
+    """
+    P = np.asarray(point, float)
+    out = np.zeros((3, 3))
+    if beam.source != "two-view" or len(beam.cameras) < 2:
+        return out
+    for n in beam.cameras[:2]:
+        tr = beam.trails[n]
+        m = max(int(tr.n_samples), 2)
+        rms = max(float(tr.residual_rms_px), 1e-3)
+        for offset, angle, sigma in ((0.1, 0.0, rms / np.sqrt(m)),
+                                     (0.0, 1e-4, rms * np.sqrt(12.0 / m) / max(tr.length_px, 1.0))):
+            moved = dict(beam.trails)
+            moved[n] = _shifted(tr, offset, angle)
+            try:
+                line, _ = two_view_line(cams, moved, beam.cameras[:2])
+            except ValueError:
+                continue
+            X = line.at(float(line.param(P)))
+            step = (np.asarray(X, float).reshape(3) - P) / (offset + angle)
+            out += sigma**2 * np.outer(step, step)
+    return out

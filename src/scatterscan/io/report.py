@@ -176,11 +176,13 @@ class ScreenInfo(_Model):
     """The occluders inferred from one camera's mask (hidden spots)."""
 
     camera: str
+    #: a camera whose spot is seen: no triangles
     triangles: int | None = None
+    #: a camera whose spot is hidden: its visual-hull faces, planar and curved, and the
+    #: hull points they were found from
     planar_faces: int | None = None
     curved_triangles: int | None = None
-    planar: list[bool] | None = None
-    margin_px: int | None = None
+    face_points: int | None = None
 
 
 class FitEstimate(_Model):

@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ...geometry.camera import Camera
+from .consistency import region_check, region_labels
 from .types import FitResult
 
 __all__ = ["SIGMA_CALIBRATION", "SIGMA_FLOOR_PX", "fine_walk", "search", "sigma_floor_mm", "with_sigma_floor"]
@@ -153,9 +154,12 @@ def search(prob, beam, t0, t1, settings, walk_past: bool = False) -> FitResult:
     h = settings.fine_halfwidth_mm
     lattice = np.arange(max(t0, grid[ib] - h), min(t1, grid[ib] + h) + 1e-9, settings.fine_step_mm)
     cams = np.unique(prob.cam)
+    labels, n_regions = region_labels(prob.o, prob.d, prob.cam, beam.at(grid[ib]), beam.direction)
+    by_region: dict[float, NDArray] = {}
 
     def at(t):
         loss, m, r2 = prob.evaluate(t, ms[ib])
+        by_region[t] = np.bincount(labels, weights=r2, minlength=n_regions)
         return loss, m, np.array([r2[prob.cam == c].sum() for c in cams])
 
     fine, fchi, fms, fper = fine_walk(at, lattice, grid[ib], (t0, t1) if walk_past else None)
@@ -186,5 +190,7 @@ def search(prob, beam, t0, t1, settings, walk_past: bool = False) -> FitResult:
     # the noise, > 1 where the model misses something), times the calibration factor
     t_sigma = (SIGMA_CALIBRATION * float(np.sqrt(max(chi_best, 0.0) / max(dof, 1) / curvature))
                if np.isfinite(curvature) else float("nan"))
+    regions = region_check(fine, np.array([by_region[float(t)] for t in fine]), max(chi_best, 0.0) / max(dof, 1),
+                           prob.names, settings.fine_halfwidth_mm)
     return FitResult(t_best, beam.at(t_best), m_best, normal, chi_best, dof, all_t[order],
-                     all_chi[order], per_cam, prob.n_pixels, prob.gains, t_sigma=t_sigma)
+                     all_chi[order], per_cam, prob.n_pixels, prob.gains, t_sigma=t_sigma, regions=regions)

@@ -8,6 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ...geometry.camera import Camera
+from .consistency import RegionCheck
 
 __all__ = ["FitView", "FitSettings", "FitResult"]
 
@@ -122,6 +123,8 @@ class FitResult:
     #: the joint refinement: the point's distance from the beam (mm), its move from the
     #: fit's point on the beam (mm), the objective before and after; empty when not run
     joint: dict = field(default_factory=dict)
+    #: whether the image's regions agree about the point (:mod:`~scatterscan.estimate.fit.consistency`)
+    regions: RegionCheck | None = None
 
     @property
     def reduced_chi2(self) -> float:
