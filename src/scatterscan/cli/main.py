@@ -172,9 +172,10 @@ def reconstruct(
     refraction: Annotated[bool, typer.Option(help="Refract view rays through the tank walls "
                                              "(Snell's law, the manifest's [tank]); "
                                              "--no-refraction assumes straight rays.")] = True,
-    double_scattering: Annotated[bool, typer.Option(
-        "--double-scattering", help="--model fit: add light scattered twice in the medium to "
-        "the forward model (dense media; slower).")] = False,
+    double_scattering: Annotated[bool | None, typer.Option(
+        "--double-scattering/--no-double-scattering", help="--model fit: add light scattered twice in "
+        "the medium to the forward model, or leave it out; default: where it is at least the noise "
+        "model's relative floor (3 %) of the halo, measured on each shot.")] = None,
     mirror: Annotated[bool, typer.Option(help="--model fit: where the incident and a reflected "
                                          "beam's trails cross in the object mask (mirror-like "
                                          "targets), take their crossing as the point; "
@@ -193,7 +194,8 @@ def reconstruct(
         _fail(f"--falloff: must be one of {', '.join(FALLOFFS)}, got {falloff!r}")
     settings = ReconstructSettings(model=model, refraction=refraction, mirror=mirror,  # type: ignore[arg-type]
                                    ratio=RatioSettings(falloff=falloff),  # type: ignore[arg-type]
-                                   fit=FitSettings(double_scattering=double_scattering))
+                                   fit=FitSettings(double_scattering="auto" if double_scattering is None
+                                                   else double_scattering))
     try:
         with _progress(quiet) as prog:
             task = prog.add_task("reconstruct", total=None)

@@ -28,7 +28,7 @@ from ..errors import ShotError
 from ..geometry.camera import Camera
 from ..geometry.lines import Line3D
 from ..geometry.primitives import Surfaces, box_intervals
-from ..io.report import FitEstimate, JointFitInfo, LobeInfo, OtherBeamInfo, ScreenInfo
+from ..io.report import FitEstimate, JointFitInfo, LobeInfo, OtherBeamInfo, RegionInfo, ScreenInfo
 from ..threads import per_camera_or_raise
 from .base import Estimate, JointStart, ShotData, ShotEstimates
 from .fit.multi import fit_points, rank_assignments
@@ -155,6 +155,9 @@ def _fit_report(res: FitResult, names: list[str], hidden: list[bool], screens: l
                 other: OtherBeamInfo | None, disagreement: float) -> FitEstimate:
     step = max(1, res.t_grid.size // CURVE_POINTS)
     lobe = None if res.lobe is None else LobeInfo(**res.lobe)
+    rc = res.regions
+    regions = None if rc is None else RegionInfo(q=rc.q, dof=rc.dof, p_value=rc.p_value, tau_mm=rc.tau_mm,
+                                                labels=rc.labels, t_mm=rc.t_mm, sigma_mm=rc.sigma_mm)
     return FitEstimate(t_mm=res.t, reduced_chi2=res.reduced_chi2, chi2=res.chi2, dof=res.dof,
                        normal=res.normal.tolist(), m=res.m.tolist(), per_camera_t_mm=res.per_camera_t,
                        disagreement_mm=disagreement, sigma_mm=res.t_sigma, n_pixels=res.n_pixels,
@@ -162,7 +165,13 @@ def _fit_report(res: FitResult, names: list[str], hidden: list[bool], screens: l
                        spot_hidden=dict(zip(names, hidden, strict=True)) if hidden else {},
                        screens=screens, glossy=res.glossy, lobe=lobe, joint=res.joint,
                        t_grid=res.t_grid[::step].tolist(), chi2_grid=res.chi2_grid[::step].tolist(),
-                       other_beam=other)
+                       other_beam=other, regions=regions, double_fraction=res.double_fraction, double=res.double)
+
+
+def _estimate(res: FitResult, disagreement: float, report: FitEstimate) -> Estimate:
+    rc = res.regions
+    return Estimate(res.point, res.reduced_chi2, res.t_sigma, disagreement, report, reduced_chi2=res.reduced_chi2,
+                    tau_mm=None if rc is None else rc.tau_mm, agreement_p=None if rc is None else rc.p_value)
 
 
 def _disagreement(res: FitResult) -> float:
@@ -231,7 +240,7 @@ class FitEstimator:
             res, other = refit_without_other_beam(res, one, data, trails, self.fit)
         dis = _disagreement(res)
         report = _fit_report(res, names, hidden, screen_info, other, dis)
-        return Estimate(res.point, res.reduced_chi2, res.t_sigma, dis, report, reduced_chi2=res.reduced_chi2)
+        return _estimate(res, dis, report)
 
     # --------------------------------------------------------- several beams
     def joint_views(self, data: ShotData) -> tuple[list[FitView], Surfaces | None]:
@@ -287,5 +296,5 @@ class FitEstimator:
         for k, res, f in zip(live, results, inflation, strict=True):
             dis = _disagreement(res)
             rep = _fit_report(res, names, [], [], None, dis).model_copy(update={"sigma_inflation": f})
-            out[k] = Estimate(res.point, res.reduced_chi2, res.t_sigma, dis, rep, reduced_chi2=res.reduced_chi2)
+            out[k] = _estimate(res, dis, rep)
         return ShotEstimates(out, JointFitInfo(**info))

@@ -24,11 +24,21 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["MODEL_FACTOR", "PointUncertainty", "combine"]
+__all__ = ["MODEL_FACTOR", "SUSPECT", "SUSPECT_P", "PointUncertainty", "combine", "isotropic"]
 
 #: Factor on the regions' between-region spread ``tau`` that makes it the point's model
 #: error (``benchmarks/bench_uncertainty.py``, set on the calibration half of the sets).
 MODEL_FACTOR = 1.0
+
+#: A point is ``suspect`` where its image's regions disagree about it at this significance:
+#: the probability that regions which the model explains scatter as far as they do is
+#: below 0.1 % (``Q`` against a chi-square of ``R - 1`` degrees of freedom,
+#: :mod:`scatterscan.estimate.fit.consistency`).
+SUSPECT_P = 1e-3
+#: The reason of a ``suspect`` status.
+SUSPECT = ("the image's regions disagree about the point beyond their noise (p = {p:.1e}): light or "
+           "shadow the forward model lacks (light scattered again, reflected by other surfaces, a lens's "
+           "glare, another BRDF)")
 
 
 @dataclass(frozen=True)
@@ -66,6 +76,12 @@ class PointUncertainty:
         return {"sigma_stat_mm": self.stat_mm, "sigma_model_mm": self.model_mm,
                 "sigma_beam_mm": self.beam_mm, "sigma_cal_mm": self.calibration_mm}
 
+    def covariance_columns(self) -> dict[str, float]:
+        """The covariance's six entries (``points.ply``'s ``cov_xx`` ... ``cov_zz``)."""
+        c = self.covariance
+        return {"cov_xx": float(c[0, 0]), "cov_xy": float(c[0, 1]), "cov_xz": float(c[0, 2]),
+                "cov_yy": float(c[1, 1]), "cov_yz": float(c[1, 2]), "cov_zz": float(c[2, 2])}
+
 
 def combine(direction: NDArray, stat_mm: float, tau_mm: float = 0.0,
             beam_cov: NDArray | None = None, calibration_cov: NDArray | None = None) -> PointUncertainty:
@@ -83,3 +99,9 @@ def combine(direction: NDArray, stat_mm: float, tau_mm: float = 0.0,
     cov = along * np.outer(b, b) + beam + cal
     return PointUncertainty(float(stat_mm), model, float(np.sqrt(max(np.trace(beam), 0.0))),
                             float(np.sqrt(max(np.trace(cal), 0.0))), cov)
+
+
+def isotropic(sigma_mm: float) -> PointUncertainty:
+    """An uncertainty of RMS ``sigma_mm`` spread evenly in 3D (a mirror's trail crossing,
+    whose error is not along a beam)."""
+    return PointUncertainty(float(sigma_mm), 0.0, 0.0, 0.0, np.eye(3) * float(sigma_mm) ** 2 / 3.0)

@@ -37,6 +37,8 @@ __all__ = [
     "OtherBeamInfo",
     "ScreenInfo",
     "FitEstimate",
+    "RegionInfo",
+    "SigmaInfo",
     "PaperCamera",
     "PaperEstimate",
     "MirrorEstimate",
@@ -193,6 +195,29 @@ class ScreenInfo(_Model):
     face_points: int | None = None
 
 
+class RegionInfo(_Model):
+    """Whether the image's regions agree about the point (the fit's test of its model)."""
+
+    q: Real
+    dof: int
+    p_value: Real
+    tau_mm: Real
+    labels: list[str]
+    t_mm: list[Real]
+    sigma_mm: list[Real]
+
+
+class SigmaInfo(_Model):
+    """The point's 1-sigma parts (mm) and its 3 x 3 covariance (mm^2)."""
+
+    total_mm: float | None
+    stat_mm: float | None
+    model_mm: float | None
+    beam_mm: float | None
+    calibration_mm: float | None
+    covariance: list[list[Real]]
+
+
 class FitEstimate(_Model):
     """The model fit's estimate (``--model fit``)."""
 
@@ -216,6 +241,11 @@ class FitEstimate(_Model):
     t_grid: list[Real] = []
     chi2_grid: list[Real] = []
     other_beam: OtherBeamInfo | None = None
+    regions: RegionInfo | None = None
+    #: the light scattered twice over the single-scattered halo (``double_scattering =
+    #: "auto"``), and whether the fit modelled it
+    double_fraction: float | None = None
+    double: bool = False
     #: several beams: how much the joint fit widened this beam's sigma
     sigma_inflation: float | None = None
 
@@ -271,7 +301,9 @@ class BeamReport(_Model):
     line_error: str | None = None
     candidates_t_mm: list[Real] | None = None
     estimate: Estimate | None = None
-    #: a ``poor_fit`` point, kept here (not in ``points.csv``)
+    #: the point's uncertainty, in parts
+    sigma: SigmaInfo | None = None
+    #: a ``poor_fit`` or ``suspect`` point, kept here (not in ``points.csv``)
     point_rejected: list[Real] | None = None
 
 

@@ -39,6 +39,7 @@ from ..fileutil import atomic_path, atomic_write_text
 from .report import ScanReport, write_report
 
 __all__ = [
+    "COVARIANCE_KEYS",
     "POINT_COLUMNS",
     "TRUTH_COLUMNS",
     "PointRow",
@@ -270,25 +271,36 @@ def _number(v: Any) -> float:
         return float("nan")
 
 
+#: ``points.ply``'s covariance properties (mm^2), from the rows' extras of the same names
+COVARIANCE_KEYS = ("cov_xx", "cov_xy", "cov_xz", "cov_yy", "cov_yz", "cov_zz")
+
+
 def write_points_ply(path: str | os.PathLike[str], rows: Iterable[PointRow]) -> Path:
     """Write the ``ok`` points as a binary little-endian PLY (x y z score, float32).
 
     When a row has the extra ``sigma_mm`` (the point's 1-sigma uncertainty), a vertex
-    property ``sigma`` (float32, NaN where unknown) follows ``score``.
+    property ``sigma`` (float32, NaN where unknown) follows ``score``; when it has the
+    covariance's six entries (:data:`COVARIANCE_KEYS`, mm^2), they follow as properties
+    of those names.
     """
     from plyfile import PlyData, PlyElement
 
     ok = [r for r in rows if r.ok]
     fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("score", "<f4")]
     with_sigma = any("sigma_mm" in r.extra for r in ok)
+    with_cov = any(all(k in r.extra for k in COVARIANCE_KEYS) for r in ok)
     if with_sigma:
         fields.append(("sigma", "<f4"))
+    if with_cov:
+        fields += [(k, "<f4") for k in COVARIANCE_KEYS]
     v = np.zeros(len(ok), dtype=fields)
     for i, r in enumerate(ok):
         x, y, z = _finite3(r.xyz, f"shot {r.shot}")
         vals = (x, y, z, np.nan if r.score is None else r.score)
         if with_sigma:
             vals += (_number(r.extra.get("sigma_mm")),)
+        if with_cov:
+            vals += tuple(_number(r.extra.get(k)) for k in COVARIANCE_KEYS)
         v[i] = vals
     ply = PlyData([PlyElement.describe(v, "vertex")], text=False, byte_order="<")
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:

@@ -56,7 +56,7 @@ log = logging.getLogger(__name__)
 JOURNAL_NAME = "journal.jsonl"
 JOURNAL_FORMAT = "scatterscan-journal/2"
 #: ``points.csv``'s extra columns (``beam`` too when the scan has shots of several beams).
-EXTRA_COLUMNS = ["disagreement_mm", "sigma_mm"]
+EXTRA_COLUMNS = ["disagreement_mm", "sigma_mm", "sigma_stat_mm", "sigma_model_mm", "sigma_beam_mm", "sigma_cal_mm"]
 #: Shots in flight per worker thread (a new one is sent when one comes back).
 SLOTS_PER_THREAD = 2.0
 #: Seconds to wait for a ``--scheduler`` to answer.

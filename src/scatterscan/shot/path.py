@@ -18,9 +18,9 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
-from ..beam.line import Beam, beam_from_trails, laser_line
+from ..beam.line import Beam, beam_from_trails, laser_line, lateral_covariance
 from ..beam.pairing import MATCH_PX, known_match, match_two_views, pair_trails
 from ..beam.range import candidate_range
 from ..detect.mask import ObjectMasks
@@ -31,7 +31,8 @@ from ..estimate.base import BeamTarget, Estimate, Estimator, JointStart, ShotDat
 from ..estimate.fit_estimator import FitEstimator
 from ..estimate.mirror import MirrorEstimator, MirrorPoint, mirror_point
 from ..estimate.paper_estimator import PaperEstimator
-from ..io.report import BeamReport, MatchingInfo, MediumFromTrail, ShotReport
+from ..estimate.uncertainty import SUSPECT, SUSPECT_P, PointUncertainty, combine, isotropic
+from ..io.report import BeamReport, MatchingInfo, MediumFromTrail, ShotReport, SigmaInfo
 from ..io.results import PointRow
 from ..io.scan import Scan, Shot
 from ..medium.shot import medium_from_trail, scan_box, scan_medium
@@ -287,39 +288,64 @@ def _beam_entry(k: int, tg: BeamTarget) -> BeamReport:
 # ------------------------------------------------------------------- points
 def _result(data: ShotData, estimates: ShotEstimates, settings: ReconstructSettings,
             report: ShotReport) -> ShotResult:
-    """The rows and the report of the estimates; a fit worse than ``max_reduced_chi2`` is
-    ``poor_fit`` (its point kept in the report only)."""
+    """The rows and the report of the estimates, each with its uncertainty and status
+    (:func:`_judged`)."""
     multi = len(data.targets) > 1
     report.joint_fit = estimates.joint_fit
     rows = []
     for k, est in enumerate(estimates.beams):
         entry = report.beams[k]
         entry.estimate = est.report
+        unc = _uncertainty(data, data.targets[k], est)
+        if unc is not None:
+            entry.sigma = SigmaInfo(total_mm=unc.sigma_mm, stat_mm=unc.stat_mm, model_mm=unc.model_mm,
+                                    beam_mm=unc.beam_mm, calibration_mm=unc.calibration_mm,
+                                    covariance=unc.covariance.tolist())
         est = _judged(est, settings.max_reduced_chi2, entry)
         if not multi and est.status != "ok":
             raise ShotError(est.status, est.reason or est.status)
-        rows.append(_row(data, est, k + 1 if multi else None))
+        rows.append(_row(data, est, unc, k + 1 if multi else None))
     n_ok = sum(r.ok for r in rows)
     report.status = "ok" if n_ok == len(rows) else ("partial" if n_ok else rows[0].status)
     return ShotResult(rows, report)
 
 
+def _uncertainty(data: ShotData, target: BeamTarget, est: Estimate) -> PointUncertainty | None:
+    """The point's uncertainty in parts: the estimator's width, the regions' spread and,
+    on a two-view beam, where the beam passes the point (:mod:`scatterscan.estimate.uncertainty`)."""
+    if est.point is None:
+        return None
+    if target.beam is None:  # a mirror's crossing: its own width in 3D, no beam
+        return isotropic(est.sigma_mm)
+    beam_cov = lateral_covariance(target.beam, data.cameras, est.point)
+    return combine(target.beam.line.direction, est.sigma_mm, est.tau_mm or 0.0, beam_cov)
+
+
 def _judged(est: Estimate, limit: float, entry: BeamReport) -> Estimate:
     """``est`` with its status: ``poor_fit`` where the model fit's reduced chi-square
-    exceeds ``limit`` (the point goes to ``entry.point_rejected``)."""
+    exceeds ``limit``, ``suspect`` where its image's regions disagree about the point
+    (:data:`~scatterscan.estimate.uncertainty.SUSPECT_P`); the point of either goes to
+    ``entry.point_rejected``."""
     if est.status == "ok" and est.reduced_chi2 is not None and not est.reduced_chi2 <= limit:
-        entry.point_rejected = [float(x) for x in est.point]  # type: ignore[union-attr]
-        est = Estimate(None, est.score, est.sigma_mm, est.disagreement_mm, est.report, "poor_fit",
-                       POOR_FIT.format(chi2=est.reduced_chi2, limit=limit), est.reduced_chi2)
+        est = _flagged(est, "poor_fit", POOR_FIT.format(chi2=est.reduced_chi2, limit=limit), entry)
+    elif est.status == "ok" and est.agreement_p is not None and est.agreement_p < SUSPECT_P:
+        est = _flagged(est, "suspect", SUSPECT.format(p=est.agreement_p), entry)
     entry.status, entry.reason = est.status, est.reason
     return est
 
 
-def _row(data: ShotData, est: Estimate, beam: int | None) -> PointRow:
+def _flagged(est: Estimate, status: str, reason: str, entry: BeamReport) -> Estimate:
+    entry.point_rejected = [float(x) for x in est.point]  # type: ignore[union-attr]
+    return replace(est, point=None, status=status, reason=reason)
+
+
+def _row(data: ShotData, est: Estimate, unc: PointUncertainty | None, beam: int | None) -> PointRow:
     extra: dict = {} if beam is None else {"beam": beam}
     if est.status != "ok" or est.point is None:
         return PointRow(data.shot, est.status, extra=extra)
     point = est.point
     uv = {n: tuple(float(x) for x in cam.project(point)) for n, cam in data.cameras.items()}
+    sigma = {"sigma_mm": est.sigma_mm} if unc is None else {"sigma_mm": unc.sigma_mm, **unc.columns(),
+                                                            **unc.covariance_columns()}
     return PointRow(data.shot, "ok", tuple(float(x) for x in point), float(est.score), uv,  # type: ignore[arg-type]
-                    {"disagreement_mm": est.disagreement_mm, "sigma_mm": est.sigma_mm, **extra})
+                    {"disagreement_mm": est.disagreement_mm, **sigma, **extra})

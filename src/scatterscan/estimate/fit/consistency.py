@@ -90,7 +90,7 @@ def _name(label: int, names: list[str]) -> str:
 
 
 def region_check(ts: NDArray, losses: NDArray, scale: float, names: list[str],
-                 max_offset_mm: float) -> RegionCheck | None:
+                 max_offset_mm: float, floor_mm: dict[str, float] | None = None) -> RegionCheck | None:
     """The regions' agreement from their losses on the fine lattice.
 
     Parameters
@@ -107,6 +107,12 @@ def region_check(ts: NDArray, losses: NDArray, scale: float, names: list[str],
     max_offset_mm : float
         A region whose parabola has its vertex farther than this from the lattice's
         middle is left out (an extrapolation, not a minimum).
+    floor_mm : dict, optional
+        Per camera, the floor of a width (mm; the fit's
+        :data:`~scatterscan.estimate.fit.search.SIGMA_FLOOR_PX` in that camera's pixels
+        along the beam), added in quadrature to each of its regions' widths: model errors
+        on the scale of a pixel are in every region and no number of photons averages
+        them away.
 
     Returns
     -------
@@ -129,9 +135,11 @@ def region_check(ts: NDArray, losses: NDArray, scale: float, names: list[str],
         vertex = -b / (2 * a)
         if abs(vertex) > max_offset_mm:
             continue
+        label = _name(r, names)
+        floor = 0.0 if floor_mm is None else floor_mm.get(label.split(":")[0], 0.0)
         t_r.append(centre + vertex)
-        s_r.append(float(np.sqrt(max(scale, 1e-12) / a)))
-        lab.append(_name(r, names))
+        s_r.append(float(np.hypot(np.sqrt(max(scale, 1e-12) / a), floor)))
+        lab.append(label)
     if len(t_r) < 2:
         return None
     t = np.asarray(t_r)

@@ -72,6 +72,8 @@ class FitProblem:
         self.beam = beam
         O, D, SN, SF, Y, CAM, A, SUB = [], [], [], [], [], [], [], []
         self.names = []
+        #: the cameras of the fit (those with pixels), in the order of :attr:`names`
+        self.cameras = []
         self.n_pixels = {}
         self.gains = {}
         # each camera's candidate pixels in threads, the draws in the cameras' order
@@ -125,6 +127,7 @@ class FitProblem:
             CAM.append(np.full(y.size, ci))
             A.append(gain)
             self.names.append(v.camera.name)
+            self.cameras.append(v.camera)
             self.n_pixels[v.camera.name] = int(y.size)
             self.gains[v.camera.name] = float(np.median(gain))
         if not O:
@@ -232,6 +235,8 @@ class FitProblem:
             setattr(base, k, cat[k][first])
         base.cam = cam[first]
         base.names = names
+        by_name = {c.name: c for p in probs for c in p.cameras}
+        base.cameras = [by_name[n] for n in names]
         cams = np.arange(len(names))
         base.onehot = (base.cam[:, None] == cams[None, :]).astype(np.float64)
         base.n_pixels = {n: int(np.sum(base.cam == i)) for i, n in enumerate(names)}
@@ -317,6 +322,26 @@ class FitProblem:
             out[idx] = np.where(np.isfinite(lin), lin, near)
             out[sub] = G2
         return out
+
+    def double_fraction(self, P: NDArray, m: NDArray, box: tuple[NDArray, NDArray]) -> float:
+        """The light scattered twice over the single-scattered halo at ``P`` for the
+        intensity vector ``m``: the sums of both over a seeded subset of
+        ``settings.double_probe_pixels`` pixels per camera (their centre rays)."""
+        from ...physics.double import double_basis
+
+        rng = np.random.default_rng(self.settings.seed + 3)
+        sub = []
+        for ci in np.unique(self.cam):
+            idx = np.flatnonzero(self.cam == ci)
+            k = min(idx.size, max(self.settings.double_probe_pixels, 1))
+            sub.append(np.sort(rng.choice(idx, size=k, replace=False)))
+        sel = np.concatenate(sub)
+        G1 = halo_basis(self.o[sel], self.d[sel], self.sn[sel], self.sf[sel], P, self.medium, self.surfaces,
+                        clamp=m, n_nodes=self.settings.n_nodes)
+        G2 = double_basis(self.o[sel], self.d[sel], self.sn[sel], self.sf[sel], P, self.medium, self.surfaces,
+                          box, clamp=m)
+        single = float(np.sum(G1 @ m))
+        return float(np.sum(G2 @ m)) / single if single > 0 else 0.0
 
     def var(self, pred):
         p = np.maximum(pred, 0.0)

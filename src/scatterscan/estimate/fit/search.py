@@ -190,7 +190,8 @@ def search(prob, beam, t0, t1, settings, walk_past: bool = False) -> FitResult:
     # the noise, > 1 where the model misses something), times the calibration factor
     t_sigma = (SIGMA_CALIBRATION * float(np.sqrt(max(chi_best, 0.0) / max(dof, 1) / curvature))
                if np.isfinite(curvature) else float("nan"))
+    floors = {v.name: sigma_floor_mm([v], beam.at(t_best), beam.direction) for v in prob.cameras}
     regions = region_check(fine, np.array([by_region[float(t)] for t in fine]), max(chi_best, 0.0) / max(dof, 1),
-                           prob.names, settings.fine_halfwidth_mm)
+                           prob.names, settings.fine_halfwidth_mm, floors)
     return FitResult(t_best, beam.at(t_best), m_best, normal, chi_best, dof, all_t[order],
                      all_chi[order], per_cam, prob.n_pixels, prob.gains, t_sigma=t_sigma, regions=regions)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -75,8 +76,14 @@ class FitSettings:
     #: scattering"): its basis is computed at the single-scattering fit's point on
     #: ``double_pixels`` pixels per camera (interpolated to the others), held fixed in a
     #: new search within ``double_halfwidth_mm``, recomputed at the new point up to
-    #: ``double_rounds`` times while the point moves more than ``fine_step_mm``
-    double_scattering: bool = False
+    #: ``double_rounds`` times while the point moves more than ``fine_step_mm``.
+    #: ``"auto"``: where the light scattered twice is at least ``rel_floor`` of the
+    #: single-scattered halo on the fit's pixels (:meth:`FitProblem.double_fraction`, at
+    #: the single-scattering fit's point): a missing term larger than the noise model's
+    #: own relative floor moves the point, a smaller one is within it
+    double_scattering: bool | Literal["auto"] = "auto"
+    #: pixels per camera on which ``"auto"`` measures the fraction
+    double_probe_pixels: int = 40
     #: refine the point off the beam, jointly with the beam (``docs/estimator-fit.md``,
     #: "Joint refinement"): the halo's chi-square (rescaled to a reduced chi-square of 1)
     #: plus each camera's trail-line term, minimised over the point in 3D from the fit's
@@ -125,6 +132,10 @@ class FitResult:
     joint: dict = field(default_factory=dict)
     #: whether the image's regions agree about the point (:mod:`~scatterscan.estimate.fit.consistency`)
     regions: RegionCheck | None = None
+    #: the light scattered twice over the single-scattered halo on the fit's pixels (at
+    #: the single-scattering point), where measured; and whether the fit modelled it
+    double_fraction: float | None = None
+    double: bool = False
 
     @property
     def reduced_chi2(self) -> float:
