@@ -53,7 +53,8 @@ def test_recovers_intrinsics_and_world_pose(board_set):
 def test_images_without_board_are_named(board_set):
     blank = np.full((480, 640), 0.4)
     imgs = board_set.images[:5] + [("empty_a.png", blank), ("empty_b.png", blank + 0.1)]
-    with pytest.raises(CalibrationError, match=r"no board found in 2 of 7 images: empty_a.png, empty_b.png"):
+    with pytest.raises(CalibrationError, match=r"no board found in 2 of 7 images: empty_a.png \(a uniform image: "
+                                              r"nothing in view\); empty_b.png \(a uniform"):
         calibrate_camera(imgs, board_set.spec)
     cal = calibrate_camera(imgs, board_set.spec, skip_missing=True)
     assert cal.skipped == ["empty_a.png", "empty_b.png"]
@@ -64,7 +65,7 @@ def test_too_few_images(board_set):
     blank = np.full((480, 640), 0.4)
     imgs = board_set.images[:2] + [("blank.png", blank)]
     with pytest.raises(CalibrationError, match=r"too few images with a board: 2 of 3, need at least 4; "
-                                              r"no board found in: blank.png"):
+                                              r"no board found in: blank.png \(a uniform image"):
         calibrate_camera(imgs, board_set.spec, skip_missing=True)
     with pytest.raises(CalibrationError, match="world image 'nope.png': no such image"):
         calibrate_camera(board_set.images[:4], board_set.spec, world_image="nope.png")

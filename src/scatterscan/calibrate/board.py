@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["BoardKind", "BoardSpec", "BoardDetection", "detect_board", "refine_saddle", "to_gray8"]
+__all__ = ["BoardKind", "BoardSpec", "BoardDetection", "detect_board", "why_no_board", "refine_saddle", "to_gray8"]
 
 BoardKind = Literal["checkerboard", "charuco"]
 
@@ -223,6 +223,108 @@ def detect_board(image: ArrayLike, spec: BoardSpec) -> BoardDetection | None:
     if det is None:
         return None
     return BoardDetection(refine_saddle(f, det.image_points), det.object_points, det.ids)
+
+
+#: Fewest times the board's contrast must exceed the image noise to be found.
+MIN_CONTRAST_TO_NOISE = 8.0
+#: Widest edge (px, 10-90 % of the contrast) of a board that is sharp enough.
+MAX_EDGE_PX = 3.0
+
+
+def why_no_board(image: ArrayLike, spec: BoardSpec) -> str:
+    """Why :func:`detect_board` found no board in ``image``: a short reason for the message.
+
+    In this order: too dark (an 8/16-bit image whose brightest pixels stay below 10 %
+    of full scale, or a contrast under :data:`MIN_CONTRAST_TO_NOISE` times the noise),
+    blurred (edges wider than :data:`MAX_EDGE_PX`), partly outside the image (checker
+    corners or ChArUco markers seen, some at the image's edge), a different number of
+    corners than the board has, or no board pattern at all.
+    """
+    raw = np.asarray(image)
+    f = _gray(raw)
+    lo, hi = np.percentile(f, [0.5, 99.5])
+    if np.issubdtype(raw.dtype, np.integer):
+        full = float(np.iinfo(raw.dtype).max)
+        if hi < 0.1 * full:
+            return f"too dark: the brightest pixels reach {100 * hi / full:.1f} % of full scale"
+    noise = _noise_sigma(f)
+    contrast = hi - lo
+    if contrast <= 0:
+        return "a uniform image: nothing in view"
+    if not contrast > MIN_CONTRAST_TO_NOISE * noise:
+        ratio = contrast / noise if noise > 0 else 0.0
+        return f"too dark or too noisy: the contrast is {ratio:.1f} x the noise (needs {MIN_CONTRAST_TO_NOISE:g} x)"
+    edge = _edge_width(f, contrast)
+    if edge > MAX_EDGE_PX:
+        return f"blurred: edges spread over about {edge:.1f} px (a sharp board has under {MAX_EDGE_PX:g} px)"
+    return _partial_reason(f, spec)
+
+
+def _noise_sigma(f: NDArray[np.float64]) -> float:
+    """Pixel noise from the median absolute deviation of the image minus its 3 x 3 mean."""
+    from scipy import ndimage
+
+    r = f - ndimage.uniform_filter(f, 3)
+    return float(1.4826 * np.median(np.abs(r - np.median(r))) * np.sqrt(9.0 / 8.0))
+
+
+def _edge_width(f: NDArray[np.float64], contrast: float) -> float:
+    """Width (px) over which the steepest edges rise by the contrast: contrast / gradient."""
+    from scipy import ndimage
+
+    g = np.hypot(ndimage.sobel(f, axis=0), ndimage.sobel(f, axis=1)) / 8.0
+    steep = float(np.percentile(g, 99.9))
+    return 0.8 * contrast / steep if steep > 0 else np.inf
+
+
+def _partial_reason(f: NDArray[np.float64], spec: BoardSpec) -> str:
+    """A board partly outside the image, a wrong corner count, or no board at all."""
+    h, w = f.shape
+    if spec.kind == "charuco":
+        corners, ids, markers, _ = cv2.aruco.CharucoDetector(spec.charuco_board).detectBoard(to_gray8(f))
+        n = 0 if ids is None else len(ids)
+        if markers:
+            return (f"partly outside the image or hidden: {len(markers)} markers and {n} corners seen "
+                    "(at least 6 corners needed)")
+        return "no ChArUco markers found (wrong --dictionary, or the board is not in view)"
+    pts = _saddles(f)
+    need = spec.n_corners
+    if len(pts) < 4:
+        return "no checkerboard pattern found (the board is not in view)"
+    margin = 0.02 * max(w, h) + 3
+    at_edge = np.any((pts[:, 0] < margin) | (pts[:, 0] > w - 1 - margin) | (pts[:, 1] < margin)
+                     | (pts[:, 1] > h - 1 - margin))
+    if at_edge and len(pts) < need:
+        return f"partly outside the image: about {len(pts)} of its {need} corners seen, some at the image's edge"
+    return (f"about {len(pts)} checker corners seen where the board has {need} "
+            f"({spec.cols} x {spec.rows} squares: check --cols/--rows)")
+
+
+def _saddles(f: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Checker-corner-like points: local saddles (negative Hessian determinant) around
+    which a ring of pixels alternates four times between dark and bright (an X, not the
+    L of a board's outer corner or a plain edge)."""
+    from scipy import ndimage
+
+    g = ndimage.gaussian_filter(f, 1.5)
+    hxx = ndimage.sobel(ndimage.sobel(g, axis=1), axis=1)
+    hyy = ndimage.sobel(ndimage.sobel(g, axis=0), axis=0)
+    hxy = ndimage.sobel(ndimage.sobel(g, axis=0), axis=1)
+    s = np.maximum(hxy * hxy - hxx * hyy, 0.0)
+    if not s.max() > 0:
+        return np.empty((0, 2))
+    peak = (s == ndimage.maximum_filter(s, 7)) & (s > 0.05 * np.percentile(s[s > 0], 99.9))
+    r, c = np.nonzero(peak)
+    a = np.linspace(0.0, 2 * np.pi, 24, endpoint=False)
+    rows = r[:, None] + 4.0 * np.sin(a)
+    cols = c[:, None] + 4.0 * np.cos(a)
+    ring = ndimage.map_coordinates(g, [rows.ravel(), cols.ravel()], order=1, mode="nearest").reshape(rows.shape)
+    sign = ring > ring.mean(axis=1, keepdims=True)
+    changes = np.sum(sign != np.roll(sign, 1, axis=1), axis=1)
+    lo, hi = np.percentile(f, [0.5, 99.5])
+    strong = np.ptp(ring, axis=1) > 0.3 * (hi - lo)
+    keep = (changes == 4) & strong
+    return np.stack([c[keep], r[keep]], axis=-1).astype(np.float64)
 
 
 def refine_saddle(image: ArrayLike, uv: ArrayLike, *, radius: int | None = None, iterations: int = 5

@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..geometry.camera import Camera
 from ..io.imageio import ImageError, read_image
-from .board import BoardDetection, BoardSpec, detect_board
+from .board import BoardDetection, BoardSpec, detect_board, why_no_board
 from .errors import CalibrationError
 
 __all__ = [
@@ -41,9 +41,12 @@ __all__ = [
     "Pose",
     "calibrate_camera",
     "calibrate_rig",
+    "check_found",
+    "check_name",
     "collect_images",
     "detect_boards",
     "load_board_images",
+    "orthonormal",
     "reprojection_rms",
 ]
 
@@ -129,7 +132,7 @@ def load_board_images(files: Sequence[str | Path]) -> list[tuple[str, NDArray[np
     out = []
     for f in files:
         try:
-            out.append((Path(f).name, read_image(f).data.astype(np.float64)))
+            out.append((Path(f).name, read_image(f).data))
         except ImageError as e:
             raise CalibrationError(str(e)) from None
     return out
@@ -153,15 +156,16 @@ def _as_named(images: Sequence[tuple[str, ArrayLike]] | Mapping[str, ArrayLike]
 
 
 def detect_boards(images: Sequence[tuple[str, ArrayLike]] | Mapping[str, ArrayLike], spec: BoardSpec
-                  ) -> tuple[dict[str, BoardDetection], list[str], tuple[int, int]]:
+                  ) -> tuple[dict[str, BoardDetection], dict[str, str], tuple[int, int]]:
     """Find the board in every image.
 
     Returns
     -------
     detections : dict
         ``name -> BoardDetection`` for the images with a board, in input order.
-    missing : list of str
-        Images without a board.
+    missing : dict
+        ``name -> why no board was found`` (:func:`~scatterscan.calibrate.board.why_no_board`),
+        in input order.
     size : (int, int)
         ``(width, height)`` of the images.
 
@@ -175,27 +179,35 @@ def detect_boards(images: Sequence[tuple[str, ArrayLike]] | Mapping[str, ArrayLi
         raise CalibrationError("no calibration images")
     h0, w0 = np.asarray(named[0][1]).shape[:2]
     found: dict[str, BoardDetection] = {}
-    missing: list[str] = []
+    missing: dict[str, str] = {}
     for name, img in named:
         h, w = np.asarray(img).shape[:2]
         if (h, w) != (h0, w0):
             raise CalibrationError(f"{name}: image is {w}x{h}, the first ({named[0][0]}) is {w0}x{h0}")
         det = detect_board(img, spec)
         if det is None:
-            missing.append(name)
+            missing[name] = why_no_board(img, spec)
         else:
             found[name] = det
     return found, missing, (int(w0), int(h0))
 
 
-def _check_found(found: Mapping[str, BoardDetection], missing: Sequence[str], total: int, *,
+def check_found(found: Mapping[str, BoardDetection], missing: Mapping[str, str], total: int, *,
                  skip_missing: bool, min_images: int, who: str = "") -> None:
+    """Refuse images without a board (unless ``skip_missing``) and too few images with one.
+
+    Raises
+    ------
+    CalibrationError
+        Naming each image without a board and why (``missing``: name -> reason).
+    """
     pre = f"{who}: " if who else ""
+    named = "; ".join(f"{n} ({why})" if why else n for n, why in missing.items())
     if missing and not skip_missing:
-        raise CalibrationError(f"{pre}no board found in {len(missing)} of {total} images: {', '.join(missing)} "
+        raise CalibrationError(f"{pre}no board found in {len(missing)} of {total} images: {named} "
                                "(remove them, or skip them with --skip-missing)")
     if len(found) < min_images:
-        extra = f"; no board found in: {', '.join(missing)}" if missing else ""
+        extra = f"; no board found in: {named}" if missing else ""
         raise CalibrationError(f"{pre}too few images with a board: {len(found)} of {total}, need at least "
                                f"{min_images}{extra}")
 
@@ -213,7 +225,7 @@ def reprojection_rms(camera: Camera, R_cb: ArrayLike, t_cb: ArrayLike, det: Boar
     return float(np.sqrt(np.mean(np.sum(r * r, axis=-1))))
 
 
-def _check_name(name: str) -> str:
+def check_name(name: str) -> str:
     if not _NAME_RE.fullmatch(name):
         raise CalibrationError(f"camera name must match [A-Za-z0-9_-]+, got {name!r}")
     return name
@@ -228,7 +240,7 @@ def _world_pose(R_cb: NDArray[np.float64], t_cb: NDArray[np.float64], board_to_w
     return R, t_cb - R @ t_wb
 
 
-def _orthonormal(R: NDArray[np.float64]) -> NDArray[np.float64]:
+def orthonormal(R: NDArray[np.float64]) -> NDArray[np.float64]:
     u, _, vt = np.linalg.svd(R)
     out = u @ vt
     if np.linalg.det(out) < 0:
@@ -285,10 +297,10 @@ def calibrate_camera(
         Images without a board (naming them) unless ``skip_missing``, too few images
         left, an unknown ``world_image``, or OpenCV failing.
     """
-    _check_name(name)
+    check_name(name)
     found, missing, (w, h) = detections if detections is not None else detect_boards(images, spec)
     total = len(found) + len(missing)
-    _check_found(found, missing, total, skip_missing=skip_missing, min_images=max(3, min_images), who=name)
+    check_found(found, missing, total, skip_missing=skip_missing, min_images=max(3, min_images), who=name)
     names = list(found)
     obj = [found[n].object_points.astype(np.float32) for n in names]
     img = [found[n].image_points.astype(np.float32).reshape(-1, 1, 2) for n in names]
@@ -304,14 +316,14 @@ def calibrate_camera(
     dist = np.asarray(dist, dtype=np.float64).reshape(-1)[:5]
     poses: dict[str, Pose] = {}
     for n, rv, tv in zip(names, rvecs, tvecs, strict=True):
-        R_cb = _orthonormal(cv2.Rodrigues(np.asarray(rv, dtype=np.float64))[0])
+        R_cb = orthonormal(cv2.Rodrigues(np.asarray(rv, dtype=np.float64))[0])
         poses[n] = (R_cb, np.asarray(tv, dtype=np.float64).reshape(3))
     world = names[0] if world_image is None else world_image
     if world not in poses:
         why = "no board was found in it" if world in missing else "no such image"
         raise CalibrationError(f"{name}: world image {world!r}: {why}")
     R, t = _world_pose(*poses[world], board_to_world)
-    cam = Camera(name, "pinhole", w, h, K, _orthonormal(R), t, dist)
+    cam = Camera(name, "pinhole", w, h, K, orthonormal(R), t, dist)
     per = {n: reprojection_rms(cam, *poses[n], found[n]) for n in names}
     counts = {n: int(found[n].image_points.shape[0]) for n in names}
     sq = sum(per[n] ** 2 * counts[n] for n in names)
