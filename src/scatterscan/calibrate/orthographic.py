@@ -37,12 +37,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..geometry.camera import Camera
+from ..geometry.refraction import FlatWall, refract
 from .board import BoardSpec
-from .cameras import CameraCalibration, Pose, _check_found, _check_name, detect_boards
+from .cameras import CameraCalibration, Pose, check_found, check_name, detect_boards
 from .csvfile import number, read_csv
 from .errors import CalibrationError
 
-__all__ = ["AffineFit", "fit_affine", "affine_to_camera", "calibrate_orthographic", "read_board_positions"]
+__all__ = ["AffineFit", "fit_affine", "affine_to_camera", "affine_through_wall", "calibrate_orthographic",
+           "read_board_positions"]
 
 
 class AffineFit:
@@ -141,6 +143,54 @@ def affine_to_camera(P: ArrayLike, name: str, width: int, height: int, *, distan
     return Camera(name, "orthographic", int(width), int(height), K, R, np.array([tx, ty, tz]))
 
 
+def affine_through_wall(P_medium: ArrayLike, wall: FlatWall) -> NDArray[np.float64]:
+    """The air camera's affine projection that, seen through ``wall``, projects like ``P_medium``.
+
+    Through a flat wall an orthographic camera's parallel rays stay parallel: in the
+    medium they run along ``d2`` (Snell's law from the air direction ``d``), and a medium
+    point ``X`` is seen where its light leaves the outer face,
+    ``Z = X - (n.X - inner) / (n.d2) d2 - T / (n.d1) d1`` (``d1`` inside the wall). That
+    is affine in ``X``, so the board corners fit an affine ``P_medium`` exactly, and the
+    air camera's ``M_air`` follows from ``M_medium = M_air (I - d2 n^T / (n.d2))``: both
+    agree on vectors along the wall, and ``M_air d = 0``. Its offset takes the constant
+    part. The wall's position and thickness only shift the image (the offset absorbs
+    them), so they cannot be measured this way, nor do they change what the camera sees.
+
+    Parameters
+    ----------
+    P_medium : (2, 4) array_like
+        The affine projection of medium points (:func:`fit_affine` on corners in the tank).
+    wall : FlatWall
+        The wall the camera looks through.
+
+    Returns
+    -------
+    (2, 4) ndarray
+        ``P_air``: decompose it with :func:`affine_to_camera` and attach ``wall``.
+
+    Raises
+    ------
+    CalibrationError
+        The projection's viewing direction does not enter the wall.
+    """
+    P = np.asarray(P_medium, dtype=np.float64)
+    M, p = P[:, :3], P[:, 3]
+    n = wall.normal
+    d2 = np.cross(M[0], M[1])  # the viewing direction of an orientation-keeping affine camera
+    d2 /= np.linalg.norm(d2)
+    if not d2 @ n > 0:
+        raise CalibrationError("the fitted camera does not look into the tank through this wall "
+                               f"(viewing direction {np.round(d2, 4).tolist()}, wall normal {n.tolist()})")
+    d = -refract(-d2, -n, wall.n_medium, 1.0)  # back out of the medium into air
+    d1 = refract(d, n, 1.0, wall.n_wall)
+    e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    M_air = np.stack([M @ e1, M @ e2, np.zeros(2)], axis=1) @ np.linalg.inv(np.stack([e1, e2, d], axis=1))
+    p_air = p - wall.inner / (d2 @ n) * (M_air @ d2) + wall.thickness / (d1 @ n) * (M_air @ d1)
+    return np.hstack([M_air, p_air[:, None]])
+
+
 def read_board_positions(path: str | Path) -> dict[str, Pose]:
     """Read a known-positions CSV (see the module doc) as ``image -> (R_wb, t_wb)``.
 
@@ -204,10 +254,10 @@ def calibrate_orthographic(
         Images without a board, too few, an image without a known position (naming it),
         or coplanar positions.
     """
-    _check_name(name)
+    check_name(name)
     found, missing, (w, h) = detect_boards(images, spec)
     total = len(found) + len(missing)
-    _check_found(found, missing, total, skip_missing=skip_missing, min_images=max(2, min_images), who=name)
+    check_found(found, missing, total, skip_missing=skip_missing, min_images=max(2, min_images), who=name)
     by_stem = {Path(k).stem: v for k, v in positions.items()}
 
     def pose_of(img_name: str) -> Pose:
