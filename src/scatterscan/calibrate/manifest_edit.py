@@ -30,11 +30,14 @@ from pathlib import Path
 from typing import Any
 
 from ..geometry.camera import Camera
+from ..io.calibration import CALIBRATION_NAME, CalibrationRecord, write_calibration
 from ..io.fileutil import atomic_write_bytes
-from ..io.scan import FORMAT, MANIFEST_NAME, ScanError, dumps_toml, validate_manifest, write_manifest
+from ..io.scan import FORMAT, MANIFEST_NAME, ScanError, Tank, dumps_toml, validate_manifest, write_manifest
 from .errors import CalibrationError
+from .wall import TankWalls, wall_problems
 
-__all__ = ["update_cameras", "set_medium", "update_cameras_text", "set_medium_text"]
+__all__ = ["set_medium", "set_medium_text", "set_table_text", "update_cameras", "update_cameras_text",
+           "update_rig"]
 
 _CAMERA_KEYS = ("model", "width", "height", "K", "R", "t", "dist")
 _BARE = re.compile(r"[A-Za-z0-9_-]+")
@@ -398,16 +401,26 @@ def _write(p: Path, raw: str, out: str, validate: bool) -> Path:
     return atomic_write_bytes(p, out.encode("utf-8"))
 
 
-def set_medium_text(text: str, medium: Mapping[str, float], where: str = MANIFEST_NAME) -> str:
-    """The manifest text with ``[medium]`` values set (``sigma_t``, ``albedo``, ``g``), other bytes kept."""
+def set_table_text(text: str, table: str, values: Mapping[str, Any], where: str = MANIFEST_NAME) -> str:
+    """The manifest text with the values of a top-level table set, other bytes kept.
+
+    A key already in ``[table]`` gets its value replaced where it stands, a missing key
+    is added after the table's last key, and a missing table is added before the first
+    table (after the top-level keys).
+
+    Raises
+    ------
+    CalibrationError
+        Text that is not TOML, the table written inline (not editable in place), or a
+        result that does not read back as written.
+    """
     before, root, tables = _parse_editable(
-        text, where, "medium", "written inline; use a [medium] table to edit it in place")
+        text, where, table, "written inline; use a [" + table + "] table to edit it in place")
     nl = _newline(text)
-    vals = {k: float(v) for k, v in medium.items()}
-    t = next((t for t in tables if not t.array and t.name == ("medium",)), None)
+    vals = dict(values)
+    t = next((t for t in tables if not t.array and t.name == (table,)), None)
     if t is None:
-        block = dumps_toml({"medium": vals}).replace("\n", nl)
-        # before the first table, after the top-level keys
+        block = dumps_toml({table: vals}).replace("\n", nl)
         pos = tables[0].start if tables else len(text)
         out = text[:pos] + block.lstrip("\r\n") + nl + text[pos:] if tables else (
             text + ("" if text.endswith("\n") or not text else nl) + nl + block)
@@ -426,11 +439,16 @@ def set_medium_text(text: str, medium: Mapping[str, float], where: str = MANIFES
             edits.append((end, end, pre + "".join(extra)))
         out = _apply(text, edits)
     after = tomllib.loads(out)
-    want = {**before.get("medium", {}), **vals}
-    if after.get("medium") != want or {k: v for k, v in after.items() if k != "medium"} != {
-            k: v for k, v in before.items() if k != "medium"}:
-        raise CalibrationError(f"{where}: internal error: the edited [medium] does not read back as written")
+    want = {**before.get(table, {}), **tomllib.loads(dumps_toml({table: vals}))[table]}
+    if after.get(table) != want or {k: v for k, v in after.items() if k != table} != {
+            k: v for k, v in before.items() if k != table}:
+        raise CalibrationError(f"{where}: internal error: the edited [{table}] does not read back as written")
     return out
+
+
+def set_medium_text(text: str, medium: Mapping[str, float], where: str = MANIFEST_NAME) -> str:
+    """The manifest text with ``[medium]`` values set (``sigma_t``, ``albedo``, ``g``), other bytes kept."""
+    return set_table_text(text, "medium", {k: float(v) for k, v in medium.items()}, where)
 
 
 def set_medium(path: str | os.PathLike[str], medium: Mapping[str, float], *, validate: bool = True) -> Path:
@@ -448,3 +466,84 @@ def set_medium(path: str | os.PathLike[str], medium: Mapping[str, float], *, val
         raise CalibrationError(f"{p}: not found (a scan folder holds a {MANIFEST_NAME})")
     raw = _read(p)
     return _write(p, raw, set_medium_text(raw, medium, str(p)), validate)
+
+
+def update_rig(path: str | os.PathLike[str], cameras: Sequence[Camera], tank: Mapping[str, Any] | None,
+               record: CalibrationRecord | None = None) -> Path:
+    """Write calibrated cameras, the ``[tank]`` they were fitted through and their covariance
+    into a scan: ``record`` goes to ``calibration.toml`` beside the manifest, which points at
+    it (``[calibration] covariance``); the manifest is edited in place.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``scan.toml``, or its folder (a missing manifest is written new).
+    cameras : sequence of Camera
+        The cameras, each with the ``wall`` it was fitted through (None: straight rays).
+    tank : mapping or None
+        The ``[tank]`` values they were fitted through; None: fitted without a tank.
+    record : CalibrationRecord, optional
+        The covariance and per-image errors (:mod:`scatterscan.io.calibration`).
+
+    Returns
+    -------
+    Path
+        The manifest written.
+
+    Raises
+    ------
+    CalibrationError
+        Cameras fitted without the wall into a scan with a ``[tank]`` (its reconstruction
+        would refract their rays a second time), cameras whose walls are not the ones the
+        reconstruction would attach, or the errors of :func:`update_cameras`.
+    """
+    p = Path(path)
+    if p.is_dir() or (not p.suffix and not p.exists()):
+        p = p / MANIFEST_NAME
+    raw = _read(p) if p.exists() else None
+    try:
+        existing = tomllib.loads(raw) if raw is not None else {}
+    except tomllib.TOMLDecodeError as e:
+        raise CalibrationError(" ".join(f"{p}: invalid TOML: {e}".split())) from None
+    _refuse_mismatch(p, cameras, tank, existing)
+    calibration = None
+    if record is not None:
+        calibration = p.parent / CALIBRATION_NAME
+        p.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            write_calibration(calibration, record)
+        except (ScanError, OSError) as e:
+            raise CalibrationError(str(e)) from None
+    if raw is None:
+        data = {"format": FORMAT, "cameras": [c.to_dict() for c in cameras]}
+        if tank is not None:
+            data["tank"] = dict(tank)
+        if calibration is not None:
+            data["calibration"] = {"covariance": CALIBRATION_NAME}
+        p.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            return write_manifest(p, data)
+        except ScanError as e:
+            raise CalibrationError(str(e)) from None
+    out = update_cameras_text(raw, cameras, str(p))
+    if tank is not None:
+        out = set_table_text(out, "tank", dict(tank), str(p))
+    if calibration is not None:
+        out = set_table_text(out, "calibration", {"covariance": CALIBRATION_NAME}, str(p))
+    return _write(p, raw, out, True)
+
+
+def _refuse_mismatch(p: Path, cameras: Sequence[Camera], tank: Mapping[str, Any] | None,
+                     data: Mapping[str, Any]) -> None:
+    """Refuse cameras whose walls differ from those the scan's (or the new) ``[tank]`` gives."""
+    target = tank if tank is not None else data.get("tank")
+    try:
+        walls = None if target is None else TankWalls.from_mapping(Tank.model_validate(target))
+    except ValueError as e:
+        raise CalibrationError(" ".join(f"{p}: tank: {e}".split())) from None
+    problems = wall_problems(cameras, walls)
+    if problems:
+        fix = ("calibrate through the wall (leave out --no-wall)" if tank is None
+               else "the cameras and [tank] must come from one calibration")
+        raise CalibrationError(f"{p}: refusing to write cameras that do not match its [tank]: "
+                               + "; ".join(problems) + f": {fix}")

@@ -31,6 +31,9 @@ Compatible extensions (optional keys, not in the spec)
   per beam. ``[[shots]] lasers = [{origin, direction}, ...]``: the shot's N known
   beams (instead of ``laser``; ``beams`` may then be left out). See
   ``docs/scan-format-extensions.md``.
+* ``[calibration] covariance = "calibration.toml"``: the file (in the scan folder) with
+  the covariance of the calibrated cameras and tank, written by
+  ``scatterscan calibrate cameras`` (:mod:`scatterscan.io.calibration`).
 * ``[[cameras]] response = "auto" | "linear" | "nonlinear"`` (default
   ``"auto"``): how 8/16-bit files of that camera map to radiance. ``auto``:
   float and RAW files are linear, 16-bit files are linear, 8-bit files are
@@ -68,6 +71,7 @@ from .fileutil import atomic_write_text
 
 __all__ = [
     "FORMAT",
+    "CalibrationRef",
     "CameraSpec",
     "Exposure",
     "Laser",
@@ -300,6 +304,12 @@ class Shot(_Model):
         return list(dict.fromkeys(e.camera for e in self.exposures or ()))
 
 
+class CalibrationRef(_Model):
+    """``[calibration]`` (extension): where the calibration's covariance is."""
+
+    covariance: RelPath
+
+
 class Manifest(_Model):
     """The whole ``scan.toml``."""
 
@@ -307,6 +317,7 @@ class Manifest(_Model):
     name: Annotated[str, Field(strict=True)] | None = None
     medium: Medium | None = None
     tank: Tank | None = None
+    calibration: CalibrationRef | None = None
     cameras: Annotated[list[CameraSpec], Field(min_length=1)]
     shots: list[Shot] = Field(default_factory=list)
 
@@ -342,6 +353,8 @@ class Manifest(_Model):
     def file_keys(self) -> list[tuple[tuple[str | int, ...], str, bool]]:
         """All manifest paths as ``(key path, relative path, must exist)``."""
         out: list[tuple[tuple[str | int, ...], str, bool]] = []
+        if self.calibration is not None:
+            out.append((("calibration", "covariance"), self.calibration.covariance, True))
         for i, cam in enumerate(self.cameras):
             for key in ("background", "foreground", "mask"):
                 rel = getattr(cam, key)
@@ -388,6 +401,12 @@ class Scan:
     def tank(self) -> Tank | None:
         """The ``[tank]`` section, if any."""
         return self.manifest.tank
+
+    @property
+    def calibration_path(self) -> Path | None:
+        """The calibration covariance file (``[calibration] covariance``), if any."""
+        ref = self.manifest.calibration
+        return None if ref is None else self.path(ref.covariance)
 
     @property
     def camera_names(self) -> list[str]:
