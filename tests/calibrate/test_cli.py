@@ -42,9 +42,16 @@ def board_dir(board_set, tmp_path_factory):
     return d
 
 
+def _without_tank(text):
+    head, rest = text.split("[tank]\n", 1)
+    return head + rest.split("\n\n", 1)[1]
+
+
 def test_cameras_writes_scan_in_place(board_dir, board_set, sim_scan, tmp_path):
+    """Boards in air, a scan without [tank]: the cameras go in place, every other byte stays."""
     scan = tmp_path / "scan"
     shutil.copytree(sim_scan, scan)
+    (scan / "scan.toml").write_text(_without_tank((scan / "scan.toml").read_text()))
     before = (scan / "scan.toml").read_text()
     r = runner.invoke(app, ["calibrate", "cameras", f"front={board_dir}", *BOARD, "--scan", str(scan),
                             "--board-origin", "-100,-80,-300", "--json"])
@@ -54,9 +61,17 @@ def test_cameras_writes_scan_in_place(board_dir, board_set, sim_scan, tmp_path):
     after = (scan / "scan.toml").read_text()
     data = tomllib.loads(after)
     assert data["cameras"][0]["model"] == "pinhole" and data["cameras"][1] == tomllib.loads(before)["cameras"][1]
-    assert after.split("[[cameras]]")[0] == before.split("[[cameras]]")[0]  # the bytes before the cameras
+    added = '[calibration]\ncovariance = "calibration.toml"\n\n'
+    assert added in after  # the covariance's reference, before the first table
+    assert after.replace(added, "", 1).split("[[cameras]]")[0] == before.split("[[cameras]]")[0]
     assert after.split("[[shots]]", 1)[1] == before.split("[[shots]]", 1)[1]  # and the shots
     np.testing.assert_allclose(data["cameras"][0]["t"], board_set.camera.t, atol=3.0)
+    assert data["calibration"] == {"covariance": "calibration.toml"} and "tank" not in data
+    from scatterscan.io.calibration import scan_calibration
+    from scatterscan.io.scan import load_scan
+
+    rec = scan_calibration(load_scan(scan))
+    assert rec is not None and rec.parameters[:4] == ["front.fx", "front.fy", "front.cx", "front.cy"]
 
 
 def test_cameras_errors(board_dir, tmp_path):

@@ -91,6 +91,86 @@ def _print_json(data: Any) -> None:
     typer.echo(json.dumps(data, indent=2, default=float))
 
 
+def _rotvec(text: str) -> np.ndarray:
+    """``"rx,ry,rz"`` (degrees, a rotation vector) -> R_wb."""
+    import cv2
+
+    v = _vec3(text, "--board-rotvec")
+    return cv2.Rodrigues(np.radians(v))[0]
+
+
+def _fit_wall(text: str):
+    from ..calibrate.bundle import TankFreedom
+
+    if text == "auto":
+        return None
+    parts = [p.strip() for p in text.split(",") if p.strip()]
+    allowed = {"none", "offset", "thickness", "n_medium"}
+    if not parts or any(p not in allowed for p in parts) or ("none" in parts and len(parts) > 1):
+        _fail(f"--fit-wall: expected auto, none, or a list of offset, thickness, n_medium, got {text!r}")
+    return TankFreedom(offsets="offset" in parts, thickness="thickness" in parts, n_medium="n_medium" in parts)
+
+
+def _tank_of(path: Path, what: str):
+    """The [tank] of a TOML file (a scan.toml or a file holding only [tank]), or None."""
+    from ..calibrate.wall import TankWalls
+    from ..io.scan import Tank
+
+    f = path / "scan.toml" if path.is_dir() else path
+    try:
+        data = tomllib.loads(f.read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+        raise CalibrationError(" ".join(f"{f}: cannot read {what}: {e}".split())) from None
+    if "tank" not in data:
+        return None
+    try:
+        return TankWalls.from_mapping(Tank.model_validate(data["tank"]))
+    except ValueError as e:
+        raise CalibrationError(" ".join(f"{f}: tank: {e}".split())) from None
+
+
+def _world(world: str | None, origin: str | None, axes: str | None, rotvec: str | None):
+    from ..calibrate.rig import WorldBoard
+
+    if axes is not None and rotvec is not None:
+        _fail("give --board-axes or --board-rotvec, not both")
+    if world is None and origin is None and axes is None and rotvec is None:
+        return None
+    R_wb = _board_axes(axes) if axes else _rotvec(rotvec) if rotvec else np.eye(3)
+    t_wb = _vec3(origin, "--board-origin") if origin else np.zeros(3)
+    return WorldBoard(world, R_wb, t_wb)
+
+
+def _choose_tank(scan: Path | None, tank_file: Path | None, no_wall: bool):
+    """The tank to calibrate through: --tank's, else the target scan's; refuses mismatches."""
+    target = _tank_of(scan, "the scan") if scan is not None and (scan / "scan.toml" if scan.is_dir()
+                                                               else scan).exists() else None
+    given = _tank_of(tank_file, "--tank") if tank_file is not None else None
+    if tank_file is not None and given is None:
+        raise CalibrationError(f"{tank_file}: --tank: no [tank] table in this file")
+    if no_wall:
+        if given is not None:
+            _fail("--no-wall and --tank exclude each other")
+        if target is not None:
+            raise CalibrationError(f"{scan}: has a [tank]: cameras fitted without the wall would have their rays "
+                                   "refracted a second time when it is reconstructed; calibrate through the wall "
+                                   "(leave out --no-wall), or write them elsewhere with -o")
+        return None
+    if given is not None and target is not None and not given.same_as(target):
+        raise CalibrationError(f"--tank {tank_file} differs from the [tank] of {scan}: leave out --tank to "
+                               "calibrate through the scan's, or make them agree")
+    return given if given is not None else target
+
+
+def _known(positions: Path | None, orthographic: Path | None):
+    from ..calibrate.orthographic import read_board_positions
+
+    if positions is not None and orthographic is not None:
+        _fail("--positions and --orthographic both give positions: use one")
+    src = orthographic or positions
+    return read_board_positions(src) if src is not None else {}
+
+
 @calibrate_app.command()
 def cameras(
     images: Annotated[list[str], typer.Argument(help="Board images: FOLDER or GLOB, or NAME=FOLDER|GLOB per camera.")],
@@ -101,69 +181,100 @@ def cameras(
     marker_mm: Annotated[float | None, typer.Option("--marker-mm", help="ChArUco marker side, mm.")] = None,
     dictionary: Annotated[str, typer.Option(help="ChArUco dictionary (cv2.aruco DICT_*).")] = "DICT_4X4_50",
     name: Annotated[str | None, typer.Option(help="Camera name (one camera given without NAME=).")] = None,
-    world: Annotated[str | None, typer.Option(help="Image (file name) of the board on the tank floor.")] = None,
+    world: Annotated[str | None, typer.Option(help="Image (file name) of the board that sets the world frame.")] = None,
     board_origin: Annotated[str | None, typer.Option(help="World X,Y,Z (mm) of that board's first corner.")] = None,
     board_axes: Annotated[str | None, typer.Option(help="World axes of the board's x,y, e.g. 'x,-z'.")] = None,
+    board_rotvec: Annotated[str | None, typer.Option(
+        help="That board's rotation RX,RY,RZ (degrees, a rotation vector): X_w = R X_b + origin.")] = None,
+    positions: Annotated[Path | None, typer.Option(
+        help="Known world poses of boards (CSV image,x,y,z[,rx,ry,rz]).")] = None,
     orthographic: Annotated[Path | None, typer.Option(
-        help="Fit an orthographic camera from board images at known positions (CSV image,x,y,z[,rx,ry,rz]).")] = None,
+        help="Fit orthographic cameras from board images at known positions (CSV image,x,y,z[,rx,ry,rz]).")] = None,
     distance_mm: Annotated[float, typer.Option(help="Orthographic: camera plane distance, mm.")] = 4000.0,
+    tank: Annotated[Path | None, typer.Option(
+        help="A TOML with the [tank] to calibrate through (default: the --scan's).")] = None,
+    no_wall: Annotated[bool, typer.Option("--no-wall", help="Straight rays: ignore the tank wall.")] = False,
+    fit_wall: Annotated[str, typer.Option(
+        help="Tank values to fit: auto (pinhole: offset; orthographic: none), none, or offset,thickness,n_medium."
+    )] = "auto",
+    max_wall_sigma_mm: Annotated[float, typer.Option(
+        help="Largest standard deviation of a fitted wall offset or thickness, mm.")] = 0.5,
+    air: Annotated[list[str] | None, typer.Option(
+        help="Pinhole: boards in air for the intrinsics, NAME=FOLDER|GLOB (repeatable).")] = None,
+    refine_intrinsics: Annotated[bool, typer.Option(help="With --air: refit the intrinsics through the wall.")] = False,
     skip_missing: Annotated[bool, typer.Option(help="Leave out images without a board.")] = False,
     min_images: Annotated[int, typer.Option(min=2, help="Fewest images with a board.")] = 4,
     fix_k3: Annotated[bool, typer.Option(help="Keep the distortion's k3 at 0.")] = False,
-    scan: Annotated[Path | None, typer.Option(help="Write the cameras into SCAN/scan.toml (in place).")] = None,
-    output: Annotated[Path | None, typer.Option("-o", "--output", help="Write [[cameras]] to this TOML.")] = None,
+    scan: Annotated[Path | None, typer.Option(
+        help="Write the cameras, [tank] and calibration.toml into SCAN (in place).")] = None,
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="Write [[cameras]] (and [tank]) to this TOML.")
+                      ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the errors as JSON.")] = False,
 ) -> None:
-    """Calibrate cameras from board images: intrinsics, distortion, pose in the world frame."""
-    from ..calibrate.cameras import calibrate_rig
-    from ..calibrate.manifest_edit import update_cameras
-    from ..calibrate.orthographic import calibrate_orthographic, read_board_positions
+    """Calibrate cameras from board images, through the tank wall: intrinsics, pose, wall."""
+    from dataclasses import replace
+
+    from ..calibrate.bundle import WallLimits
+    from ..calibrate.manifest_edit import update_rig
+    from ..calibrate.rig import RigSettings, calibrate_cameras
 
     spec = _spec(board, cols, rows, square_mm, marker_mm, dictionary)
-    b2w = None
-    if board_origin is not None or board_axes is not None:
-        R_wb = _board_axes(board_axes) if board_axes else np.eye(3)
-        t_wb = _vec3(board_origin, "--board-origin") if board_origin else np.zeros(3)
-        b2w = (R_wb, t_wb)
+    world_board = _world(world, board_origin, board_axes, board_rotvec)
+    freedom = _fit_wall(fit_wall)
     try:
+        known = _known(positions, orthographic)
         sources = _camera_sources(images, name)
-        if orthographic is not None:
-            positions = read_board_positions(orthographic)
-            results = {n: calibrate_orthographic(files, spec, positions, name=n, distance_mm=distance_mm,
-                                                 skip_missing=skip_missing, min_images=min(min_images, 2))
-                       for n, files in sources.items()}
-        else:
-            results = calibrate_rig({n: files for n, files in sources.items()}, spec, world_image=world,
-                                    board_to_world=b2w, skip_missing=skip_missing, min_images=min_images,
-                                    fix_k3=fix_k3)
-        cams = [r.camera for r in results.values()]
+        air_sources = _camera_sources(list(air), None) if air else None
+        walls = _choose_tank(scan, tank, no_wall)
+        limits = replace(WallLimits(), offset_mm=max_wall_sigma_mm, thickness_mm=max_wall_sigma_mm)
+        settings = RigSettings(model="orthographic" if orthographic is not None else "pinhole", tank=walls,
+                               tank_free=freedom, limits=limits, fix_k3=fix_k3, refine_intrinsics=refine_intrinsics,
+                               skip_missing=skip_missing,
+                               min_images=min(min_images, 2) if orthographic is not None else min_images,
+                               distance_mm=distance_mm)
+        rig = calibrate_cameras(sources, spec, settings, known_poses=known, world=world_board, air=air_sources)
+        cams = [r.camera for r in rig.cameras.values()]
+        tank_values = rig.tank.to_dict() if rig.tank is not None else None
         written = []
         if scan is not None:
-            written.append(str(update_cameras(scan, cams)))
+            written.append(str(update_rig(scan, cams, tank_values, rig.record())))
         if output is not None:
             from ..io.fileutil import atomic_write_text
-            from ..io.scan import dumps_toml
 
-            atomic_write_text(output, dumps_toml({"cameras": [c.to_dict() for c in cams]}))
+            atomic_write_text(output, _cameras_toml(cams, tank_values))
             written.append(str(output))
     except (CalibrationError, OSError) as e:
         _fail(str(e))
     if json_out:
-        _print_json({"cameras": [r.summary() for r in results.values()], "written": written})
+        _print_json({**rig.summary(), "written": written})
         return
-    for r in results.values():
-        typer.echo(f"{r.camera.name}: {r.camera.model}, RMS reprojection error {r.rms_px:.3f} px over "
+    _print_rig(rig)
+    if not written:
+        typer.echo(_cameras_toml(cams, tank_values), nl=False)
+    for w in written:
+        typer.echo(f"wrote {w}")
+
+
+def _cameras_toml(cams, tank_values) -> str:
+    from ..io.scan import dumps_toml
+
+    data: dict[str, Any] = {"cameras": [c.to_dict() for c in cams]}
+    if tank_values is not None:
+        data = {"tank": tank_values, **data}
+    return dumps_toml(data)
+
+
+def _print_rig(rig) -> None:
+    for r in rig.cameras.values():
+        wall = f", through the {r.extra['wall']} wall" if "wall" in r.extra else ", straight rays"
+        typer.echo(f"{r.camera.name}: {r.camera.model}{wall}, RMS reprojection error {r.rms_px:.3f} px over "
                    f"{len(r.per_image_rms)} images" + (f" (skipped: {', '.join(r.skipped)})" if r.skipped else ""))
         for img, v in r.per_image_rms.items():
             typer.echo(f"  {img}: {v:.3f} px")
-        if "stereo_rms_mm" in r.extra:
-            typer.echo(f"  stereo consistency with the first camera: {r.extra['stereo_rms_mm']:.3f} mm RMS")
-    if not written:
-        from ..io.scan import dumps_toml
-
-        typer.echo(dumps_toml({"cameras": [c.to_dict() for c in cams]}), nl=False)
-    for w in written:
-        typer.echo(f"wrote {w}")
+    b = rig.bundle
+    for n in b.parameters:
+        if n.startswith("tank."):
+            typer.echo(f"  {n} = {rig.tank.value(n.split('.', 1)[1]):.4f} +- {b.sigma(n):.3g}")
 
 
 @calibrate_app.command()
