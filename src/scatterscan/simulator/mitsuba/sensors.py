@@ -6,7 +6,7 @@ import numpy as np
 
 from ...geometry.camera import Camera
 
-__all__ = ["orthographic_to_world"]
+__all__ = ["orthographic_to_world", "pinhole_sensor"]
 
 
 def orthographic_to_world(camera: Camera) -> np.ndarray:
@@ -39,3 +39,40 @@ def orthographic_to_world(camera: Camera) -> np.ndarray:
     m[:3, 2] = fw
     m[:3, 3] = origin
     return m
+
+
+def pinhole_sensor(camera: Camera) -> dict:
+    """Mitsuba ``perspective`` sensor parameters matching a distortion-free pinhole ``camera``.
+
+    The sensor looks along its local ``+z`` with film x along local ``-x`` and film y
+    along local ``-y`` (as the orthographic one); ``fov`` is the full horizontal angle
+    between the film's outer edges, ``W / 2 = fx tan(fov / 2)``, and the principal point's
+    offset from the film centre is given in film widths and heights. ``to_world`` is
+    returned as a 4 x 4 array (wrap it in ``mi.ScalarTransform4f``).
+
+    Raises
+    ------
+    ValueError
+        ``camera`` is not a pinhole with square pixels, no skew and no distortion.
+    """
+    K = camera.K
+    if camera.model != "pinhole" or K[0, 1] != 0 or K[0, 0] != K[1, 1] or np.any(camera.dist):
+        raise ValueError(f"camera {camera.name}: only distortion-free pinholes with square pixels and "
+                         "no skew have a Mitsuba perspective sensor")
+    f = float(K[0, 0])
+    r, dn, fw = camera.R
+    m = np.eye(4)
+    m[:3, 0] = -r
+    m[:3, 1] = -dn
+    m[:3, 2] = fw
+    m[:3, 3] = camera.center
+    return {
+        "type": "perspective",
+        "fov_axis": "x",
+        "fov": float(np.degrees(2.0 * np.arctan(camera.width / (2.0 * f)))),
+        "principal_point_offset_x": float((K[0, 2] - (camera.width - 1) / 2.0) / camera.width),
+        "principal_point_offset_y": float((K[1, 2] - (camera.height - 1) / 2.0) / camera.height),
+        "near_clip": 1.0,
+        "far_clip": 1e5,
+        "to_world": m,
+    }

@@ -1,0 +1,213 @@
+"""Calibration boards rendered by Mitsuba 3 behind a real dielectric tank wall.
+
+The board is an emitting rectangle whose radiance is the board's texture
+(:meth:`scatterscan.calibrate.board.BoardSpec.texture`), inside a water-filled tank:
+two nested ``cube`` shapes with ``dielectric`` surfaces, the outer one from air into
+the wall's material (``n_wall``), the inner one from the wall into the medium
+(``n_medium``), optionally holding a homogeneous medium. Mitsuba's path tracer bends
+the camera's rays at both faces itself (and reflects a few per cent at each, Fresnel),
+so the images test our refraction model, not use it. The camera is one of ours:
+orthographic through :func:`~scatterscan.simulator.mitsuba.sensors.orthographic_to_world`,
+pinhole through :func:`~scatterscan.simulator.mitsuba.sensors.pinhole_sensor`; a pinhole's
+lens distortion (which Mitsuba's sensor lacks) is applied afterwards by resampling a
+distortion-free render taken with a finer, wider pinhole (:func:`distort_render`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
+
+from ...geometry.camera import Camera
+from .sensors import orthographic_to_world, pinhole_sensor
+
+__all__ = ["BoardRender", "MitsubaTank", "board_scene", "distort_render", "render_board_mitsuba"]
+
+
+@dataclass(frozen=True)
+class MitsubaTank:
+    """The tank around the board: inner faces of the medium box and its walls.
+
+    Attributes
+    ----------
+    min, max : (3,) array_like
+        Inner faces, mm.
+    thickness : float
+        Wall thickness, mm.
+    n_wall, n_medium : float
+        Indices of the walls and the medium.
+    sigma_t : float
+        Extinction of a homogeneous medium in the tank, 1/mm (0: clear water).
+    """
+
+    min: tuple[float, float, float]
+    max: tuple[float, float, float]
+    thickness: float
+    n_wall: float
+    n_medium: float
+    sigma_t: float = 0.0
+
+
+@dataclass(frozen=True)
+class BoardRender:
+    """How a board image is rendered.
+
+    Attributes
+    ----------
+    spp : int
+        Samples per pixel (the Fresnel choices at the faces add noise).
+    texture_px_per_mm : float
+        Resolution of the board's texture.
+    black, white : float
+        Emitted radiance of the black and the white squares.
+    supersample : int
+        Pinhole with distortion: the distortion-free render is this many times finer.
+    seed : int
+        Mitsuba's sampler seed.
+    """
+
+    spp: int = 64
+    texture_px_per_mm: float = 10.0
+    black: float = 0.08
+    white: float = 0.92
+    supersample: int = 2
+    seed: int = 0
+
+
+def _board_shape(mi, spec, R_wb: NDArray[np.float64], t_wb: NDArray[np.float64], render: BoardRender) -> dict:
+    """An emitting rectangle showing the board's texture at its world pose."""
+    tex, offset = spec.texture(render.texture_px_per_mm)
+    h, w = tex.shape
+    half = np.array([w, h]) / (2.0 * render.texture_px_per_mm)
+    centre = half - offset  # the texture's centre in the board frame
+    # Mitsuba's rectangle spans local [-1, 1]^2 and emits toward its local +z; the board
+    # faces the camera with its -z (z = x cross y points away), so local (x, y, z) is
+    # the board's (x, -y, -z) (a rotation, turned by 180 deg about x)
+    m = np.eye(4)
+    m[:3, 0] = R_wb[:, 0] * half[0]
+    m[:3, 1] = -R_wb[:, 1] * half[1]
+    m[:3, 2] = -R_wb[:, 2]
+    m[:3, 3] = R_wb @ np.array([centre[0], centre[1], 0.0]) + t_wb
+    radiance = render.black + (render.white - render.black) * tex
+    # the texture's rows run along the board's y, i.e. along local -y, where Mitsuba's
+    # v falls; its bitmap's first row is at v = 0: so the rows go in reversed
+    return {
+        "type": "rectangle",
+        "to_world": mi.ScalarTransform4f(m.tolist()),
+        "emitter": {"type": "area", "radiance": {
+            "type": "bitmap", "bitmap": mi.Bitmap(radiance[::-1].astype(np.float32)[..., None]),
+            "filter_type": "bilinear", "wrap_mode": "clamp", "raw": True}},
+        "bsdf": {"type": "diffuse", "reflectance": {"type": "uniform", "value": 0.0}},
+    }
+
+
+def _tank_shapes(mi, tank: MitsubaTank) -> dict:
+    lo, hi = np.asarray(tank.min, float), np.asarray(tank.max, float)
+    c, half = (lo + hi) / 2.0, (hi - lo) / 2.0
+    inner: dict = {"type": "cube", "to_world": mi.ScalarTransform4f().translate(c.tolist()).scale(half.tolist()),
+                   "bsdf": {"type": "dielectric", "int_ior": tank.n_medium, "ext_ior": tank.n_wall}}
+    if tank.sigma_t > 0:
+        inner["interior"] = {"type": "homogeneous", "sigma_t": tank.sigma_t, "albedo": 0.0}
+    outer = {"type": "cube",
+             "to_world": mi.ScalarTransform4f().translate(c.tolist()).scale((half + tank.thickness).tolist()),
+             "bsdf": {"type": "dielectric", "int_ior": tank.n_wall, "ext_ior": 1.0}}
+    return {"tank_outer": outer, "tank_inner": inner}
+
+
+def board_scene(mi, sensor: dict, spec, R_wb: ArrayLike, t_wb: ArrayLike, tank: MitsubaTank | None,
+                render: BoardRender) -> object:
+    """The Mitsuba scene of one board (``X_world = R_wb X_board + t_wb``) seen by ``sensor``."""
+    R = np.asarray(R_wb, dtype=np.float64)
+    t = np.asarray(t_wb, dtype=np.float64).reshape(3)
+    integrator = "volpath" if tank is not None and tank.sigma_t > 0 else "path"
+    scene = {"type": "scene", "integrator": {"type": integrator, "max_depth": 8},
+             "sensor": sensor, "board": _board_shape(mi, spec, R, t, render)}
+    if tank is not None:
+        scene.update(_tank_shapes(mi, tank))
+    return mi.load_dict(scene)
+
+
+def _sensor(mi, camera: Camera, render: BoardRender) -> tuple[dict, Camera | None]:
+    """Mitsuba's sensor for ``camera``, and for a distorting pinhole the finer distortion-free
+    pinhole it renders with (then resampled by :func:`distort_render`)."""
+    film = {"type": "hdrfilm", "pixel_format": "luminance", "rfilter": {"type": "box"}}
+    sampler = {"type": "independent", "sample_count": render.spp}
+    if camera.model == "orthographic":
+        return ({"type": "orthographic", "to_world": mi.ScalarTransform4f(orthographic_to_world(camera).tolist()),
+                 "film": {**film, "width": camera.width, "height": camera.height}, "sampler": sampler}, None)
+    plain = camera if not np.any(camera.dist) else _wide_pinhole(camera, render.supersample)
+    sensor = pinhole_sensor(plain)
+    sensor["to_world"] = mi.ScalarTransform4f(sensor["to_world"].tolist())
+    sensor.update({"film": {**film, "width": plain.width, "height": plain.height}, "sampler": sampler})
+    return sensor, (plain if plain is not camera else None)
+
+
+def _wide_pinhole(camera: Camera, s: int) -> Camera:
+    """A distortion-free pinhole, ``s`` times finer, whose image holds all of ``camera``'s."""
+    bare = camera.with_wall(None)
+    uu, vv = np.meshgrid(np.arange(-1, camera.width + 1.0), np.arange(-1, camera.height + 1.0))
+    xy = _normalised(bare, np.stack([uu, vv], axis=-1))
+    f = s * float(max(camera.K[0, 0], camera.K[1, 1]))
+    half = np.ceil(f * np.abs(xy).reshape(-1, 2).max(axis=0)) + 2
+    w, h = (2 * half + 1).astype(int)
+    K = np.array([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
+    return Camera(camera.name, "pinhole", int(w), int(h), K, camera.R, camera.t)
+
+
+def _normalised(camera: Camera, uv: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Undistorted normalised coordinates ``(x, y)`` of pixels, from the camera's own rays."""
+    _, d = camera.with_wall(None).rays(uv)
+    dc = d @ camera.R.T
+    return dc[..., :2] / dc[..., 2:3]
+
+
+def distort_render(image: ArrayLike, plain: Camera, camera: Camera, ss: int = 3) -> NDArray[np.float64]:
+    """``camera``'s image from ``plain``'s distortion-free render of the same scene.
+
+    Each pixel is the mean over ``ss x ss`` sub-pixel points of the render, sampled
+    (bilinearly) where ``plain`` sees the direction that ``camera``'s lens model gives
+    that point (:meth:`Camera.rays`).
+    """
+    img = np.asarray(image, dtype=np.float64)
+    g = (np.arange(ss) + 0.5) / ss - 0.5
+    out = np.zeros((camera.height, camera.width))
+    vv, uu = np.mgrid[0:camera.height, 0:camera.width].astype(np.float64)
+    K = plain.K
+    for dv in g:
+        for du in g:
+            xy = _normalised(camera, np.stack([uu + du, vv + dv], axis=-1))
+            u = K[0, 0] * xy[..., 0] + K[0, 2]
+            v = K[1, 1] * xy[..., 1] + K[1, 2]
+            out += ndimage.map_coordinates(img, [v, u], order=1, mode="nearest")
+    return out / (ss * ss)
+
+
+def render_board_mitsuba(mi, camera: Camera, R_wb: ArrayLike, t_wb: ArrayLike, spec,
+                         tank: MitsubaTank | None, render: BoardRender | None = None) -> NDArray[np.float64]:
+    """A board image ``(H, W)`` rendered by Mitsuba (see the module doc).
+
+    Parameters
+    ----------
+    mi : module
+        Mitsuba (:func:`~scatterscan.simulator.mitsuba.load_mitsuba`).
+    camera : Camera
+        Our camera (its ``wall`` is ignored: the tank's dielectric faces refract).
+    R_wb, t_wb : array_like
+        The board's world pose, ``X_world = R_wb X_board + t_wb`` (its z axis away from
+        the camera, as a board faces it).
+    spec : BoardSpec
+        The board.
+    tank : MitsubaTank or None
+        The tank (None: the board in air).
+    render : BoardRender, optional
+        Samples, texture resolution, grey levels.
+    """
+    render = render or BoardRender()
+    sensor, plain = _sensor(mi, camera, render)
+    scene = board_scene(mi, sensor, spec, R_wb, t_wb, tank, render)
+    img = np.asarray(mi.render(scene, seed=render.seed, spp=render.spp), dtype=np.float64)
+    img = img.reshape(img.shape[0], img.shape[1])
+    return img if plain is None else distort_render(img, plain, camera)
