@@ -73,3 +73,65 @@ def sim_scan(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("calib-scans")
     simulate_scan(scene_from_dict(data, "white-plate"), root / "wp", seed=0, known_beam=True)
     return root / "wp"
+
+
+@dataclass
+class RigBoards:
+    """Board images of a simulated rig, rendered through its tank wall by our renderer."""
+
+    cameras: list[Camera]  # the true cameras, walls attached
+    tank: object  # TankWalls
+    boards: list  # PlannedBoard, the world board first
+    images: dict[str, list[tuple[str, np.ndarray]]]  # camera -> (image name, image)
+
+    @property
+    def poses(self) -> dict:
+        return {f"{b.image}.png": (b.R_wb, b.t_wb) for b in self.boards}
+
+
+def rig_boards(model: str, yaw: float, width: int, height: int, plan, seed: int = 0,
+               cameras: tuple[str, ...] = ("front", "side")) -> RigBoards:
+    from scatterscan.calibrate.synthetic import plan_boards
+    from scatterscan.calibrate.wall import TankWalls
+    from scatterscan.io.scan import CameraSpec
+    from scatterscan.simulator.scenes import rig_cameras
+
+    tank = TankWalls([-300.0] * 3, [300.0] * 3, 9.0, 1.49, 1.333)
+    cams = [CameraSpec(**c).to_camera() for c in rig_cameras(width, height, model=model, yaw_deg=yaw)]
+    cams = [tank.attach(c, tank.face_of(c)) for c in cams if c.name in cameras]
+    spec = BoardSpec("checkerboard", 9, 6, 20.0)
+    boards = plan_boards(cams, spec, [0.0, -60.0, 0.0], plan, box=(tank.min, tank.max),
+                         rng=np.random.default_rng(seed))
+    rng = np.random.default_rng(seed + 1)
+    images = {c.name: [(f"{b.image}.png", render_board(c, b.R_wb, b.t_wb, spec, noise=0.01, rng=rng))
+                       for b in boards if c.name in b.cameras] for c in cams}
+    return RigBoards(cams, tank, boards, images)
+
+
+@pytest.fixture(scope="session")
+def oblique_boards() -> RigBoards:
+    """The ``white-plate-oblique`` rig (orthographic, 20 deg off the walls) at 512 x 384: a world
+    board at 45 deg to both cameras and 5 tilted boards per camera, through the wall."""
+    from scatterscan.calibrate.synthetic import BoardPlan
+
+    return rig_boards("orthographic", 20.0, 512, 384, BoardPlan(own=5, spread_mm=80, tries=2000))
+
+
+@pytest.fixture(scope="session")
+def perspective_boards() -> tuple[RigBoards, dict]:
+    """The ``white-plate-perspective`` rig (pinhole 1 m away, through the walls) at 384 x 288:
+    the world board, 3 boards both cameras see and 4 per camera in the tank, and 6 boards
+    per camera in air (before the wall), ``(in-tank boards, camera -> air images)``."""
+    from scatterscan.calibrate.synthetic import BoardPlan, plan_boards
+
+    rb = rig_boards("pinhole", 0.0, 384, 288, BoardPlan(own=4, shared=3, spread_mm=90, tries=5000))
+    spec = BoardSpec("checkerboard", 9, 6, 20.0)
+    rng = np.random.default_rng(9)
+    air = {}
+    for cam in rb.cameras:
+        bare = cam.with_wall(None)
+        boards = plan_boards([bare], spec, bare.center + 900 * bare.axis,
+                             BoardPlan(own=6, spread_mm=120, depth_mm=300, tilt_deg=45, tries=5000))
+        air[cam.name] = [(f"air{k}.png", render_board(bare, b.R_wb, b.t_wb, spec, noise=0.01, rng=rng))
+                         for k, b in enumerate(boards)]
+    return rb, air

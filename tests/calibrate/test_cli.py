@@ -156,3 +156,75 @@ def test_main_app_has_the_calibrate_commands():
     assert r.exit_code == 0, r.output
     for cmd in ("cameras", "beam", "galvo", "medium"):
         assert cmd in r.output
+
+
+@pytest.fixture(scope="module")
+def oblique_dirs(oblique_boards, tmp_path_factory):
+    """The oblique rig's board images as 16-bit PNGs per camera, and the positions CSV."""
+    import cv2
+
+    root = tmp_path_factory.mktemp("oblique")
+    dirs = {}
+    for cam, images in oblique_boards.images.items():
+        d = root / cam
+        d.mkdir()
+        for name, img in images:
+            write_png(d / name, np.clip(np.round(img * 65535), 0, 65535).astype(np.uint16), bits=16)
+        dirs[cam] = d
+    rows = ["image,x,y,z,rx,ry,rz"]
+    for name, (R, t) in oblique_boards.poses.items():
+        rv = np.degrees(cv2.Rodrigues(R)[0].ravel())
+        rows.append(",".join([name, *(repr(float(v)) for v in (*t, *rv))]))
+    (root / "positions.csv").write_text("\n".join(rows) + "\n")
+    return dirs, root / "positions.csv"
+
+
+def test_cameras_through_the_scans_wall(oblique_dirs, sim_scan, tmp_path):
+    """The scan has a [tank]: the cameras are fitted through its walls and written with it."""
+    dirs, pos = oblique_dirs
+    scan = tmp_path / "scan"
+    shutil.copytree(sim_scan, scan)
+    args = ["calibrate", "cameras", *(f"{n}={d}" for n, d in dirs.items()), *BOARD, "--orthographic", str(pos)]
+    r = runner.invoke(app, [*args, "--scan", str(scan)])
+    assert r.exit_code == 0, r.stderr
+    assert "front: orthographic, through the max_z wall, RMS reprojection error 0.0" in r.stdout
+    assert "side: orthographic, through the max_x wall" in r.stdout and f"wrote {scan / 'scan.toml'}" in r.stdout
+    data = tomllib.loads((scan / "scan.toml").read_text())
+    assert data["calibration"] == {"covariance": "calibration.toml"} and (scan / "calibration.toml").is_file()
+    assert data["cameras"][0]["width"] == 512
+    # today's method, refused into this scan; fine to a file of its own
+    r = runner.invoke(app, [*args, "--scan", str(scan), "--no-wall"])
+    _one_error_line(r, "has a [tank]: cameras fitted without the wall would have their rays refracted a second time")
+    out = tmp_path / "cams.toml"
+    r = runner.invoke(app, [*args, "--no-wall", "-o", str(out), "--json"])
+    assert r.exit_code == 0, r.stderr
+    assert "tank" not in tomllib.loads(out.read_text()) and "wall" not in json.loads(r.stdout)["cameras"][0]
+    # the pair goes together to a file as well
+    out2 = tmp_path / "with_tank.toml"
+    r = runner.invoke(app, [*args, "--tank", str(sim_scan), "-o", str(out2)])
+    assert r.exit_code == 0, r.stderr
+    assert tomllib.loads(out2.read_text())["tank"]["wall_thickness"] == 9.0
+
+
+def test_cameras_wall_option_errors(oblique_dirs, sim_scan, tmp_path):
+    dirs, pos = oblique_dirs
+    args = ["calibrate", "cameras", *(f"{n}={d}" for n, d in dirs.items()), *BOARD, "--orthographic", str(pos)]
+    other = tmp_path / "tank.toml"
+    other.write_text("[tank]\nmin = [-300.0, -300.0, -300.0]\nmax = [300.0, 300.0, 300.0]\n"
+                     "wall_thickness = 12.0\nn_wall = 1.49\nn_medium = 1.333\n")
+    r = runner.invoke(app, [*args, "--scan", str(sim_scan), "--tank", str(other)])
+    _one_error_line(r, f"--tank {other} differs from the [tank] of {sim_scan}")
+    empty = tmp_path / "none.toml"
+    empty.write_text('name = "x"\n')
+    r = runner.invoke(app, [*args, "--tank", str(empty)])
+    _one_error_line(r, "none.toml: --tank: no [tank] table in this file")
+    r = runner.invoke(app, [*args, "--tank", str(other), "--no-wall"])
+    _one_error_line(r, "--no-wall and --tank exclude each other")
+    r = runner.invoke(app, [*args, "--fit-wall", "offset,colour"])
+    _one_error_line(r, "--fit-wall: expected auto, none, or a list of offset, thickness, n_medium")
+    r = runner.invoke(app, [*args, "--positions", str(pos)])
+    _one_error_line(r, "--positions and --orthographic both give positions")
+    r = runner.invoke(app, [*args, "--board-axes", "x,y", "--board-rotvec", "0,45,0"])
+    _one_error_line(r, "give --board-axes or --board-rotvec, not both")
+    r = runner.invoke(app, [*args, "--board-rotvec", "0,45"])
+    _one_error_line(r, "--board-rotvec: expected three finite numbers")

@@ -253,7 +253,8 @@ def why_no_board(image: ArrayLike, spec: BoardSpec) -> str:
         return "a uniform image: nothing in view"
     if not contrast > MIN_CONTRAST_TO_NOISE * noise:
         ratio = contrast / noise if noise > 0 else 0.0
-        return f"too dark or too noisy: the contrast is {ratio:.1f} x the noise (needs {MIN_CONTRAST_TO_NOISE:g} x)"
+        return (f"too dark, too noisy or nothing in view: the contrast is {ratio:.1f} x the noise "
+                f"(a board needs {MIN_CONTRAST_TO_NOISE:g} x)")
     edge = _edge_width(f, contrast)
     if edge > MAX_EDGE_PX:
         return f"blurred: edges spread over about {edge:.1f} px (a sharp board has under {MAX_EDGE_PX:g} px)"

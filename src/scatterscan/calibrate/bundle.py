@@ -13,7 +13,7 @@ use), and the squared pixel residuals of all cameras are minimised together
   thickness, the medium's index (:class:`TankFreedom`).
 
 Boards of known pose (the world board, or a positions file) fix the world frame. The
-Jacobian is taken by central differences in groups of columns that touch disjoint
+Jacobian is taken by forward differences in groups of columns that touch disjoint
 rows (a board's parameters only move its own corners, a camera's only its own
 images), so a rig of two cameras and twenty boards costs about 30 residual
 evaluations per step. At the solution the problem is linearised again about the
@@ -43,7 +43,7 @@ from .params import apply_camera_change, camera_parameter_names, rodrigues
 from .wall import AXES, TankFace, TankWalls
 
 __all__ = ["BoardView", "BundleResult", "BundleSettings", "RigStart", "TankFreedom", "WallLimits",
-           "adjust_bundle", "check_pinned", "Pose"]
+           "adjust_bundle", "check_pinned", "pose_advice", "Pose"]
 
 #: A rigid transform ``(R, t)``: ``X_to = R @ X_from + t``.
 Pose = tuple[NDArray[np.float64], NDArray[np.float64]]
@@ -185,6 +185,8 @@ class BundleResult:
         ``sqrt(sum of squares / dof)``, the covariance's scale.
     dof : int
         Residuals minus all fitted parameters.
+    centres : dict
+        ``image -> (3,)``: the world position of the middle of each board's detected corners.
     """
 
     cameras: dict[str, Camera]
@@ -195,6 +197,7 @@ class BundleResult:
     covariance: NDArray[np.float64]
     sigma_px: float
     dof: int
+    centres: dict[str, NDArray[np.float64]] = field(default_factory=dict)
 
     def sigma(self, name: str) -> float:
         """Standard deviation of a fitted parameter."""
@@ -390,7 +393,8 @@ def _groups(cols: Sequence[NDArray[np.int64]], m: int) -> list[list[int]]:
 
 
 class _Jacobian:
-    """Central differences of the residuals, a group of disjoint columns at a time."""
+    """Forward differences of the residuals, a group of disjoint columns at a time (steps of
+    1e-6 in the parameters' units: px, rad, mm; the residuals are exact to ~1e-12 px)."""
 
     def __init__(self, problem: _Problem) -> None:
         self.p = problem
@@ -400,13 +404,14 @@ class _Jacobian:
 
     def __call__(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         J = np.zeros((self.p.m, self.p.n))
+        r0 = self.p.residuals(x)
         for g in self.groups:
             e = np.zeros(self.p.n)
             e[g] = self.h[g]
-            diff = (self.p.residuals(x + e) - self.p.residuals(x - e))
+            diff = self.p.residuals(x + e) - r0
             for j in g:
                 rows = self.cols[j]
-                J[rows, j] = diff[rows] / (2 * self.h[j])
+                J[rows, j] = diff[rows] / self.h[j]
         return J
 
 
@@ -444,8 +449,8 @@ def adjust_bundle(start: RigStart, views: Sequence[BoardView], settings: BundleS
     jac = _Jacobian(problem)
     x = np.zeros(problem.n)
     if problem.n:
-        sol = least_squares(problem.residuals, x, jac=jac, method="trf", x_scale="jac", max_nfev=settings.max_steps,
-                            ftol=1e-12, xtol=1e-12, gtol=1e-12)
+        sol = least_squares(problem.residuals, x, jac=jac, method="lm", x_scale="jac", max_nfev=settings.max_steps,
+                            ftol=1e-10, xtol=1e-10, gtol=1e-10)
         x = sol.x
     return _result(problem, x, settings)
 
@@ -473,7 +478,11 @@ def _result(problem: _Problem, x: NDArray[np.float64], settings: BundleSettings)
     for c in again.camera_names:
         for img, s0, s1 in again.per_camera[c][5]:
             residuals[(c, img)] = r[s0:s1].reshape(-1, 2)
-    return BundleResult(cams, tank, poses, residuals, names, cov_all[:k, :k], float(np.sqrt(s2)), dof)
+    centres = {}
+    for v in again.views:
+        R, t = poses[v.image]
+        centres.setdefault(v.image, R @ v.detection.object_points.mean(axis=0) + t)
+    return BundleResult(cams, tank, poses, residuals, names, cov_all[:k, :k], float(np.sqrt(s2)), dof, centres)
 
 
 def _pinv_normal(J: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -492,7 +501,7 @@ def _pinv_normal(J: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 # ------------------------------------------------------------------- pinned?
-def check_pinned(result: BundleResult, limits: WallLimits, advice: str) -> None:
+def check_pinned(result: BundleResult, limits: WallLimits) -> None:
     """Refuse a fitted tank value whose standard deviation exceeds its limit.
 
     Parameters
@@ -501,13 +510,12 @@ def check_pinned(result: BundleResult, limits: WallLimits, advice: str) -> None:
         The fit.
     limits : WallLimits
         The largest standard deviations.
-    advice : str
-        What to do about it (which board poses to add), appended to the message.
 
     Raises
     ------
     CalibrationError
-        Naming the value, its standard deviation and the limit, then ``advice``.
+        Naming each such value, its standard deviation and the limit, then the depths
+        and tilts of each camera's boards and which poses to add (:func:`pose_advice`).
     """
     problems = []
     for name in result.parameters:
@@ -522,4 +530,24 @@ def check_pinned(result: BundleResult, limits: WallLimits, advice: str) -> None:
             problems.append(f"{name} +- {s:.3g}{unit} (limit {limit:g}{unit})")
     if problems:
         raise CalibrationError("the boards cannot separate the wall from the camera poses: "
-                               + "; ".join(problems) + ". " + advice)
+                               + "; ".join(problems) + ". " + pose_advice(result))
+
+
+def pose_advice(result: BundleResult) -> str:
+    """Which board poses would pin the wall down, from the depths and tilts seen so far."""
+    parts = []
+    for c, cam in result.cameras.items():
+        if cam.wall is None:
+            continue
+        n = cam.wall.normal
+        depths, tilts = [], []
+        for (cc, img), _ in result.residuals.items():
+            if cc == c:
+                depths.append(float(result.centres[img] @ n - cam.wall.inner))
+                tilts.append(float(np.degrees(np.arccos(min(1.0, abs(result.poses[img][0][:, 2] @ n))))))
+        parts.append(f"{c}'s boards lie {min(depths):.0f}-{max(depths):.0f} mm behind the "
+                     f"{TankFace.of_wall(cam.wall).name} wall, tilted up to {max(tilts):.0f} deg from it")
+    return ("; ".join(parts) + ". Add boards near the wall and far from it (over at least half the tank's "
+            "depth), tilted 20-40 deg about both board axes, and fix the intrinsics with boards in air (--air); "
+            "a long lens sees too little of the wall's refraction to place it: then hold the wall where "
+            "[tank] puts it (--fit-wall none)")

@@ -393,7 +393,7 @@ def calibrate_cameras(sources: Mapping[str, ImageSource], spec: BoardSpec, setti
     result = adjust_bundle(start, views, BundleSettings(tank=tank_free, limits=settings.limits))
     _check_faces(result, faces)
     if tank_free.any:
-        check_pinned(result, settings.limits, _pose_advice(result, faces))
+        check_pinned(result, settings.limits)
     calibrations = {c: _camera_summary(c, result, boards[c]) for c in cams}
     return RigCalibration(calibrations, result.tank, result)
 
@@ -441,28 +441,6 @@ def _check_faces(result: BundleResult, faces: Mapping[str, TankFace | None]) -> 
         if now != faces.get(c):
             raise CalibrationError(f"{c}: fitted through the tank's {faces.get(c) and faces[c].name} face, but "
                                    f"its central ray now enters {now and now.name}: check [tank]'s box")
-
-
-def _pose_advice(result: BundleResult, faces: Mapping[str, TankFace | None]) -> str:
-    """Which board poses would pin the wall down: the depth range and tilts seen so far."""
-    parts = []
-    for c, cam in result.cameras.items():
-        face = faces.get(c)
-        if face is None or cam.wall is None:
-            continue
-        n = cam.wall.normal
-        depths, tilts = [], []
-        for (cc, img), _ in result.residuals.items():
-            if cc != c:
-                continue
-            R, t = result.poses[img]
-            depths.append(float(t @ n - cam.wall.inner))
-            tilts.append(float(np.degrees(np.arccos(min(1.0, abs(R[:, 2] @ n))))))
-        parts.append(f"{c}'s boards lie {min(depths):.0f}-{max(depths):.0f} mm behind the {face.name} wall, "
-                     f"tilted up to {max(tilts):.0f} deg from it")
-    return ("; ".join(parts) + ". Add boards near the wall and far from it (spread over at least half the "
-            "tank's depth) and tilted 20-40 deg about both board axes, or hold the wall at [tank]'s values "
-            "(--fit-wall none).")
 
 
 def _camera_summary(name: str, result: BundleResult, boards: _CameraBoards) -> CameraCalibration:

@@ -7,10 +7,15 @@ from exact ones on an 8 px grid; pixels whose 5 x 5 neighbourhood is not uniform
 are re-rendered as the mean of ``ss x ss`` sub-pixel rays (box filter over the pixel;
 the offsets lie on a sheared grid, see :func:`_rook_offsets`),
 so edges are antialiased at a fraction of the cost of supersampling every pixel.
+A camera with a tank ``wall`` sees the board through it (its rays are refracted).
+:func:`plan_boards` places boards where a rig's cameras see them whole, inside the tank.
 Used by the tests and handy to check a rig design before building it.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -19,7 +24,7 @@ from scipy import ndimage
 from ..geometry.camera import Camera
 from .board import BoardSpec
 
-__all__ = ["render_board", "rotation_from_euler"]
+__all__ = ["BoardPlan", "PlannedBoard", "plan_boards", "render_board", "rotation_from_euler"]
 
 
 def rotation_from_euler(rx_deg: float, ry_deg: float, rz_deg: float) -> NDArray[np.float64]:
@@ -132,3 +137,171 @@ def render_board(camera: Camera, R_wb: ArrayLike, t_wb: ArrayLike, spec: BoardSp
         rng = np.random.default_rng(0) if rng is None else rng
         img = img + rng.normal(0.0, noise, img.shape)
     return img
+
+
+@dataclass(frozen=True)
+class BoardPlan:
+    """Where :func:`plan_boards` puts boards.
+
+    Attributes
+    ----------
+    own : int
+        Boards per camera, each seen by that camera alone.
+    shared : int
+        Boards seen by every camera at once (they tie the cameras together).
+    depth_mm : float
+        Board centres lie within this distance of ``center`` along the viewing axis.
+    spread_mm : float
+        ... and across it.
+    tilt_deg : float
+        Largest tilt about the board's x and y axes from facing the camera (own boards).
+    shared_tilt_deg : float
+        The same for shared boards (turned from the world board, already oblique).
+    max_obliquity_deg : float
+        Largest angle between a board's normal and a camera's viewing axis.
+    spin_deg : float
+        Largest turn about the board's normal.
+    margin_px : float
+        Every square's corner at least this far inside the image.
+    tank_margin_mm : float
+        Every square's corner at least this far inside the tank's inner faces.
+    tries : int
+        Random poses tried per board before giving up.
+    """
+
+    own: int = 8
+    shared: int = 0
+    depth_mm: float = 150.0
+    spread_mm: float = 40.0
+    tilt_deg: float = 30.0
+    shared_tilt_deg: float = 15.0
+    max_obliquity_deg: float = 60.0
+    spin_deg: float = 20.0
+    margin_px: float = 10.0
+    tank_margin_mm: float = 10.0
+    tries: int = 200
+
+
+@dataclass(frozen=True)
+class PlannedBoard:
+    """One board pose and the cameras that see it.
+
+    Attributes
+    ----------
+    image : str
+        The image name (the same in every camera that sees it).
+    R_wb, t_wb : ndarray
+        ``X_world = R_wb X_board + t_wb``.
+    cameras : tuple of str
+        The cameras that take this image.
+    """
+
+    image: str
+    R_wb: NDArray[np.float64]
+    t_wb: NDArray[np.float64]
+    cameras: tuple[str, ...]
+
+
+def _facing(axis: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A board rotation whose z runs along ``axis`` (away from the viewer), y as far down
+    (world -y) as it can."""
+    z = axis / np.linalg.norm(axis)
+    down = np.array([0.0, -1.0, 0.0])
+    y = down - (down @ z) * z
+    if np.linalg.norm(y) < 1e-6:
+        y = np.array([0.0, 0.0, 1.0]) - z[2] * z
+    y /= np.linalg.norm(y)
+    return np.stack([np.cross(y, z), y, z], axis=1)
+
+
+def _board_outline(spec: BoardSpec) -> NDArray[np.float64]:
+    """The board's square corners (all of them, the outer ones included), board frame."""
+    m = spec.square_mm
+    xs = (np.arange(spec.cols + 1) - 1.0) * m
+    ys = (np.arange(spec.rows + 1) - 1.0) * m
+    xx, yy = np.meshgrid(xs, ys)
+    return np.stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)], axis=-1)
+
+
+def _fits(cams: Sequence[Camera], R: NDArray[np.float64], X: NDArray[np.float64], plan: BoardPlan,
+          box: tuple[NDArray[np.float64], NDArray[np.float64]] | None) -> bool:
+    cos_max = np.cos(np.radians(plan.max_obliquity_deg))
+    if any(abs(float(R[:, 2] @ c.axis)) < cos_max for c in cams):
+        return False
+    if box is not None and not (np.all(X > box[0] + plan.tank_margin_mm) and np.all(X < box[1] - plan.tank_margin_mm)):
+        return False
+    for cam in cams:
+        uv = cam.project(X)
+        m = plan.margin_px
+        if not (np.all(np.isfinite(uv)) and np.all(uv >= m) and np.all(uv[:, 0] <= cam.width - 1 - m)
+                and np.all(uv[:, 1] <= cam.height - 1 - m)):
+            return False
+    return True
+
+
+def _random_pose(base: NDArray[np.float64], centre: NDArray[np.float64], axis: NDArray[np.float64],
+                 spec: BoardSpec, plan: BoardPlan, tilt: float, rng: np.random.Generator):
+    R = base @ rotation_from_euler(*rng.uniform(-1, 1, 2) * tilt, rng.uniform(-1, 1) * plan.spin_deg)
+    side = _facing(axis)
+    c = (centre + rng.uniform(-1, 1) * plan.depth_mm * axis / np.linalg.norm(axis)
+         + side[:, :2] @ rng.uniform(-1, 1, 2) * plan.spread_mm)
+    mid = np.array([(spec.cols - 2) / 2.0, (spec.rows - 2) / 2.0, 0.0]) * spec.square_mm
+    return R, c - R @ mid
+
+
+def plan_boards(cameras: Sequence[Camera], spec: BoardSpec, center: ArrayLike, plan: BoardPlan | None = None, *,
+                box: tuple[ArrayLike, ArrayLike] | None = None, rng: np.random.Generator | None = None
+                ) -> list[PlannedBoard]:
+    """Board poses for calibrating a rig: a world board, shared boards, each camera's own.
+
+    The first board (``world``) stands at ``center`` facing along the mean of the
+    cameras' viewing axes, so that every camera sees it (between two cameras 90 deg
+    apart it is at 45 deg to both); ``shared`` boards are turned from it at random; each
+    camera's ``own`` boards face that camera, tilted and moved at random. Every pose is
+    kept only if all the board's square corners project at least ``margin_px`` inside
+    the images of the cameras that see it (through their walls), lie inside ``box``, and
+    its normal is within ``max_obliquity_deg`` of each such camera's axis.
+
+    Parameters
+    ----------
+    cameras : sequence of Camera
+        The rig (with its walls attached).
+    spec : BoardSpec
+        The board.
+    center : (3,) array_like
+        The middle of the working volume, mm.
+    plan : BoardPlan, optional
+        How many boards, and how far they move and tilt.
+    box : (min, max), optional
+        The tank's inner faces.
+    rng : numpy.random.Generator, optional
+        The randomness (default seed 0).
+
+    Raises
+    ------
+    ValueError
+        A board that fits nowhere after ``plan.tries`` poses (smaller board, or less motion).
+    """
+    plan = plan or BoardPlan()
+    rng = np.random.default_rng(0) if rng is None else rng
+    centre = np.asarray(center, dtype=np.float64)
+    bx = None if box is None else (np.asarray(box[0], float), np.asarray(box[1], float))
+    outline = _board_outline(spec)
+    mean_axis = np.mean([c.axis for c in cameras], axis=0)
+    base = _facing(mean_axis)
+    mid = np.array([(spec.cols - 2) / 2.0, (spec.rows - 2) / 2.0, 0.0]) * spec.square_mm
+    out = [PlannedBoard("world", base, centre - base @ mid, tuple(c.name for c in cameras))]
+    if not _fits(cameras, base, outline @ base.T + out[0].t_wb, plan, bx):
+        raise ValueError("the world board does not fit every camera's view at the centre: use a smaller board")
+    jobs = [(f"shared{k:02d}", tuple(cameras), base, mean_axis, plan.shared_tilt_deg) for k in range(plan.shared)]
+    jobs += [(f"{c.name}{k:02d}", (c,), _facing(c.axis), c.axis, plan.tilt_deg)
+             for c in cameras for k in range(plan.own)]
+    for name, cams, rot, axis, tilt in jobs:
+        for _ in range(plan.tries):
+            R, t = _random_pose(rot, centre, axis, spec, plan, tilt, rng)
+            if _fits(cams, R, outline @ R.T + t, plan, bx):
+                out.append(PlannedBoard(name, R, t, tuple(c.name for c in cams)))
+                break
+        else:
+            raise ValueError(f"board {name}: no pose in {plan.tries} tries fits the views and the tank")
+    return out
