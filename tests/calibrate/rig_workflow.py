@@ -27,8 +27,11 @@ from scatterscan.geometry.camera import Camera
 from scatterscan.io.imageio import write_png
 from scatterscan.io.scan import load_scan
 
-#: The board of the workflow: 9 x 6 squares of 20 mm (30 px at the 512 x 384 rigs' 1.5 px/mm)
-SPEC = BoardSpec("checkerboard", 9, 6, 20.0)
+#: The board of the workflow: 11 x 8 squares of 22 mm (33 px at the 512 x 384 rigs' 1.5 px/mm),
+#: 70 inner corners over 220 x 154 mm: about two thirds of the field, as a calibration board
+#: should cover (a 9 x 6 board of 20 mm left the pinhole rig's points 0.01-0.04 mm off,
+#: depending on where the boards happened to be; this one 0.006-0.009 mm)
+SPEC = BoardSpec("checkerboard", 11, 8, 22.0)
 #: The centre of the rigs' working volume (where ``rig_cameras`` aim)
 CENTER = np.array([0.0, -60.0, 0.0])
 
