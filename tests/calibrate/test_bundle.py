@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import re
 
-import cv2
 import numpy as np
 import pytest
 
@@ -21,7 +20,7 @@ from scatterscan.calibrate.bundle import (
     check_pinned,
 )
 from scatterscan.calibrate.errors import CalibrationError
-from scatterscan.calibrate.params import apply_camera_change, camera_parameter_names
+from scatterscan.calibrate.params import apply_camera_change, camera_parameter_names, rotation_vector
 from scatterscan.calibrate.synthetic import BoardPlan, plan_boards, rotation_from_euler
 from scatterscan.calibrate.wall import TankFace, TankWalls
 from scatterscan.geometry.camera import Camera
@@ -86,7 +85,7 @@ def test_orthographic_rig_from_corners_and_its_covariance():
         d = []
         for c in cams:
             a, b = fit.cameras[c.name], again.cameras[c.name]
-            w = cv2.Rodrigues(a.R.T @ b.R)[0].ravel()  # b.R = a.R @ Rodrigues(w)
+            w = rotation_vector(a.R.T @ b.R)  # b.R = a.R @ Rodrigues(w)
             d += [b.K[0, 0] - a.K[0, 0], b.K[1, 1] - a.K[1, 1], b.K[0, 1] - a.K[0, 1], *w, *(b.t - a.t)[:2]]
         deltas.append(d)
     spread = np.std(np.asarray(deltas), axis=0)

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from scatterscan.calibrate.errors import CalibrationError
 from scatterscan.calibrate.orthographic import affine_through_wall, affine_to_camera, fit_affine
-from scatterscan.calibrate.params import apply_camera_change, camera_parameter_names, rodrigues
+from scatterscan.calibrate.params import apply_camera_change, camera_parameter_names, rodrigues, rotation_vector
 from scatterscan.calibrate.synthetic import rotation_from_euler
 from scatterscan.calibrate.wall import TankFace, TankWalls, wall_problems
 from scatterscan.geometry.camera import Camera
@@ -96,6 +96,16 @@ def test_parameter_changes_move_the_camera_exactly(d):
     assert np.array_equal(moved.t, pin.t + np.asarray(d[12:15]))
     same = apply_camera_change(pin, names, np.zeros(15))
     assert all(np.array_equal(getattr(same, k), getattr(pin, k)) for k in ("K", "R", "t", "dist"))
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-1, 1), min_size=3, max_size=3), st.floats(1e-9, 3.1))
+def test_rotation_vector_inverts_rodrigues(axis, angle):
+    a = np.asarray(axis)
+    if np.linalg.norm(a) < 1e-3:
+        a = np.array([0.0, 0.0, 1.0])
+    w = a / np.linalg.norm(a) * angle
+    np.testing.assert_allclose(rotation_vector(rodrigues(w)), w, rtol=1e-6, atol=1e-12)
 
 
 def test_parameter_change_errors():

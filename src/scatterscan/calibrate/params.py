@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..geometry.camera import Camera
 
-__all__ = ["INTRINSICS", "POSE", "apply_camera_change", "camera_parameter_names", "rodrigues"]
+__all__ = ["INTRINSICS", "POSE", "apply_camera_change", "camera_parameter_names", "rodrigues", "rotation_vector"]
 
 #: The intrinsic parameters of each model, in order.
 INTRINSICS = {"pinhole": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"),
@@ -41,6 +41,22 @@ _DIST_INDEX = {"k1": 0, "k2": 1, "p1": 2, "p2": 3, "k3": 4}
 def rodrigues(w: ArrayLike) -> NDArray[np.float64]:
     """The rotation matrix of a rotation vector (rad)."""
     return cv2.Rodrigues(np.asarray(w, dtype=np.float64).reshape(3))[0]
+
+
+def rotation_vector(R: ArrayLike) -> NDArray[np.float64]:
+    """The rotation vector (rad) of a rotation matrix, exact for small angles too.
+
+    ``w = theta / (2 sin theta) * vee(R - R^T)``; OpenCV's ``Rodrigues`` returns 0 below
+    1e-5 rad, which is the size of a calibration's changes.
+    """
+    M = np.asarray(R, dtype=np.float64)
+    v = 0.5 * np.array([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]])
+    s = float(np.linalg.norm(v))
+    c = float(np.clip((np.trace(M) - 1.0) / 2.0, -1.0, 1.0))
+    theta = float(np.arctan2(s, c))
+    if theta > np.pi - 1e-6:  # near a half turn v vanishes: the axis from the symmetric part
+        return cv2.Rodrigues(M)[0].ravel()
+    return v * (theta / s if s > 1e-300 else 1.0)
 
 
 def camera_parameter_names(camera: Camera, intrinsics: Sequence[str] | None = None,
