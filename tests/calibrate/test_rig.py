@@ -9,9 +9,21 @@ from scatterscan.calibrate.board import BoardSpec
 from scatterscan.calibrate.bundle import TankFreedom
 from scatterscan.calibrate.errors import CalibrationError
 from scatterscan.calibrate.rig import RigSettings, WorldBoard, calibrate_cameras, pose_for_image
+from scatterscan.calibrate.synthetic import BoardPlan, plan_boards, render_board
+from scatterscan.calibrate.wall import TankWalls
+from scatterscan.io.scan import CameraSpec
+from scatterscan.simulator.scenes import rig_cameras
 
 SPEC = BoardSpec("checkerboard", 9, 6, 20.0)
 CENTER = np.array([0.0, -60.0, 0.0])
+
+
+TANK = TankWalls([-300.0] * 3, [300.0] * 3, 9.0, 1.49, 1.333)
+
+
+def _oblique_cameras():
+    cams = [CameraSpec(**c).to_camera() for c in rig_cameras(512, 384, yaw_deg=20.0)]
+    return [TANK.attach(c, TANK.face_of(c)) for c in cams]
 
 
 def _projection_error(cal, true, n=400):
@@ -102,3 +114,19 @@ def test_pinhole_wall_fit_by_default_is_refused_for_a_long_lens(perspective_boar
                                                r"front's boards lie \d+-\d+ mm behind the max_z wall"):
         calibrate_cameras(rb.images, SPEC, RigSettings(tank=rb.tank, fix_k3=True),
                           world=WorldBoard("world.png", w.R_wb, w.t_wb), air=air)
+
+
+def test_charuco_boards_through_the_wall():
+    """ChArUco boards (corners identified by their markers) through the oblique rig's walls."""
+    spec = BoardSpec("charuco", 9, 6, 20.0)
+    rb_cams = _oblique_cameras()
+    boards = plan_boards(rb_cams, spec, CENTER, BoardPlan(own=3, spread_mm=60, tries=2000),
+                         box=([-300.0] * 3, [300.0] * 3))
+    rng = np.random.default_rng(4)
+    images = {c.name: [(f"{b.image}.png", render_board(c, b.R_wb, b.t_wb, spec, noise=0.01, rng=rng,
+                                                       texture_px_per_mm=12.0))
+                       for b in boards if c.name in b.cameras] for c in rb_cams}
+    poses = {f"{b.image}.png": (b.R_wb, b.t_wb) for b in boards}
+    rig = calibrate_cameras(images, spec, RigSettings("orthographic", tank=TANK, min_images=2), known_poses=poses)
+    for true in rb_cams:
+        assert np.median(_projection_error(rig.cameras[true.name].camera, true)) < 0.03
