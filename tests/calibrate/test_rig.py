@@ -105,6 +105,21 @@ def test_pinhole_rig_through_the_wall(perspective_boards):
                                          for n in (*intrinsics, "rx", "ry", "rz", "tx", "ty", "tz")]
 
 
+def test_pinhole_rig_with_positions_and_refined_intrinsics(perspective_boards):
+    """Boards of known pose from a positions table (the world board and a shared one) instead
+    of --world, and intrinsics from air refined through the wall."""
+    rb, air = perspective_boards
+    known = {name: pose for name, pose in rb.poses.items() if name in ("world.png", "shared00.png")}
+    rig = calibrate_cameras(rb.images, SPEC, RigSettings(tank=rb.tank, tank_free=TankFreedom(), fix_k3=True,
+                                                         refine_intrinsics=True), known_poses=known, air=air)
+    assert "front.fx" in rig.bundle.parameters  # refined
+    for name in known:  # held where the table puts them
+        assert np.array_equal(rig.bundle.poses[name][0], known[name][0])
+        assert np.array_equal(rig.bundle.poses[name][1], known[name][1])
+    for true in rb.cameras:
+        assert np.median(_projection_error(rig.cameras[true.name].camera, true)) < 0.05
+
+
 def test_pinhole_wall_fit_by_default_is_refused_for_a_long_lens(perspective_boards):
     """By default the wall's offset is fitted; these boards cannot place it: a clear error."""
     rb, air = perspective_boards
