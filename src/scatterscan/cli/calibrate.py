@@ -192,7 +192,7 @@ def cameras(
         help="Fit orthographic cameras from board images at known positions (CSV image,x,y,z[,rx,ry,rz]).")] = None,
     distance_mm: Annotated[float, typer.Option(help="Orthographic: camera plane distance, mm.")] = 4000.0,
     tank: Annotated[Path | None, typer.Option(
-        help="A TOML with the [tank] to calibrate through (default: the --scan's).")] = None,
+        help="A TOML with the \\[tank] to calibrate through (default: the --scan's).")] = None,
     no_wall: Annotated[bool, typer.Option("--no-wall", help="Straight rays: ignore the tank wall.")] = False,
     fit_wall: Annotated[str, typer.Option(
         help="Tank values to fit: auto (pinhole: offset; orthographic: none), none, or offset,thickness,n_medium."
@@ -206,8 +206,8 @@ def cameras(
     min_images: Annotated[int, typer.Option(min=2, help="Fewest images with a board.")] = 4,
     fix_k3: Annotated[bool, typer.Option(help="Keep the distortion's k3 at 0.")] = False,
     scan: Annotated[Path | None, typer.Option(
-        help="Write the cameras, [tank] and calibration.toml into SCAN (in place).")] = None,
-    output: Annotated[Path | None, typer.Option("-o", "--output", help="Write [[cameras]] (and [tank]) to this TOML.")
+        help="Write the cameras, \\[tank] and calibration.toml into SCAN (in place).")] = None,
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="Write \\[\\[cameras]] (and \\[tank]) to this TOML.")
                       ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the errors as JSON.")] = False,
 ) -> None:
