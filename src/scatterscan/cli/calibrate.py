@@ -207,8 +207,8 @@ def cameras(
     fix_k3: Annotated[bool, typer.Option(help="Keep the distortion's k3 at 0.")] = False,
     scan: Annotated[Path | None, typer.Option(
         help="Write the cameras, \\[tank] and calibration.toml into SCAN (in place).")] = None,
-    output: Annotated[Path | None, typer.Option("-o", "--output", help="Write \\[\\[cameras]] (and \\[tank]) to this TOML.")
-                      ] = None,
+    output: Annotated[Path | None, typer.Option(
+        "-o", "--output", help="Write \\[\\[cameras]] (and \\[tank]) to this TOML.")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the errors as JSON.")] = False,
 ) -> None:
     """Calibrate cameras from board images, through the tank wall: intrinsics, pose, wall."""
