@@ -140,6 +140,23 @@ def test_a_wall_the_boards_cannot_pin_is_refused_with_advice():
     assert "Add boards near the wall and far from it" in msg and "(--fit-wall none)" in msg
 
 
+def test_a_parameter_left_free_is_refused():
+    """The covariance of a direction the data do not see is infinite, and named."""
+    from scatterscan.calibrate.bundle import check_constrained
+
+    cam = _wide()
+    boards = plan_boards([cam], SPEC, [0, -60, 50], BoardPlan(own=2), box=(TANK.min, TANK.max))
+    views = _views([cam], boards, 0.02, np.random.default_rng(0))
+    # a tank that does not refract: the wall's offset moves nothing
+    flat = TankWalls(TANK.min, TANK.max, 9.0, 1.0, 1.0)
+    start = RigStart({"w": cam.with_wall(None)}, {"w": ()}, flat, {"w": TankFace("max", 2)},
+                     {"world": (boards[0].R_wb, boards[0].t_wb)}, {b.image: (b.R_wb, b.t_wb) for b in boards[1:]})
+    fit = adjust_bundle(start, views, BundleSettings(tank=TankFreedom(offsets=True)))
+    assert not np.isfinite(fit.sigma("tank.max_z"))
+    with pytest.raises(CalibrationError, match=r"the boards leave these parameters free: tank.max_z \(add boards"):
+        check_constrained(fit)
+
+
 def test_bundle_input_errors():
     cam = _wide()
     boards = plan_boards([cam], SPEC, [0, -60, 50], BoardPlan(own=1), box=(TANK.min, TANK.max))

@@ -43,7 +43,7 @@ from .params import apply_camera_change, camera_parameter_names, rodrigues
 from .wall import AXES, TankFace, TankWalls
 
 __all__ = ["BoardView", "BundleResult", "BundleSettings", "RigStart", "TankFreedom", "WallLimits",
-           "adjust_bundle", "check_pinned", "pose_advice", "Pose"]
+           "adjust_bundle", "check_constrained", "check_pinned", "pose_advice", "Pose"]
 
 #: A rigid transform ``(R, t)``: ``X_to = R @ X_from + t``.
 Pose = tuple[NDArray[np.float64], NDArray[np.float64]]
@@ -486,21 +486,39 @@ def _result(problem: _Problem, x: NDArray[np.float64], settings: BundleSettings)
 
 
 def _pinv_normal(J: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``(J^T J)^-1`` with the columns scaled to unit norm first (for conditioning);
-    a rank-deficient direction gets an infinite variance rather than a silent zero."""
+    """``(J^T J)^-1`` with the columns scaled to unit norm first (for conditioning).
+
+    A direction the residuals do not see at all (a singular value under 1e-12 of the
+    largest) gives the parameters that take part in it (over 1e-3 of it) an infinite
+    variance, rather than a silent zero; the rest is the pseudo-inverse.
+    """
     scale = np.linalg.norm(J, axis=0)
     scale[scale == 0] = 1.0
-    Js = J / scale
-    _, s, vt = np.linalg.svd(Js, full_matrices=False)
-    tiny = s <= s[0] * 1e-12
-    inv = np.where(tiny, np.inf, 1.0 / np.where(tiny, 1.0, s) ** 2)
-    with np.errstate(invalid="ignore"):
-        C = (vt.T * inv) @ vt
-    C = np.where(np.isnan(C), np.inf, C)
+    _, s, vt = np.linalg.svd(J / scale, full_matrices=False)
+    null = s <= s[0] * 1e-12
+    keep = vt[~null]
+    C = (keep.T / s[~null] ** 2) @ keep
+    free = np.any(np.abs(vt[null]) > 1e-3, axis=0) if np.any(null) else np.zeros(len(s), bool)
+    C[free, :] = np.inf
+    C[:, free] = np.inf
     return C / np.outer(scale, scale)
 
 
 # ------------------------------------------------------------------- pinned?
+def check_constrained(result: BundleResult) -> None:
+    """Refuse a fit in which some camera or tank parameter is not constrained at all.
+
+    Raises
+    ------
+    CalibrationError
+        Naming the parameters whose variance is infinite (the boards leave them free).
+    """
+    free = [n for n, v in zip(result.parameters, np.diag(result.covariance), strict=True) if not np.isfinite(v)]
+    if free:
+        raise CalibrationError("the boards leave these parameters free: " + ", ".join(free)
+                               + " (add boards tilted about both axes, at other depths and covering the image)")
+
+
 def check_pinned(result: BundleResult, limits: WallLimits) -> None:
     """Refuse a fitted tank value whose standard deviation exceeds its limit.
 

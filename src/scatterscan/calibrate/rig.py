@@ -47,6 +47,7 @@ from .bundle import (
     TankFreedom,
     WallLimits,
     adjust_bundle,
+    check_constrained,
     check_pinned,
 )
 from .cameras import CameraCalibration, check_found, check_name, detect_boards, orthonormal
@@ -394,6 +395,7 @@ def calibrate_cameras(sources: Mapping[str, ImageSource], spec: BoardSpec, setti
     _check_faces(result, faces)
     if tank_free.any:
         check_pinned(result, settings.limits)
+    check_constrained(result)
     calibrations = {c: _camera_summary(c, result, boards[c]) for c in cams}
     return RigCalibration(calibrations, result.tank, result)
 
