@@ -37,7 +37,9 @@ def _corner_error(mi, cam, board, spp):
 def test_orthographic_boards_behind_the_wall(mi):
     """The oblique front camera (20 deg off the wall) at 256 x 192, 16 samples per pixel:
     Mitsuba's corners are within 0.08 px (median; Monte Carlo noise, about 0.02 px at 64
-    samples) of our refracted projection, with a mean offset under 0.03 px, and over 8 px
+    samples) of our refracted projection, with a mean offset under 0.03 px (Mitsuba's own
+    rays are moved about 0.01 mm by its float32 ray offset at the faces, see
+    ``simulator/mitsuba/boards.py``), and over 8 px
     from the straight one; calibrated through the wall from 4 such boards, the camera
     projects medium points within 0.05 px of the truth."""
     cam = _camera("orthographic", 20.0, 256, 192)

@@ -11,6 +11,14 @@ orthographic through :func:`~scatterscan.simulator.mitsuba.sensors.orthographic_
 pinhole through :func:`~scatterscan.simulator.mitsuba.sensors.pinhole_sensor`; a pinhole's
 lens distortion (which Mitsuba's sensor lacks) is applied afterwards by resampling a
 distortion-free render taken with a finer, wider pinhole (:func:`distort_render`).
+
+Mitsuba works in single precision and starts each ray leaving a surface a little off it
+(``spawn_ray``: about ``9e-5 (1 + max |p|)`` along the normal, 0.027 mm at the faces of a
+600 mm tank). A ray crossing the wall at an angle is therefore moved sideways: traced by
+Mitsuba at 20 deg off the wall's normal, a ray meets a plane 300 mm into the water
+0.014 mm from where Snell's law (and Mitsuba's own unspawned refraction, to 4e-5 mm)
+puts it. Its board images of an oblique camera are shifted by that much (0.016 px at
+1.5 px/mm); at normal incidence by nothing.
 """
 
 from __future__ import annotations
