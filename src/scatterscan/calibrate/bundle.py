@@ -498,6 +498,7 @@ def _pinv_normal(J: NDArray[np.float64]) -> NDArray[np.float64]:
     null = s <= s[0] * 1e-12
     keep = vt[~null]
     C = (keep.T / s[~null] ** 2) @ keep
+    C = 0.5 * (C + C.T)  # symmetric to the last bit
     free = np.any(np.abs(vt[null]) > 1e-3, axis=0) if np.any(null) else np.zeros(len(s), bool)
     C[free, :] = np.inf
     C[:, free] = np.inf

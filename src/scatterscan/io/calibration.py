@@ -93,8 +93,10 @@ class CalibrationRecord(_Model):
         if len(self.covariance) != n or any(len(row) != n for row in self.covariance):
             raise ValueError(f"covariance must be {n} x {n} (one row and column per parameter)")
         C = np.asarray(self.covariance, dtype=np.float64).reshape(n, n)
-        if n and not np.allclose(C, C.T, rtol=1e-9, atol=0.0):
-            raise ValueError("covariance must be symmetric")
+        scale = np.sqrt(np.outer(np.abs(np.diag(C)), np.abs(np.diag(C))))
+        with np.errstate(invalid="ignore"):
+            if n and not np.all(np.abs(C - C.T) <= 1e-9 * scale):
+                raise ValueError("covariance must be symmetric")
         return self
 
     @property

@@ -18,21 +18,25 @@ Mitsuba works in single precision and starts each ray leaving a surface a little
 Mitsuba at 20 deg off the wall's normal, a ray meets a plane 300 mm into the water
 0.014 mm from where Snell's law (and Mitsuba's own unspawned refraction, to 4e-5 mm)
 puts it. Its board images of an oblique camera are shifted by that much (0.016 px at
-1.5 px/mm); at normal incidence by nothing.
+1.5 px/mm); at normal incidence by nothing. The offset grows with the coordinates, so
+each render is set up in a frame whose origin is where the camera's central ray meets
+its wall (:func:`recentre`): the oblique camera's mean offset then drops from -0.019 px
+to -0.004 px at 512 x 384 (-0.003 px in air, where there is no wall to cross).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
 from ...geometry.camera import Camera
+from ...geometry.refraction import wall_facing
 from .sensors import orthographic_to_world, pinhole_sensor
 
-__all__ = ["BoardRender", "MitsubaTank", "board_scene", "distort_render", "render_board_mitsuba"]
+__all__ = ["BoardRender", "MitsubaTank", "board_scene", "distort_render", "recentre", "render_board_mitsuba"]
 
 
 @dataclass(frozen=True)
@@ -193,6 +197,27 @@ def distort_render(image: ArrayLike, plain: Camera, camera: Camera, ss: int = 3)
     return out / (ss * ss)
 
 
+def recentre(camera: Camera, t_wb: ArrayLike, tank: MitsubaTank | None
+             ) -> tuple[Camera, NDArray[np.float64], MitsubaTank | None]:
+    """The camera, board position and tank in a frame moved to where the camera's central
+    ray meets the outer face of its wall (unchanged without a tank, or when it meets none).
+
+    Mitsuba's ray offset at a surface grows with the point's coordinates (module doc), so
+    a frame centred on the crossings makes it smaller; the images are the same.
+    """
+    t = np.asarray(t_wb, dtype=np.float64).reshape(3)
+    if tank is None:
+        return camera, t, tank
+    bare = camera.with_wall(None)
+    o, d = bare.rays(np.array([(camera.width - 1) / 2.0, (camera.height - 1) / 2.0]))
+    wall = wall_facing(o, d, tank.min, tank.max, tank.thickness, tank.n_wall, tank.n_medium)
+    if wall is None:
+        return camera, t, tank
+    c = o + (wall.outer - o @ wall.normal) / (d @ wall.normal) * d
+    moved = replace(tank, min=tuple(np.asarray(tank.min) - c), max=tuple(np.asarray(tank.max) - c))
+    return replace(bare, t=bare.t + bare.R @ c), t - c, moved
+
+
 def render_board_mitsuba(mi, camera: Camera, R_wb: ArrayLike, t_wb: ArrayLike, spec,
                          tank: MitsubaTank | None, render: BoardRender | None = None) -> NDArray[np.float64]:
     """A board image ``(H, W)`` rendered by Mitsuba (see the module doc).
@@ -214,6 +239,7 @@ def render_board_mitsuba(mi, camera: Camera, R_wb: ArrayLike, t_wb: ArrayLike, s
         Samples, texture resolution, grey levels.
     """
     render = render or BoardRender()
+    camera, t_wb, tank = recentre(camera, t_wb, tank)
     sensor, plain = _sensor(mi, camera, render)
     scene = board_scene(mi, sensor, spec, R_wb, t_wb, tank, render)
     img = np.asarray(mi.render(scene, seed=render.seed, spp=render.spp), dtype=np.float64)
