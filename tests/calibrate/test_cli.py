@@ -228,3 +228,41 @@ def test_cameras_wall_option_errors(oblique_dirs, sim_scan, tmp_path):
     _one_error_line(r, "give --board-axes or --board-rotvec, not both")
     r = runner.invoke(app, [*args, "--board-rotvec", "0,45"])
     _one_error_line(r, "--board-rotvec: expected three finite numbers")
+
+
+def test_pinhole_cameras_with_air_boards_and_a_world_rotation(perspective_boards, sim_scan, tmp_path):
+    """The pinhole rig from files: the world board at 45 deg by --board-rotvec, intrinsics from
+    boards in air; by default the wall's offset is fitted and refused (a long lens), with
+    --fit-wall none the cameras and [tank] are written."""
+    import cv2
+
+    rb, air = perspective_boards
+    dirs = []
+    for tag, sets in (("tank", rb.images), ("air", air)):
+        for cam, images in sets.items():
+            d = tmp_path / tag / cam
+            d.mkdir(parents=True)
+            for name, img in images:
+                write_png(d / name, np.clip(np.round(img * 65535), 0, 65535).astype(np.uint16), bits=16)
+            dirs.append((tag, cam, d))
+    w = rb.boards[0]
+    rv = np.degrees(cv2.Rodrigues(w.R_wb)[0].ravel())
+    args = ["calibrate", "cameras", *(f"{c}={d}" for t, c, d in dirs if t == "tank"), *BOARD,
+            *[a for t, c, d in dirs if t == "air" for a in ("--air", f"{c}={d}")], "--world", "world.png",
+            "--board-origin", ",".join(repr(float(v)) for v in w.t_wb),
+            "--board-rotvec", ",".join(repr(float(v)) for v in rv), "--fix-k3", "--tank", str(sim_scan)]
+    r = runner.invoke(app, args)
+    _one_error_line(r, "the boards cannot separate the wall from the camera poses: tank.max_z +- ",
+                    "(--fit-wall none)")
+    out = tmp_path / "cams.toml"
+    r = runner.invoke(app, [*args, "--fit-wall", "none", "-o", str(out)])
+    assert r.exit_code == 0, r.stderr
+    assert "front: pinhole, through the max_z wall" in r.stdout and "side: pinhole, through the max_x wall" in r.stdout
+    data = tomllib.loads(out.read_text())
+    assert data["tank"]["max"] == [300.0, 300.0, 300.0] and [c["name"] for c in data["cameras"]] == ["front", "side"]
+    X = np.random.default_rng(0).uniform(-100, 100, (200, 3)) + [0, -60, 0]
+    from scatterscan.io.scan import CameraSpec
+
+    for spec, true in zip(data["cameras"], rb.cameras, strict=True):
+        cam = rb.tank.attach(CameraSpec(**spec).to_camera(), rb.tank.face_of(true))
+        assert np.median(np.linalg.norm(cam.project(X) - true.project(X), axis=1)) < 0.05
