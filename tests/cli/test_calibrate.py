@@ -42,9 +42,16 @@ def board_dir(board_set, tmp_path_factory):
     return d
 
 
+def _without_tank(text):
+    head, rest = text.split("[tank]\n", 1)
+    return head + rest.split("\n\n", 1)[1]
+
+
 def test_cameras_writes_scan_in_place(board_dir, board_set, sim_scan, tmp_path):
+    """Boards in air, a scan without [tank]: the cameras go in place, every other byte stays."""
     scan = tmp_path / "scan"
     shutil.copytree(sim_scan, scan)
+    (scan / "scan.toml").write_text(_without_tank((scan / "scan.toml").read_text()))
     before = (scan / "scan.toml").read_text()
     r = runner.invoke(app, ["calibrate", "cameras", f"front={board_dir}", *BOARD, "--scan", str(scan),
                             "--board-origin", "-100,-80,-300", "--json"])
@@ -54,9 +61,17 @@ def test_cameras_writes_scan_in_place(board_dir, board_set, sim_scan, tmp_path):
     after = (scan / "scan.toml").read_text()
     data = tomllib.loads(after)
     assert data["cameras"][0]["model"] == "pinhole" and data["cameras"][1] == tomllib.loads(before)["cameras"][1]
-    assert after.split("[[cameras]]")[0] == before.split("[[cameras]]")[0]  # the bytes before the cameras
+    added = '[calibration]\ncovariance = "calibration.toml"\n\n'
+    assert added in after  # the covariance's reference, before the first table
+    assert after.replace(added, "", 1).split("[[cameras]]")[0] == before.split("[[cameras]]")[0]
     assert after.split("[[shots]]", 1)[1] == before.split("[[shots]]", 1)[1]  # and the shots
     np.testing.assert_allclose(data["cameras"][0]["t"], board_set.camera.t, atol=3.0)
+    assert data["calibration"] == {"covariance": "calibration.toml"} and "tank" not in data
+    from scatterscan.io.calibration import scan_calibration
+    from scatterscan.io.scan import load_scan
+
+    rec = scan_calibration(load_scan(scan))
+    assert rec is not None and rec.parameters[:4] == ["front.fx", "front.fy", "front.cx", "front.cy"]
 
 
 def test_cameras_errors(board_dir, tmp_path):
@@ -141,3 +156,113 @@ def test_main_app_has_the_calibrate_commands():
     assert r.exit_code == 0, r.output
     for cmd in ("cameras", "beam", "galvo", "medium"):
         assert cmd in r.output
+
+
+@pytest.fixture(scope="module")
+def oblique_dirs(oblique_boards, tmp_path_factory):
+    """The oblique rig's board images as 16-bit PNGs per camera, and the positions CSV."""
+    import cv2
+
+    root = tmp_path_factory.mktemp("oblique")
+    dirs = {}
+    for cam, images in oblique_boards.images.items():
+        d = root / cam
+        d.mkdir()
+        for name, img in images:
+            write_png(d / name, np.clip(np.round(img * 65535), 0, 65535).astype(np.uint16), bits=16)
+        dirs[cam] = d
+    rows = ["image,x,y,z,rx,ry,rz"]
+    for name, (R, t) in oblique_boards.poses.items():
+        rv = np.degrees(cv2.Rodrigues(R)[0].ravel())
+        rows.append(",".join([name, *(repr(float(v)) for v in (*t, *rv))]))
+    (root / "positions.csv").write_text("\n".join(rows) + "\n")
+    return dirs, root / "positions.csv"
+
+
+def test_cameras_through_the_scans_wall(oblique_dirs, sim_scan, tmp_path):
+    """The scan has a [tank]: the cameras are fitted through its walls and written with it."""
+    dirs, pos = oblique_dirs
+    scan = tmp_path / "scan"
+    shutil.copytree(sim_scan, scan)
+    args = ["calibrate", "cameras", *(f"{n}={d}" for n, d in dirs.items()), *BOARD, "--orthographic", str(pos)]
+    r = runner.invoke(app, [*args, "--scan", str(scan)])
+    assert r.exit_code == 0, r.stderr
+    assert "front: orthographic, through the max_z wall, RMS reprojection error 0.0" in r.stdout
+    assert "side: orthographic, through the max_x wall" in r.stdout and f"wrote {scan / 'scan.toml'}" in r.stdout
+    data = tomllib.loads((scan / "scan.toml").read_text())
+    assert data["calibration"] == {"covariance": "calibration.toml"} and (scan / "calibration.toml").is_file()
+    assert data["cameras"][0]["width"] == 512
+    # today's method, refused into this scan; fine to a file of its own
+    r = runner.invoke(app, [*args, "--scan", str(scan), "--no-wall"])
+    _one_error_line(r, "has a [tank]: cameras fitted without the wall would have their rays refracted a second time")
+    out = tmp_path / "cams.toml"
+    r = runner.invoke(app, [*args, "--no-wall", "-o", str(out), "--json"])
+    assert r.exit_code == 0, r.stderr
+    assert "tank" not in tomllib.loads(out.read_text()) and "wall" not in json.loads(r.stdout)["cameras"][0]
+    # the pair goes together to a file as well
+    out2 = tmp_path / "with_tank.toml"
+    r = runner.invoke(app, [*args, "--tank", str(sim_scan), "-o", str(out2)])
+    assert r.exit_code == 0, r.stderr
+    assert tomllib.loads(out2.read_text())["tank"]["wall_thickness"] == 9.0
+
+
+def test_cameras_wall_option_errors(oblique_dirs, sim_scan, tmp_path):
+    dirs, pos = oblique_dirs
+    args = ["calibrate", "cameras", *(f"{n}={d}" for n, d in dirs.items()), *BOARD, "--orthographic", str(pos)]
+    other = tmp_path / "tank.toml"
+    other.write_text("[tank]\nmin = [-300.0, -300.0, -300.0]\nmax = [300.0, 300.0, 300.0]\n"
+                     "wall_thickness = 12.0\nn_wall = 1.49\nn_medium = 1.333\n")
+    r = runner.invoke(app, [*args, "--scan", str(sim_scan), "--tank", str(other)])
+    _one_error_line(r, f"--tank {other} differs from the [tank] of {sim_scan}")
+    empty = tmp_path / "none.toml"
+    empty.write_text('name = "x"\n')
+    r = runner.invoke(app, [*args, "--tank", str(empty)])
+    _one_error_line(r, "none.toml: --tank: no [tank] table in this file")
+    r = runner.invoke(app, [*args, "--tank", str(other), "--no-wall"])
+    _one_error_line(r, "--no-wall and --tank exclude each other")
+    r = runner.invoke(app, [*args, "--fit-wall", "offset,colour"])
+    _one_error_line(r, "--fit-wall: expected auto, none, or a list of offset, thickness, n_medium")
+    r = runner.invoke(app, [*args, "--positions", str(pos)])
+    _one_error_line(r, "--positions and --orthographic both give positions")
+    r = runner.invoke(app, [*args, "--board-axes", "x,y", "--board-rotvec", "0,45,0"])
+    _one_error_line(r, "give --board-axes or --board-rotvec, not both")
+    r = runner.invoke(app, [*args, "--board-rotvec", "0,45"])
+    _one_error_line(r, "--board-rotvec: expected three finite numbers")
+
+
+def test_pinhole_cameras_with_air_boards_and_a_world_rotation(perspective_boards, sim_scan, tmp_path):
+    """The pinhole rig from files: the world board at 45 deg by --board-rotvec, intrinsics from
+    boards in air; by default the wall's offset is fitted and refused (a long lens), with
+    --fit-wall none the cameras and [tank] are written."""
+    import cv2
+
+    rb, air = perspective_boards
+    dirs = []
+    for tag, sets in (("tank", rb.images), ("air", air)):
+        for cam, images in sets.items():
+            d = tmp_path / tag / cam
+            d.mkdir(parents=True)
+            for name, img in images:
+                write_png(d / name, np.clip(np.round(img * 65535), 0, 65535).astype(np.uint16), bits=16)
+            dirs.append((tag, cam, d))
+    w = rb.boards[0]
+    rv = np.degrees(cv2.Rodrigues(w.R_wb)[0].ravel())
+    args = ["calibrate", "cameras", *(f"{c}={d}" for t, c, d in dirs if t == "tank"), *BOARD,
+            *[a for t, c, d in dirs if t == "air" for a in ("--air", f"{c}={d}")], "--world", "world.png",
+            "--board-origin", ",".join(repr(float(v)) for v in w.t_wb),
+            "--board-rotvec", ",".join(repr(float(v)) for v in rv), "--fix-k3", "--tank", str(sim_scan)]
+    r = runner.invoke(app, args)
+    _one_error_line(r, "the boards cannot separate the wall from the camera poses: tank.max_z +- ",
+                    "(--fit-wall none)")
+    out = tmp_path / "cams.toml"
+    r = runner.invoke(app, [*args, "--fit-wall", "none", "-o", str(out)])
+    assert r.exit_code == 0, r.stderr
+    assert "front: pinhole, through the max_z wall" in r.stdout and "side: pinhole, through the max_x wall" in r.stdout
+    data = tomllib.loads(out.read_text())
+    assert data["tank"]["max"] == [300.0, 300.0, 300.0] and [c["name"] for c in data["cameras"]] == ["front", "side"]
+    X = np.random.default_rng(0).uniform(-100, 100, (200, 3)) + [0, -60, 0]
+    from scatterscan.io.scan import CameraSpec
+
+    for spec, true in zip(data["cameras"], rb.cameras, strict=True):
+        cam = rb.tank.attach(CameraSpec(**spec).to_camera(), rb.tank.face_of(true))
+        assert np.median(np.linalg.norm(cam.project(X) - true.project(X), axis=1)) < 0.05
