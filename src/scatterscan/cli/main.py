@@ -126,21 +126,34 @@ def simulate(
         "(every 8th pixel, interpolated; slower).")] = False,
     force: Annotated[bool, typer.Option(help="Replace an existing output folder.")] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+    renderer: Annotated[str, typer.Option(help="'own' (our simulator) or 'mitsuba' (Mitsuba 3's "
+                                          "light transport, extra [validation]; "
+                                          "docs/mitsuba-renderer.md).")] = "own",
+    spp: Annotated[int, typer.Option(min=1, help="--renderer mitsuba: camera paths per pixel.")] = 64,
+    max_depth: Annotated[int, typer.Option(min=2, help="--renderer mitsuba: most interactions of "
+                                           "the laser light.")] = 8,
 ) -> None:
     """Render a scene into a scan folder OUTPUT/ and its truth OUTPUT.truth.csv."""
+    from ..simulator.mitsuba import MitsubaSettings, MitsubaUnavailable, TransportSettings
     from ..simulator.render import RenderSettings
     from ..simulator.scene import SceneError
-    from ..simulator.writer import simulate_scan
+    from ..simulator.writer import RENDERERS, simulate_scan
 
+    if renderer not in RENDERERS:
+        _fail(f"--renderer: must be one of {', '.join(RENDERERS)}, got {renderer!r}")
     res = _parse_resolution(resolution)
     try:
         sc = _load_scene(scene, res, shots)
+        mitsuba = MitsubaSettings(TransportSettings(spp=spp, max_depth=max_depth, seed=seed))
         with _progress(quiet) as prog:
             task = prog.add_task(f"simulate {sc.name}", total=len(sc.shots) * len(sc.cameras))
             r = simulate_scan(sc, output, noise=noise, bracket=bracket, seed=seed, force=force,
                               known_beam=known_beam,
                               settings=RenderSettings(double_scattering=double_scattering),
-                              progress=lambda stage, d, t: prog.update(task, completed=d))
+                              progress=lambda stage, d, t: prog.update(task, completed=d),
+                              renderer=renderer, mitsuba=mitsuba)
+    except MitsubaUnavailable as e:
+        _fail(f"--renderer mitsuba: {e}")
     except SceneError as e:
         _fail(str(e))
     except ValueError as e:

@@ -22,7 +22,7 @@ from ..physics.trail import BeamSegment, spot_irradiance, trail_radiance
 from .scene import Body, LaserShot, Scene, SceneError, pack_surfaces, surface_normal
 
 __all__ = ["ShotGeometry", "RenderSettings", "trace_shot", "render_camera", "view_rays",
-           "room_light", "object_masks", "check_scene"]
+           "room_light", "object_masks", "check_materials", "check_scene"]
 
 
 @dataclass(frozen=True)
@@ -503,8 +503,30 @@ def room_light(scene: Scene, camera: Camera, surfaces: Surfaces, prim_body: list
     return img.astype(np.float32)
 
 
-def check_scene(scene: Scene) -> tuple[Surfaces, list[int], Medium, list[Camera]]:
-    """Validate the geometry of a scene (cameras see the tank, beams hit targets)."""
+def check_materials(scene: Scene) -> None:
+    """Refuse the materials that this renderer does not render (the microfacet models).
+
+    Raises
+    ------
+    SceneError
+        Naming the first body whose ``material.model`` is a microfacet model.
+    """
+    for i, body in enumerate(scene.bodies):
+        if body.material.microfacet:
+            raise SceneError(f"bodies[{i}] ({body.name!r}).material.model: {body.material.model!r} "
+                             "is rendered only by the Mitsuba renderer (--renderer mitsuba); "
+                             "ours renders model 'blinn-phong'")
+
+
+def check_scene(scene: Scene, own_materials: bool = True
+                ) -> tuple[Surfaces, list[int], Medium, list[Camera]]:
+    """Validate the geometry of a scene (cameras see the tank, beams hit targets).
+
+    ``own_materials``: also refuse materials that our renderer does not render
+    (:func:`check_materials`); the Mitsuba renderer checks its own.
+    """
+    if own_materials:
+        check_materials(scene)
     medium = scene.medium.medium()
     surfaces, prim_body = pack_surfaces(scene)
     cams = []

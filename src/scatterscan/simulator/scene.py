@@ -19,6 +19,8 @@ from ..physics.medium import Medium, preset
 
 __all__ = [
     "SceneError",
+    "MATERIAL_MODELS",
+    "MICROFACET_MODELS",
     "Material",
     "Rect",
     "Disk",
@@ -45,27 +47,76 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-class Material(_Model):
-    """Reflectance: Lambertian ``rho_d`` + Blinn–Phong ``rho_g``/``exponent`` + mirror ``rho_m``."""
+#: Material models: ours (Lambertian + normalised Blinn–Phong + mirror, rendered by both
+#: renderers) and the microfacet BRDFs that only ``--renderer mitsuba`` renders (Mitsuba's
+#: ``roughplastic`` and ``roughconductor`` plugins; see ``docs/scenes.md``)
+MATERIAL_MODELS = ("blinn-phong", "roughplastic", "roughconductor")
+MICROFACET_MODELS = ("roughplastic", "roughconductor")
 
+
+class Material(_Model):
+    """Reflectance of a body.
+
+    ``model = "blinn-phong"`` (the default): Lambertian ``rho_d`` + normalised Blinn–Phong
+    ``rho_g``/``exponent`` + mirror ``rho_m``. The microfacet models (``roughplastic``: a
+    diffuse base ``rho_d`` under a rough dielectric coating of index ``ior``;
+    ``roughconductor``: Lambertian ``rho_d`` + a rough metal lobe scaled by ``rho_s``) take
+    ``alpha`` (roughness) and ``distribution``; only the Mitsuba renderer renders them.
+    """
+
+    model: Literal["blinn-phong", "roughplastic", "roughconductor"] = "blinn-phong"
     rho_d: float = Field(0.8, ge=0, le=1)
     rho_g: float = Field(0.0, ge=0, le=1)
     exponent: float = Field(50.0, gt=0)
     rho_m: float = Field(0.0, ge=0, le=1)
     room_albedo: float | None = Field(None, ge=0, le=1)
+    alpha: float | None = Field(None, gt=0, le=1)
+    distribution: Literal["ggx", "beckmann"] | None = None
+    ior: float | None = Field(None, gt=1)
+    rho_s: float | None = Field(None, ge=0, le=1)
 
     @model_validator(mode="after")
     def _energy(self):
-        if self.rho_d + self.rho_g + self.rho_m > 1.0 + 1e-9:
-            raise ValueError("rho_d + rho_g + rho_m must be <= 1")
+        if self.model == "blinn-phong":
+            extra = [k for k in ("alpha", "distribution", "ior", "rho_s") if getattr(self, k) is not None]
+            if extra:
+                raise ValueError(f"{extra[0]} is only for the microfacet models "
+                                 f"({', '.join(MICROFACET_MODELS)})")
+            if self.rho_d + self.rho_g + self.rho_m > 1.0 + 1e-9:
+                raise ValueError("rho_d + rho_g + rho_m must be <= 1")
+            return self
+        if self.rho_g or self.rho_m:
+            raise ValueError(f"rho_g and rho_m are not part of model {self.model!r}")
+        if self.alpha is None:
+            raise ValueError(f"model {self.model!r} needs alpha (microfacet roughness, 0 < alpha <= 1)")
+        if self.model == "roughplastic" and self.rho_s is not None:
+            raise ValueError("rho_s is only for model 'roughconductor' (roughplastic's "
+                             "specular part is the coating's Fresnel reflectance)")
+        if self.model == "roughconductor" and self.ior is not None:
+            raise ValueError("ior is only for model 'roughplastic' (roughconductor is an ideal "
+                             "conductor, Fresnel reflectance 1, scaled by rho_s)")
+        if self.rho_d + self.specular > 1.0 + 1e-9:
+            raise ValueError("rho_d + rho_s must be <= 1")
         return self
+
+    @property
+    def microfacet(self) -> bool:
+        """Whether the model is one of :data:`MICROFACET_MODELS`."""
+        return self.model in MICROFACET_MODELS
+
+    @property
+    def specular(self) -> float:
+        """``roughconductor``'s lobe scale (``rho_s``, default 1 - rho_d); 0 otherwise."""
+        if self.model != "roughconductor":
+            return 0.0
+        return 1.0 - self.rho_d if self.rho_s is None else self.rho_s
 
     @property
     def albedo_room(self) -> float:
         """Albedo under room light (for background / foreground images)."""
         if self.room_albedo is not None:
             return self.room_albedo
-        return min(1.0, self.rho_d + self.rho_g + self.rho_m)
+        return min(1.0, self.rho_d + self.rho_g + self.rho_m + self.specular)
 
 
 def _unit(v, name):

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from .scene import Cap, Disk, MeshShape, Rect, Scene, Sphere, read_mesh
+from .scene import Body, Cap, Disk, MeshShape, Rect, Scene, read_mesh
 
-__all__ = ["target_triangles", "icosphere"]
+__all__ = ["body_triangles", "target_triangles", "icosphere"]
 
 
 @lru_cache(maxsize=4)
@@ -55,25 +55,25 @@ def _disk(center, normal, radius, n=512) -> NDArray[np.float64]:
     return np.stack([c, rim[:-1], rim[1:]], axis=1)
 
 
+def body_triangles(body: Body, base_dir: str | Path = ".") -> NDArray[np.float64]:
+    """Triangles ``(T, 3, 3)`` of one body (mm); a mesh's file is relative to ``base_dir``."""
+    g = body.geometry
+    if isinstance(g, Rect):
+        q = g.vertices()
+        return np.stack([q[[0, 1, 2]], q[[0, 2, 3]]])
+    if isinstance(g, MeshShape):
+        return read_mesh(Path(base_dir) / g.file) * g.scale + np.asarray(g.translate)
+    if isinstance(g, Disk):
+        return _disk(g.center, g.normal, g.radius)
+    t = icosphere(6)
+    if isinstance(g, Cap):
+        ax = np.asarray(g.axis, float) / np.linalg.norm(g.axis)
+        keep = (t.mean(axis=1) @ ax) >= np.cos(np.radians(g.half_angle_deg))
+        t = t[keep]
+    return np.asarray(g.center) + g.radius * t
+
+
 def target_triangles(scene: Scene, roles: tuple[str, ...] = ("target",)) -> NDArray[np.float64]:
     """Triangles ``(T, 3, 3)`` of the scene's bodies with the given roles (mm)."""
-    out = []
-    for body in scene.bodies:
-        if body.role not in roles:
-            continue
-        g = body.geometry
-        if isinstance(g, Rect):
-            q = g.vertices()
-            out.append(np.stack([q[[0, 1, 2]], q[[0, 2, 3]]]))
-        elif isinstance(g, MeshShape):
-            out.append(read_mesh(Path(scene.base_dir) / g.file) * g.scale + np.asarray(g.translate))
-        elif isinstance(g, Disk):
-            out.append(_disk(g.center, g.normal, g.radius))
-        elif isinstance(g, Sphere | Cap):
-            t = icosphere(6)
-            if isinstance(g, Cap):
-                ax = np.asarray(g.axis, float) / np.linalg.norm(g.axis)
-                keep = (t.mean(axis=1) @ ax) >= np.cos(np.radians(g.half_angle_deg))
-                t = t[keep]
-            out.append(np.asarray(g.center) + g.radius * t)
+    out = [body_triangles(b, scene.base_dir) for b in scene.bodies if b.role in roles]
     return np.concatenate(out) if out else np.zeros((0, 3, 3))

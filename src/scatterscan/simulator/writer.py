@@ -14,6 +14,7 @@ import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -27,7 +28,10 @@ from .scene import Scene, SceneError
 from .sensor import auto_gain, expose_bracket, expose_float
 from .surface import target_triangles
 
-__all__ = ["SimulationResult", "simulate_scan", "truth_path_for", "surface_path_for"]
+if TYPE_CHECKING:  # pragma: no cover
+    from .mitsuba.renderer import MitsubaSettings
+
+__all__ = ["RENDERERS", "SimulationResult", "simulate_scan", "truth_path_for", "surface_path_for"]
 
 
 @dataclass
@@ -61,10 +65,51 @@ def _camera_entry(cam, files: dict, nonlinear: bool) -> dict:
     return d
 
 
+class _OwnRenderer:
+    """Our simulator behind the renderer interface of :func:`simulate_scan` (``mask``,
+    ``room``, ``shot``; :class:`scatterscan.simulator.mitsuba.MitsubaRenderer` is the other)."""
+
+    def __init__(self, scene: Scene, surfaces, prim_body, medium, settings: RenderSettings):
+        self.scene, self.surfaces, self.prim_body = scene, surfaces, prim_body
+        self.medium, self.settings = medium, settings
+
+    def mask(self, cam) -> np.ndarray:
+        return object_masks(self.scene, cam, self.surfaces, self.prim_body, roles=("target",))
+
+    def room(self, cam, with_objects: bool) -> np.ndarray:
+        return room_light(self.scene, cam, self.surfaces, self.prim_body, with_objects)
+
+    def shot(self, cam, geos) -> np.ndarray:
+        # the beams' light adds up (single scattering is linear in the sources)
+        rad = render_camera(self.scene, cam, geos[0], self.surfaces, self.medium, self.settings)
+        for geo in geos[1:]:
+            rad += render_camera(self.scene, cam, geo, self.surfaces, self.medium, self.settings)
+        return rad
+
+
+#: ``simulate_scan(renderer=...)``: our simulator, or Mitsuba 3 (extra ``[validation]``)
+RENDERERS = ("own", "mitsuba")
+
+
+def _renderer(name: str, scene: Scene, settings: RenderSettings, mitsuba: MitsubaSettings | None):
+    """The checked scene's geometry, its cameras, and the renderer ``name``."""
+    if name not in RENDERERS:
+        raise ValueError(f"renderer must be one of {', '.join(RENDERERS)}, got {name!r}")
+    surfaces, prim_body, medium, cams = check_scene(scene, own_materials=name == "own")
+    if name == "own":
+        return surfaces, prim_body, medium, cams, _OwnRenderer(scene, surfaces, prim_body, medium,
+                                                               settings)
+    from .mitsuba.renderer import MitsubaRenderer
+
+    return surfaces, prim_body, medium, cams, MitsubaRenderer(scene, cams, mitsuba)
+
+
 def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket: bool = False,
                   seed: int = 0, force: bool = False, known_beam: bool = False,
                   settings: RenderSettings | None = None,
-                  progress: Callable[[str, int, int], None] | None = None) -> SimulationResult:
+                  progress: Callable[[str, int, int], None] | None = None,
+                  renderer: str = "own", mitsuba: MitsubaSettings | None = None
+                  ) -> SimulationResult:
     """Render every shot of ``scene`` in every camera and write the scan folder.
 
     Parameters
@@ -84,11 +129,20 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
         Also write each shot's beam as ``laser`` (for single-camera reconstruction).
     progress : callable, optional
         ``progress(stage, done, total)``.
+    renderer : {"own", "mitsuba"}
+        Who renders the images: our simulator (``settings``), or Mitsuba 3 with its own
+        light transport (``mitsuba``: a
+        :class:`scatterscan.simulator.mitsuba.MitsubaSettings`; see
+        ``docs/mitsuba-renderer.md``). The sensor model, the files and the truth are the
+        same.
 
     Raises
     ------
     SceneError
-        Invalid geometry, or ``out`` exists without ``force``.
+        Invalid geometry, or ``out`` exists without ``force``, or a material or body the
+        renderer does not render.
+    MitsubaUnavailable
+        ``renderer="mitsuba"`` where Mitsuba cannot be imported or does not run.
     """
     settings = RenderSettings() if settings is None else settings
     out = Path(out)
@@ -97,7 +151,7 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
         raise SceneError(f"{out}: exists and is not a folder")
     if out.exists() and not force:
         raise SceneError(f"{out}: output folder exists (use --force to replace it)")
-    surfaces, prim_body, medium, cams = check_scene(scene)
+    surfaces, prim_body, medium, cams, backend = _renderer(renderer, scene, settings, mitsuba)
     rng = np.random.default_rng(seed)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
@@ -112,9 +166,9 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
         for cam in cams:
             (tmp / cam.name).mkdir()
             if scene.occlusion == "mask" or bracket:  # the mask file, the bracket's gain
-                masks[cam.name] = object_masks(scene, cam, surfaces, prim_body, roles=("target",))
-            bg = room_light(scene, cam, surfaces, prim_body, with_objects=False)
-            fg = room_light(scene, cam, surfaces, prim_body, with_objects=True)
+                masks[cam.name] = backend.mask(cam)
+            bg = backend.room(cam, with_objects=False)
+            fg = backend.room(cam, with_objects=True)
             room_gain = 2.0**14 / scene.room_light
             for name, img in (("background", bg), ("foreground", fg)):
                 img = expose_float(img, scene.sensor, rng, noise, gain=room_gain
@@ -146,10 +200,7 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
                 if multi:
                     rows[-1]["beam"] = b + 1
             for cam in cams:
-                # the beams' light adds up (single scattering is linear in the sources)
-                rad = render_camera(scene, cam, geos[0], surfaces, medium, settings)
-                for geo in geos[1:]:
-                    rad += render_camera(scene, cam, geo, surfaces, medium, settings)
+                rad = backend.shot(cam, geos)
                 for row, geo in zip(rows, geos, strict=True):
                     uv = cam.project(geo.spot)
                     row[f"u_{cam.name}"], row[f"v_{cam.name}"] = float(uv[0]), float(uv[1])
