@@ -56,9 +56,15 @@ __all__ = ["COMPONENTS", "TransportSettings", "ShotTransport"]
 #: ``lit_surfaces``: surfaces lit by the spot, seen directly; ``trail``: the beam scattered
 #: once into the camera's ray; ``spot``: the lit spot seen directly; ``glow``: the beam's
 #: light scattered twice (or more); ``beam_lit_surfaces``: light from the trail reflected by
-#: surfaces.
+#: surfaces; ``mirrored``: halo, trail and spot seen through a specular reflection (the tank
+#: walls' Fresnel reflection, a mirror-like body). The camera's ray may be refracted by the
+#: walls in all of them.
 COMPONENTS = ("halo", "halo_multiple", "lit_surfaces", "trail", "spot", "glow",
-              "beam_lit_surfaces")
+              "beam_lit_surfaces", "mirrored")
+
+#: What a camera path is so far: camera and refractions only; and a specular reflection;
+#: after a non-specular vertex.
+DIRECT, MIRRORED, AFTER_VERTEX = 0, 1, 2
 
 
 @dataclass(frozen=True)
@@ -160,6 +166,25 @@ class _AngleTable:
 
 
 @dataclass(frozen=True)
+class _BeamVars:
+    """A beam segment as opaque Mitsuba values (the same kernels serve every shot)."""
+
+    A: object
+    b: object
+    length: object
+    power: object
+    width: object
+
+    @classmethod
+    def of(cls, mi, seg: BeamSegment) -> _BeamVars:
+        import drjit as dr
+
+        return cls(dr.opaque(mi.Point3f, seg.start.tolist()), dr.opaque(mi.Vector3f, seg.direction.tolist()),
+                   dr.opaque(mi.Float, seg.length), dr.opaque(mi.Float, seg.power),
+                   dr.opaque(mi.Float, seg.width))
+
+
+@dataclass(frozen=True)
 class _SpotBeam:
     """A beam segment that ends on a body: where its spot is, and that body's shape."""
 
@@ -203,7 +228,7 @@ class ShotTransport:
         self.mi, self.dr = mi, dr
         self.world = world
         self.scene = world.scene
-        self.beams = list(beams)
+        self.beams = [_BeamVars.of(mi, seg) for seg in beams]
         self.settings = settings
         med = world.medium
         self.sigma_t, self.sigma_s = float(med.sigma_t), float(med.sigma_s)
@@ -212,7 +237,7 @@ class ShotTransport:
         self.bbox = mi.BoundingBox3f(world.box[0].tolist(), world.box[1].tolist())
         self.bsdf_ctx = mi.BSDFContext()
         self.phase_ctx = mi.PhaseFunctionContext(None)
-        found = [self._spot_beam(bm, on) for bm, on in zip(beams, on_surface, strict=True)]
+        found = [self._spot_beam(seg, on) for seg, on in zip(beams, on_surface, strict=True)]
         self.spot_beams = []
         self.footprints = []
         for sb in found:
@@ -364,13 +389,11 @@ class ShotTransport:
         return dr.select(vis, val, 0.0)
 
     # ---------------------------------------------------------------- beam connections
-    def _trail_segment(self, ray, a, b, active, beam: BeamSegment, sampler):
+    def _trail_segment(self, ray, a, b, active, beam: _BeamVars, sampler):
         """The beam scattered once into the medium segment ``[a, b]`` of ``ray`` (a point
         sampled from the beam's Gaussian profile along the ray, about its closest approach)."""
         mi, dr = self.mi, self.dr
-        A = mi.Point3f(*beam.start.tolist())
-        bb = mi.Vector3f(*beam.direction.tolist())
-        sig = beam.width
+        A, bb, sig = beam.A, beam.b, beam.width
         o, d = ray.o, ray.d
         c = dr.dot(d, bb)
         r = o - A
@@ -394,12 +417,10 @@ class ShotTransport:
                / dr.maximum(pdf, 1e-30))
         return dr.select(vis, val, 0.0)
 
-    def _beam_at_surface(self, si, active, beam: BeamSegment):
+    def _beam_at_surface(self, si, active, beam: _BeamVars):
         """The beam's light reflected at ``si`` (the lit spot seen by the camera)."""
-        mi, dr = self.mi, self.dr
-        A = mi.Point3f(*beam.start.tolist())
-        bb = mi.Vector3f(*beam.direction.tolist())
-        sig = beam.width
+        dr = self.dr
+        A, bb, sig = beam.A, beam.b, beam.width
         tb = dr.dot(si.p - A, bb)
         q = si.p - A - tb * bb
         ok = active & (tb > 0)
@@ -410,15 +431,13 @@ class ShotTransport:
              * dr.exp(-0.5 * dr.squared_norm(q) / (sig * sig)))
         return dr.select(vis, self._eval(si, -bb, ok) * E, 0.0)
 
-    def _beam_line(self, p, active, beam: BeamSegment, sampler, si=None, d_in=None):
+    def _beam_line(self, p, active, beam: _BeamVars, sampler, si=None, d_in=None):
         """Light of ``beam`` scattered once on its way to vertex ``p`` (a point of the axis
         sampled equiangularly about ``p``), reflected there by the surface ``si`` or, for a
         medium vertex (``si`` None), scattered by the phase function from the path's
         direction ``d_in``."""
         mi, dr = self.mi, self.dr
-        A = mi.Point3f(*beam.start.tolist())
-        bb = mi.Vector3f(*beam.direction.tolist())
-        sig = beam.width
+        A, bb, sig = beam.A, beam.b, beam.width
         t0 = dr.dot(p - A, bb)
         foot = p - A - t0 * bb
         D = dr.sqrt(dr.squared_norm(foot) + sig * sig)
@@ -457,7 +476,9 @@ class ShotTransport:
         sampler = self._sampler(seed, 0, n)
         beta = dr.full(mi.Float, 1.0, n)
         k = dr.zeros(mi.UInt32, n)  # non-specular vertices on the camera path so far
-        spec = dr.full(mi.Bool, True, n)  # the path so far: camera and specular events only
+        # what the path is so far: DIRECT (camera and refractions), MIRRORED (and a specular
+        # reflection: the walls' Fresnel reflection, a mirror), or after a non-specular vertex
+        view = dr.full(mi.UInt32, DIRECT, n)
         sources = self._sources(sampler)
         for step in range(M + 8):
             if step:
@@ -465,12 +486,13 @@ class ShotTransport:
 
             keep = mi.Bool(True)
             if self.world.walls is not None:
-                ray, beta, keep = self._skip_specular(ray, beta, seed * 1000003 + 101 * (step + 1))
+                ray, beta, view, keep = self._skip_specular(ray, beta, view,
+                                                            seed * 1000003 + 101 * (step + 1))
             if not dr.all(keep):
                 idx = dr.compress(keep)
                 if dr.width(idx) == 0:
                     break
-                ray, beta, k, spec, lane, sources = self._gather(idx, ray, beta, k, spec, lane, sources)
+                ray, beta, k, view, lane, sources = self._gather(idx, ray, beta, k, view, lane, sources)
                 sampler = self._sampler(seed, 32 + step, dr.width(lane))
             local = {c: dr.zeros(mi.Float, dr.width(lane)) for c in COMPONENTS}
             si = self.scene.ray_intersect(ray)
@@ -480,15 +502,20 @@ class ShotTransport:
             b = dr.minimum(maxt, dr.select(hit, si.t, dr.inf))
             seg = bhit & (b > a)
             first = k == 0
+            spec = view <= MIRRORED
+            direct = view == DIRECT
             # the camera's own segment (the first step) gets several spot connections
             n_nee = st.halo_samples if step == 0 else 1
             for sb, src in zip(self.spot_beams, sources, strict=True):
                 for _ in range(n_nee):
                     v = self._halo_segment(ray, a, b, seg & (k + 2 <= M), sb, src, sampler) / n_nee
-                    self._add(local, beta, "halo", first, v)
+                    self._add(local, beta, "halo", first & direct, v)
+                    self._add(local, beta, "mirrored", first & ~direct, v)
                     self._add(local, beta, "halo_multiple", ~first, v)
             for bm in self.beams:
-                self._add(local, beta, "trail", spec, self._trail_segment(ray, a, b, seg & spec, bm, sampler))
+                v = self._trail_segment(ray, a, b, seg & spec, bm, sampler)
+                self._add(local, beta, "trail", direct, v)
+                self._add(local, beta, "mirrored", ~direct, v)
             # the next vertex: a collision on the segment (analog free flight) or the surface
             tff = a - dr.log(dr.maximum(1.0 - sampler.next_1d(), 1e-30)) / self.sigma_t
             collide = seg & (tff < b)
@@ -511,9 +538,11 @@ class ShotTransport:
                 self._add(local, beta, "lit_surfaces", first, v)
                 self._add(local, beta, "halo_multiple", ~first, v)
             for bm in self.beams:
-                self._add(local, beta, "spot", spec, self._beam_at_surface(si, smooth & spec, bm))
+                v = self._beam_at_surface(si, smooth & spec, bm)
+                self._add(local, beta, "spot", direct, v)
+                self._add(local, beta, "mirrored", ~direct, v)
                 self._add(local, beta, "beam_lit_surfaces", nee, self._beam_line(si.p, nee, bm, sampler, si=si))
-            wo_s, weight, delta = self._continue_surface(si, bsdf, smooth, spots, sampler, surf)
+            wo_s, weight, delta, eta = self._continue_surface(si, bsdf, smooth, spots, sampler, surf)
             k_surf = dr.select(delta, k, k + 1)
             go_surf = surf & (weight > 0) & (k_surf + 2 <= M)
             # -- continue the paths still alive, compacted
@@ -522,14 +551,15 @@ class ShotTransport:
             ray = mi.Ray3f(o_next, dr.select(scat, wo_m, wo_s))
             beta = dr.select(go_surf, beta * weight, dr.select(scat, beta * w_m, beta))
             k = dr.select(scat, k + 1, dr.select(go_surf, k_surf, k))
-            spec = spec & go_surf & delta
-            dr.eval(ray, beta, k, spec, alive, local)
+            view = dr.select(go_surf & delta, dr.select(eta == 1, dr.maximum(view, MIRRORED), view),
+                             AFTER_VERTEX)
+            dr.eval(ray, beta, k, view, alive, local)
             for c in COMPONENTS:
                 dr.scatter_reduce(dr.ReduceOp.Add, acc[c], local[c], lane)
             idx = dr.compress(alive)
             if dr.width(idx) == 0:
                 break
-            ray, beta, k, spec, lane, sources = self._gather(idx, ray, beta, k, spec, lane, sources)
+            ray, beta, k, view, lane, sources = self._gather(idx, ray, beta, k, view, lane, sources)
 
     # ---------------------------------------------------------------- continuations
     def _cone(self, x, spots, sampler):
@@ -585,7 +615,7 @@ class ShotTransport:
         delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
         wo_b = si.to_world(bs.wo)
         if not spots or g == 0:
-            return wo_b, w, delta
+            return wo_b, w, delta, bs.eta
         guided = smooth & active
         use_cone = guided & (sampler.next_1d() < g)
         wo_c = self._cone(si.p, spots, sampler)
@@ -595,27 +625,28 @@ class ShotTransport:
         pdf_b = dr.select(use_cone, pdf_c, bs.pdf)
         mix = f / dr.maximum((1 - g) * pdf_b + g * self._cone_pdf(si.p, spots, wo), 1e-30)
         weight = dr.select(guided, dr.select(delta & ~use_cone, w / (1 - g), mix), w)
-        return wo, weight, delta & ~use_cone
+        return wo, weight, delta & ~use_cone, dr.select(use_cone, 1.0, bs.eta)
 
-    def _gather(self, idx, ray, beta, k, spec, lane, sources):
+    def _gather(self, idx, ray, beta, k, view, lane, sources):
         """The paths ``idx`` of the path state (evaluated)."""
         dr = self.dr
-        ray, beta, k, spec, lane = (dr.gather(type(x), x, idx) for x in (ray, beta, k, spec, lane))
+        ray, beta, k, view, lane = (dr.gather(type(x), x, idx) for x in (ray, beta, k, view, lane))
         sources = [_Source(dr.gather(type(src.si), src.si, idx),
                            dr.gather(type(src.power), src.power, idx)) for src in sources]
-        dr.eval(ray, beta, k, spec, lane, [(src.si, src.power) for src in sources])
-        return ray, beta, k, spec, lane, sources
+        dr.eval(ray, beta, k, view, lane, [(src.si, src.power) for src in sources])
+        return ray, beta, k, view, lane, sources
 
-    def _skip_specular(self, ray, beta, seed: int, steps: int = 4):
+    def _skip_specular(self, ray, beta, view, seed: int, steps: int = 4):
         """Carry paths across the tank walls while their segment has no medium: nothing is
         collected there (the bodies are inside the medium box), so the full step is not
         needed, and the walls alone (:attr:`MitsubaWorld.walls`) are traced. Returns the
-        rays, weights, and which paths go on (a path that leaves the tank stops). Each
-        round works on the paths that the previous one carried on only."""
+        rays, weights, views (a reflection makes a DIRECT path MIRRORED), and which paths
+        go on (a path that leaves the tank stops). Each round works on the paths that the
+        previous one carried on only."""
         mi, dr = self.mi, self.dr
         keep = dr.full(mi.Bool, True, dr.width(beta))
         cur = dr.arange(mi.UInt32, dr.width(beta))
-        dr.eval(ray, beta, keep)
+        dr.eval(ray, beta, view, keep)
         for i in range(steps):
             sampler = self._sampler(seed, i, dr.width(cur))
             r = dr.gather(mi.Ray3f, ray, cur)
@@ -630,12 +661,14 @@ class ShotTransport:
             dead = empty & ~go
             dr.scatter(ray, si.spawn_ray(si.to_world(bs.wo)), cur, go)
             dr.scatter(beta, dr.gather(mi.Float, beta, cur) * w[0], cur, go)
+            dr.scatter(view, dr.maximum(dr.gather(mi.UInt32, view, cur), MIRRORED), cur,
+                       go & (bs.eta == 1))
             dr.scatter(keep, False, cur, dead)
-            dr.eval(ray, beta, keep, go)
+            dr.eval(ray, beta, view, keep, go)
             cur = dr.gather(mi.UInt32, cur, dr.compress(go))
             if dr.width(cur) == 0:
                 break
-        return ray, beta, keep
+        return ray, beta, view, keep
 
     def _add(self, local, beta, name, mask, value):
         """Add ``beta * value`` of the paths in ``mask`` to ``local[name]`` (per path)."""
