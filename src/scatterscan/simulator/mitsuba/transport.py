@@ -648,26 +648,30 @@ class ShotTransport:
         cur = dr.arange(mi.UInt32, dr.width(beta))
         dr.eval(ray, beta, view, keep)
         for i in range(steps):
-            sampler = self._sampler(seed, i, dr.width(cur))
+            # which paths cross a wall next (a cheap test), then the crossing for those only
             r = dr.gather(mi.Ray3f, ray, cur)
-            si = self.world.walls.ray_intersect(r)
+            pi = self.world.walls.ray_intersect_preliminary(r)
             bhit, mint, maxt = self.bbox.ray_intersect(r)
-            b = dr.minimum(maxt, dr.select(si.is_valid(), si.t, dr.inf))
+            b = dr.minimum(maxt, dr.select(pi.is_valid(), pi.t, dr.inf))
             empty = ~(bhit & (b > dr.maximum(mint, 0.0)))
-            bsdf = si.bsdf()
-            go = empty & si.is_valid()
-            bs, w = bsdf.sample(self.bsdf_ctx, si, sampler.next_1d(), sampler.next_2d(), go)
-            go &= w[0] > 0
-            dead = empty & ~go
-            dr.scatter(ray, si.spawn_ray(si.to_world(bs.wo)), cur, go)
-            dr.scatter(beta, dr.gather(mi.Float, beta, cur) * w[0], cur, go)
-            dr.scatter(view, dr.maximum(dr.gather(mi.UInt32, view, cur), MIRRORED), cur,
-                       go & (bs.eta == 1))
-            dr.scatter(keep, False, cur, dead)
-            dr.eval(ray, beta, view, keep, go)
+            dr.scatter(keep, False, cur, empty & ~pi.is_valid())
+            go = empty & pi.is_valid()
+            dr.eval(keep, go)
             cur = dr.gather(mi.UInt32, cur, dr.compress(go))
             if dr.width(cur) == 0:
                 break
+            sampler = self._sampler(seed, i, dr.width(cur))
+            r = dr.gather(mi.Ray3f, ray, cur)
+            si = self.world.walls.ray_intersect(r)
+            bsdf = si.bsdf()
+            bs, w = bsdf.sample(self.bsdf_ctx, si, sampler.next_1d(), sampler.next_2d(), si.is_valid())
+            ok = si.is_valid() & (w[0] > 0)
+            dr.scatter(ray, si.spawn_ray(si.to_world(bs.wo)), cur, ok)
+            dr.scatter(beta, dr.gather(mi.Float, beta, cur) * w[0], cur, ok)
+            dr.scatter(view, dr.maximum(dr.gather(mi.UInt32, view, cur), MIRRORED), cur,
+                       ok & (bs.eta == 1))
+            dr.scatter(keep, False, cur, ~ok)
+            dr.eval(ray, beta, view, keep)
         return ray, beta, view, keep
 
     def _add(self, local, beta, name, mask, value):
