@@ -6,14 +6,17 @@ Usage::
                                            [--shots N] [--spp 64] [--resume]
 
 For every scene of ``benchmarks/scenes`` (``benchmarks/independent_scenes.py``): render it
-with ``scatterscan simulate SCENE --renderer mitsuba`` and, where our simulator renders its
-materials, with ``--renderer own`` (same geometry, seed 0, ``--bracket`` for the bracket
-scene); reconstruct each with ``scatterscan reconstruct`` (the default estimator, the CLI as
-a user runs it); compare ``points.csv`` with the truth: the median and max 3D error in mm
-and the 1-sigma coverage (the share of points whose error is at most their
-``sigma_mm``). Writes ``benchmarks/independent.md``. The renders are regenerated (seeded)
-into ``--work``; ``--resume`` keeps the scans and results already there. These scans are
-test inputs, never tuning targets.
+with the Mitsuba renderer (``simulate_scan(renderer="mitsuba")``, what ``scatterscan
+simulate --renderer mitsuba`` runs) twice: the full transport, and without the light that
+the trail sends to the bodies (``exclude=("beam_lit_surfaces",)``, as the shared sample
+and the held-out scans of issue 22 were rendered); and, where our simulator renders its
+materials, with our simulator (same geometry, seed 0, brackets for the bracket scene).
+Reconstruct each with ``scatterscan reconstruct`` (the default estimator, the CLI as a user
+runs it); compare ``points.csv`` with the truth: the median and max 3D error in mm and the
+1-sigma coverage (the share of points whose error is at most their ``sigma_mm``). Writes
+``benchmarks/independent.md``. The renders are regenerated (seeded) into ``--work``;
+``--resume`` keeps the scans and results already there. These scans are test inputs,
+never tuning targets.
 """
 
 from __future__ import annotations
@@ -66,33 +69,54 @@ def _cell(e: dict | None) -> str:
     return (f"{e['ok']}/{e['n']} ok, {np.median(err):.3f} / {err.max():.3f}, {cover:.0f} %")
 
 
+#: the renders of each scene: name -> (renderer, components left out)
+VARIANTS = {"mitsuba": ("mitsuba", ()),
+            "mitsuba-no-trail-lit": ("mitsuba", ("beam_lit_surfaces",)),
+            "own": ("own", ())}
+
+
+def _render(toml: Path, scan: Path, variant: str, shots: int, spp: int, bracket: bool) -> str | None:
+    """Render one variant; the error message where the renderer refuses the scene."""
+    from scatterscan.simulator.mitsuba import MitsubaSettings, TransportSettings
+    from scatterscan.simulator.scene import SceneError, load_scene, scene_from_dict
+    from scatterscan.simulator.writer import simulate_scan
+
+    renderer, exclude = VARIANTS[variant]
+    d = load_scene(toml).model_dump()
+    d["shots"] = d["shots"][:shots]
+    try:
+        simulate_scan(scene_from_dict(d, str(toml)), scan, seed=0, force=True, bracket=bracket,
+                      renderer=renderer,
+                      mitsuba=MitsubaSettings(TransportSettings(spp=spp, seed=0), exclude=exclude))
+    except SceneError as e:
+        return str(e)
+    return None
+
+
 def run_scene(name: str, work: Path, shots: int, spp: int, resume: bool) -> dict:
-    build, bracket = bs.SCENES[name]
+    _, bracket = bs.SCENES[name]
     toml = bs.SCENES_DIR / f"{name}.toml"
     row = {"name": name}
-    for renderer in ("mitsuba", "own"):
-        scan = work / f"{name}-{renderer}"
-        res = work / f"{name}-{renderer}-res"
-        truth = work / f"{name}-{renderer}.truth.csv"
+    for variant in VARIANTS:
+        scan = work / f"{name}-{variant}"
+        res = work / f"{name}-{variant}-res"
+        truth = work / f"{name}-{variant}.truth.csv"
         if not (resume and (scan / "scan.toml").exists()):
-            args = ["simulate", str(toml), "-o", str(scan), "--force", "--quiet", "--seed", "0",
-                    "--shots", str(shots), "--renderer", renderer, "--spp", str(spp)]
-            if bracket:
-                args.append("--bracket")
-            rc, secs, text = _run(args)
-            row[f"{renderer}_render_s"] = secs
-            if rc != 0:
-                row[renderer] = None
-                row[f"{renderer}_note"] = text.splitlines()[-1] if text else f"exit {rc}"
-                print(f"{name} {renderer}: simulate exit {rc}: {row[f'{renderer}_note']}", flush=True)
+            t0 = time.perf_counter()
+            refused = _render(toml, scan, variant, shots, spp, bracket)
+            row[f"{variant}_render_s"] = time.perf_counter() - t0
+            if refused:
+                row[variant] = None
+                row[f"{variant}_note"] = refused
+                print(f"{name} {variant}: {refused}", flush=True)
                 continue
-            print(f"{name} {renderer}: rendered in {secs:.0f} s", flush=True)
+            print(f"{name} {variant}: rendered in {row[f'{variant}_render_s']:.0f} s", flush=True)
         if not (resume and (res / "points.csv").exists()):
             rc, secs, text = _run(["reconstruct", str(scan), "-o", str(res), "--quiet"])
-            row[f"{renderer}_reconstruct_s"] = secs
-            print(f"{name} {renderer}: reconstructed in {secs:.0f} s (exit {rc})", flush=True)
-        row[renderer] = _errors(res, truth) if (res / "points.csv").exists() else None
-        print(f"{name} {renderer}: {_cell(row[renderer])}", flush=True)
+            print(f"{name} {variant}: reconstructed in {secs:.0f} s (exit {rc})", flush=True)
+        row[variant] = _errors(res, truth) if (res / "points.csv").exists() else None
+        print(f"{name} {variant}: {_cell(row[variant])} {row[variant]['status'] if row[variant] else ''}",
+              flush=True)
     return row
 
 
@@ -114,20 +138,27 @@ def main(argv=None) -> int:
         f" --shots {args.shots} --spp {args.spp}`)",
         "",
         "Each scene of `benchmarks/scenes` (see `benchmarks/independent_scenes.py`) rendered by "
-        "`scatterscan simulate --renderer mitsuba` (Mitsuba 3's transport: multiple scattering, "
-        "interreflection, the glow, dielectric walls; our sensor model) and by our simulator on "
-        "the same geometry, seed 0; reconstructed with today's default `scatterscan reconstruct`. "
+        "the Mitsuba renderer (`simulate --renderer mitsuba`: Mitsuba 3's transport — multiple "
+        "scattering, interreflection, the glow, light from the trail on the bodies, dielectric "
+        "walls — and our sensor model), the same without the light from the trail on the bodies "
+        "(as the held-out scans of issue 22 were rendered), and by our simulator on the same "
+        "geometry, seed 0; reconstructed with today's default `scatterscan reconstruct`. "
         "Cells: shots ok, median / max 3D error in mm, 1σ coverage (share of points with error "
         "<= `sigma_mm`). `–`: our simulator does not render the scene's material.",
         "",
-        "| scene | Mitsuba | own simulator | Mitsuba render s | note |",
-        "|---|---|---|---|---|",
+        "| scene | Mitsuba (full transport) | Mitsuba without trail-lit bodies | own simulator | "
+        "Mitsuba render s | note |",
+        "|---|---|---|---|---|---|",
     ]
     for r in rows:
         note = r.get("own_note", "") if r.get("own") is None else ""
         secs = r.get("mitsuba_render_s")
-        lines.append(f"| {r['name']} | {_cell(r.get('mitsuba'))} | {_cell(r.get('own'))} | "
-                     f"{'–' if secs is None else f'{secs:.0f}'} | {note} |")
+        statuses = sorted({s for v in ("mitsuba", "mitsuba-no-trail-lit") if r.get(v)
+                           for s in r[v]["status"].values() if s != "ok"})
+        if statuses:
+            note = (note + "; " if note else "") + "Mitsuba statuses: " + ", ".join(statuses)
+        lines.append(f"| {r['name']} | {_cell(r.get('mitsuba'))} | {_cell(r.get('mitsuba-no-trail-lit'))} | "
+                     f"{_cell(r.get('own'))} | {'–' if secs is None else f'{secs:.0f}'} | {note} |")
     lines.append("")
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

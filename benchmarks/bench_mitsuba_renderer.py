@@ -24,6 +24,9 @@ Prints (and writes) Markdown tables:
 4. **Depth**: the light beyond ``max_depth = 8`` (``16`` minus ``8``, same seed), in % of the
    halo.
 5. **Time** of one 640 x 480 camera-shot at the default settings (wall and CPU seconds).
+6. **Noise** per pixel of a 640 x 480 camera-shot at the default settings.
+
+``--parts 5,6`` runs only those (the file then holds only them).
 """
 
 from __future__ import annotations
@@ -392,11 +395,41 @@ def timing():
     say()
 
 
+def noise():
+    say("## 6. Monte Carlo noise per pixel (640 x 480, default settings)")
+    say()
+    say("`plate-masked` shot p01, camera front, rendered with two seeds; per pixel "
+        "`(a - b) / ((a + b) / 2) / sqrt 2` outside the dilated mask and more than 3 mm from "
+        "the trail, in rings about the spot: its standard deviation and median absolute value.")
+    say()
+    say("| ring (mm) | pixels | halo: std | halo: median abs | image: std | image: median abs |")
+    say("|---|---|---|---|---|---|")
+    a = Shot(bs.plate_masked(1), seed=21)
+    b = Shot(bs.plate_masked(1), seed=22)
+    import cv2
+
+    from scatterscan.simulator.render import beam_footprint
+
+    near = beam_footprint(a.cam, a.geo, a.sc)
+    px3 = int(np.ceil(3 * a.cam.image_length(a.geo.spot, 1.0)))
+    near = cv2.dilate(near.astype(np.uint8), np.ones((2 * px3 + 1, 2 * px3 + 1), np.uint8)) > 0
+    for lo, hi in RINGS_MM:
+        m = a.ring(lo, hi) & ~near
+        if m.sum() < 4:
+            continue
+        cells = []
+        for x, y in ((a.c["halo"], b.c["halo"]), (a.total, b.total)):
+            rel = (x[m] - y[m]) / ((x[m] + y[m]) / 2) / np.sqrt(2)
+            cells += [f"{np.std(rel) * 100:.1f} %", f"{np.median(np.abs(rel)) * 100:.1f} %"]
+        say(f"| {lo}-{hi} | {m.sum()} | " + " | ".join(cells) + " |")
+    say()
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer samples (a smoke run)")
     ap.add_argument("--out", type=Path, default=HERE / "mitsuba-renderer.md")
-    ap.add_argument("--parts", default="1,2,3,4,5")
+    ap.add_argument("--parts", default="1,2,3,4,5,6")
     args = ap.parse_args(argv)
     parts = set(args.parts.split(","))
     t0 = time.perf_counter()
@@ -413,6 +446,8 @@ def main(argv=None) -> int:
         depth(args.quick)
     if "5" in parts:
         timing()
+    if "6" in parts:
+        noise()
     say(f"Total {time.perf_counter() - t0:.0f} s.")
     args.out.write_text("\n".join(OUT) + "\n")
     return 0

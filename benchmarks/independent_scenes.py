@@ -87,8 +87,8 @@ def _plate(material=None) -> dict:
 
 
 def _plate_points(n: int):
-    grid = [(-30.0, 20.0), (5.0, 25.0), (35.0, 15.0), (-25.0, -15.0), (10.0, -10.0),
-            (30.0, -25.0)]
+    grid = [(-20.0, 15.0), (5.0, 20.0), (25.0, 10.0), (-20.0, -15.0), (5.0, -10.0),
+            (25.0, -20.0)]
     return [PLATE_C + a * PLATE_U + b * PLATE_V for a, b in grid[:n]]
 
 

@@ -256,6 +256,7 @@ def test_microfacet_plate_renders_a_glossy_halo(mi):
 
 
 @pytest.mark.mitsuba
+@pytest.mark.slow
 def test_cli_writes_a_scan_that_loads_and_reconstructs(mi, tmp_path):
     """``simulate --renderer mitsuba`` writes the files and truth of ``--renderer own``;
     the scan loads and ``reconstruct`` finds the point (two cameras at 0.75 px/mm: measured
@@ -360,3 +361,35 @@ def test_no_mitsuba_import_without_the_renderer():
             "scatterscan.cli.main; print('mitsuba' in sys.modules or 'drjit' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_settings_refuse_unknown_components_and_bad_sampling():
+    with pytest.raises(ValueError, match="exclude: unknown component 'halos'"):
+        MitsubaSettings(exclude=("halos",))
+    with pytest.raises(ValueError, match="max_depth must be >= 2"):
+        TransportSettings(max_depth=1)
+    with pytest.raises(ValueError, match="guide must be in"):
+        TransportSettings(guide=1.0)
+
+
+@pytest.mark.mitsuba
+def test_excluded_components_leave_the_image(mi):
+    """``exclude`` takes a component out of the image and nothing else."""
+    d = tiny_scene()
+    sc = scene_from_dict(d)
+    surfaces, prim_body, medium, cams = check_scene(sc)
+    geo = trace_shot(sc, sc.shots[0], surfaces, prim_body, medium)
+    st = TransportSettings(spp=16, seed=4)
+    full = MitsubaRenderer(sc, cams, MitsubaSettings(st))
+    part = MitsubaRenderer(sc, cams, MitsubaSettings(st, exclude=("beam_lit_surfaces", "glow")))
+    a, b = full.shot(cams[0], [geo]), part.shot(cams[0], [geo])
+    c = full.last_components
+    assert c["beam_lit_surfaces"].sum() > 0 and c["glow"].sum() > 0
+    # the same seed gives the same components; the image is the sum of those left in
+    for name in c:
+        np.testing.assert_array_equal(part.last_components[name], c[name])
+    kept = sum(v for k, v in c.items() if k not in ("beam_lit_surfaces", "glow"))
+    np.testing.assert_allclose(b, kept.astype(np.float32), rtol=1e-6)
+    np.testing.assert_allclose(a, sum(c.values()).astype(np.float32), rtol=1e-6)
+    off = (c["beam_lit_surfaces"] + c["glow"]) > 1e-3 * kept
+    assert off.sum() > 100 and np.all(a[off] > b[off])

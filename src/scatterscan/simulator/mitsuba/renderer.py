@@ -44,15 +44,24 @@ class MitsubaSettings:
         ``volpath`` samples per pixel of the room-light images.
     mask_subpixels : int
         Rays per pixel and axis of the object masks.
+    exclude : tuple of str
+        Components (:data:`.transport.COMPONENTS`) left out of the images, e.g.
+        ``("beam_lit_surfaces",)`` for renders without the light that the trail sends to
+        the bodies (as the shared sample was rendered); default: the full transport.
     """
 
     transport: TransportSettings = field(default_factory=TransportSettings)
     room_spp: int = 16
     mask_subpixels: int = 4
+    exclude: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.room_spp < 1 or self.mask_subpixels < 1:
             raise ValueError("room_spp and mask_subpixels must be >= 1")
+        unknown = [c for c in self.exclude if c not in COMPONENTS]
+        if unknown:
+            raise ValueError(f"exclude: unknown component {unknown[0]!r}; "
+                             f"known: {', '.join(COMPONENTS)}")
 
 
 def check_mitsuba_scene(scene: Scene, cameras: list[Camera]) -> None:
@@ -119,7 +128,8 @@ class MitsubaRenderer:
 
     # ----------------------------------------------------------------- shots
     def shot(self, camera: Camera, geos: list[ShotGeometry]) -> np.ndarray:
-        """Radiance image ``(H, W)`` float32 of a shot's beams (W/(mm^2 sr), medium units)."""
+        """Radiance image ``(H, W)`` float32 of a shot's beams (W/(mm^2 sr), medium units):
+        the sum of the components not in ``settings.exclude``."""
         t0 = time.perf_counter()
         beams, on_surface = [], []
         for geo in geos:
@@ -132,7 +142,7 @@ class MitsubaRenderer:
         parts = tr.render(pixel_rays(camera))
         scale = self.laser.radiance_scale
         self.last_components = {c: parts[c] * scale for c in COMPONENTS}
-        img = sum(self.last_components.values())
+        img = sum(v for c, v in self.last_components.items() if c not in self.settings.exclude)
         self.seconds["shot"] += time.perf_counter() - t0
         return img.astype(np.float32)
 

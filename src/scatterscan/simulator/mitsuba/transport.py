@@ -4,19 +4,20 @@ to the lit spots and to the beams.
 One estimator per pixel sample: a path from the camera (sub-pixel position stratified over
 the pixel: the box filter) traced by Mitsuba through the scene, refracted and reflected at
 the tank walls by Mitsuba's ``dielectric``, reflected at the bodies by their Mitsuba BSDFs,
-and scattered in the homogeneous medium (free-flight distances and Henyey–Greenstein
-directions sampled analogously: the number of paths that reach a vertex is proportional to
-the light that does). Light is collected by two kinds of next-event estimation, both checked
+and scattered in the homogeneous medium (a collision on every segment that ends on nothing,
+and on half of those that end on a body, at a distance from the exponential cut to the
+segment; Henyey–Greenstein directions). Light is collected by two kinds of next-event estimation, both checked
 for visibility with Mitsuba's ray tests:
 
-* **the lit spots** (one per beam segment that ends on a body): each path samples a point of
-  the spot by tracing a ray of the Gaussian beam (a random point of its cross-section) to the
-  surface, which then emits the power the beam brings there through the surface's BSDF
-  (``I(w) = P f(l, w) cos``, Mitsuba's ``eval``). Every medium segment of the path connects a
-  point to the spot, sampled equiangularly about it and weighted by the phase function and
-  the spot's intensity (a table of ``bins`` angles per segment, mixed with plain equiangular
-  sampling); every non-specular surface vertex connects to it directly. The halo, its
-  multiple scattering, and the light that the spot sends to other surfaces (and they on).
+* **the lit spots** (one per beam segment that ends on a body): a spot emits the power the
+  beam brings there through the surface's BSDF (``I(w) = P f(l, w) cos``, Mitsuba's
+  ``eval``); its points are rays of the Gaussian beam (random points of its cross-section)
+  traced to the surface (:data:`FOOTPRINT_POINTS` per spot; each path draws one). Every
+  medium segment of the path connects a point to the spot, sampled in front of the spot's
+  tangent plane, equiangularly about the spot and weighted by the phase function
+  (:class:`_AngleTable`), mixed with plain equiangular sampling; every non-specular surface
+  vertex connects to it directly. The halo, its multiple scattering, and the light that
+  the spot sends to other surfaces (and they on).
 * **the beams** (Gaussian profile of standard deviation ``width``, the scene's beam): the
   camera's ray (and its specular continuations through walls or mirrors) samples a point
   about its closest approach to each beam from the beam's profile (the trail), and its first
@@ -24,6 +25,10 @@ for visibility with Mitsuba's ray tests:
   point of the beam's axis sampled equiangularly (the beam's light scattered twice, the
   glow, and the light the trail sends to surfaces; the beam's width enters as a
   regularisation ``1/(d^2 + width^2)`` of the inverse square law).
+
+The directions after a vertex are sampled from the phase function or the BSDF mixed with
+directions about the direction to a spot (:meth:`ShotTransport._cone`), which bounds the
+weight of a segment that passes close to the spot.
 
 No path is counted twice: a path whose last vertex before the light is a medium point on a
 segment is collected by that segment's estimator, never by a vertex of its own.
@@ -87,6 +92,10 @@ class TransportSettings:
     guide : float
         Share of the directions after a vertex that are sampled about the direction to a
         spot (:meth:`ShotTransport._cone`) instead of from the phase function or BSDF.
+    collide : float
+        Probability of a collision on a medium segment that ends on a body (1 where it ends
+        on nothing), instead of the medium's own ``1 - exp(-tau)``: multiple scattering gets
+        as many samples as the surface.
     wavefront : int
         Paths traced at once (memory: about 1 kB each).
     seed : int
@@ -98,6 +107,7 @@ class TransportSettings:
     max_depth: int = 8
     defensive: float = 0.1
     guide: float = 0.5
+    collide: float = 0.5
     wavefront: int = 1 << 21
     seed: int = 0
 
@@ -110,6 +120,8 @@ class TransportSettings:
             raise ValueError(f"defensive must be in (0, 1], got {self.defensive}")
         if not 0 <= self.guide < 1:
             raise ValueError(f"guide must be in [0, 1), got {self.guide}")
+        if not 0 < self.collide < 1:
+            raise ValueError(f"collide must be in (0, 1), got {self.collide}")
         if self.wavefront < 1 or self.halo_samples < 1:
             raise ValueError("wavefront and halo_samples must be >= 1")
 
@@ -118,6 +130,9 @@ class TransportSettings:
 MIN_LINK = 1e-2
 #: Points of each lit spot's footprint that the paths draw from.
 FOOTPRINT_POINTS = 4096
+#: Probability of a collision on a segment that ends on a specular-only surface (the walls:
+#: most paths leave the tank there; the few Fresnel reflections still get sampled).
+COLLIDE_SPECULAR = 0.9
 
 
 class _AngleTable:
@@ -232,6 +247,7 @@ class ShotTransport:
         self.settings = settings
         med = world.medium
         self.sigma_t, self.sigma_s = float(med.sigma_t), float(med.sigma_s)
+        self.albedo = float(med.albedo)
         self.phase = mi.load_dict({"type": "hg", "g": float(med.g)})
         self.angles = _AngleTable(mi, float(med.g))
         self.bbox = mi.BoundingBox3f(world.box[0].tolist(), world.box[1].tolist())
@@ -516,22 +532,32 @@ class ShotTransport:
                 v = self._trail_segment(ray, a, b, seg & spec, bm, sampler)
                 self._add(local, beta, "trail", direct, v)
                 self._add(local, beta, "mirrored", ~direct, v)
-            # the next vertex: a collision on the segment (analog free flight) or the surface
-            tff = a - dr.log(dr.maximum(1.0 - sampler.next_1d(), 1e-30)) / self.sigma_t
-            collide = seg & (tff < b)
-            scat = collide & (k + 2 <= M)  # the glow (laser, beam point, y) still counts
-            surf = hit & ~collide
-            # -- medium vertex
+            # the next vertex: a collision on the segment, with probability q, at a distance
+            # from the exponential cut to the segment, or the surface (weights (1 - T) albedo
+            # / q and T / (1 - q), T the segment's transmittance). q = 1 where the segment
+            # ends on nothing, ``collide`` where it ends on a body, COLLIDE_SPECULAR on a
+            # specular-only surface (the walls), 0 where a collision adds no light (depth):
+            # many more paths scatter than the medium's few per cent would send
+            bsdf = si.bsdf()
+            smooth_hit = hit & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
+            T = dr.exp(-self.sigma_t * dr.select(seg, b - a, 0.0))
+            q = dr.select(hit, dr.select(smooth_hit, st.collide, COLLIDE_SPECULAR), 1.0)
+            q = dr.select(seg & (k + 2 <= M), q, 0.0)  # the glow (laser, beam point, y) counts
+            scat = sampler.next_1d() < q
+            u = sampler.next_1d()
+            tff = a - dr.log(dr.maximum(1.0 - u * (1.0 - T), 1e-30)) / self.sigma_t
+            surf = hit & ~scat
             y = ray(tff)
-            beta = dr.select(scat, beta * (self.sigma_s / self.sigma_t), beta)
+            beta = dr.select(scat, beta * self.albedo * (1.0 - T) / dr.maximum(q, 1e-30),
+                             dr.select(surf, beta * T / dr.maximum(1.0 - q, 1e-30), beta))
+            # -- medium vertex
             for bm in self.beams:
                 self._add(local, beta, "glow", scat, self._beam_line(y, scat, bm, sampler, d_in=ray.d))
             scat = scat & (k + 3 <= M)  # a later vertex still adds light
             spots = [src.si.p for src in sources]
             wo_m, w_m = self._continue_medium(ray.d, y, spots, sampler, scat)
             # -- surface vertex
-            bsdf = si.bsdf()
-            smooth = surf & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
+            smooth = surf & smooth_hit
             nee = smooth & (k + 2 <= M)
             for sb, src in zip(self.spot_beams, sources, strict=True):
                 v = self._spot_at_surface(si, nee, sb, src)
