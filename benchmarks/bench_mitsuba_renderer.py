@@ -423,6 +423,13 @@ def noise():
             cells += [f"{np.std(rel) * 100:.1f} %", f"{np.median(np.abs(rel)) * 100:.1f} %"]
         say(f"| {lo}-{hi} | {m.sum()} | " + " | ".join(cells) + " |")
     say()
+    core = (a.c["trail"] + b.c["trail"]) / 2
+    m = (core > 0.3 * core.max(axis=0, keepdims=True)) & (core > 0) & ~a.mask
+    rel = (a.c["trail"][m] - b.c["trail"][m]) / core[m] / np.sqrt(2)
+    say(f"Trail core ({m.sum()} pixels within 30 % of their column's peak, outside the mask): "
+        f"`trail` component std {np.std(rel) * 100:.1f} %, median abs "
+        f"{np.median(np.abs(rel)) * 100:.1f} % per pixel.")
+    say()
 
 
 def main(argv=None) -> int:

@@ -393,3 +393,34 @@ def test_excluded_components_leave_the_image(mi):
     np.testing.assert_allclose(a, sum(c.values()).astype(np.float32), rtol=1e-6)
     off = (c["beam_lit_surfaces"] + c["glow"]) > 1e-3 * kept
     assert off.sum() > 100 and np.all(a[off] > b[off])
+
+
+@pytest.mark.mitsuba
+def test_pinhole_camera_with_lens_distortion(mi):
+    """A pinhole camera with OpenCV distortion, through the walls: each sample's ray comes
+    from our camera model, so the Mitsuba mask is ours (measured: no pixel differs), and off
+    the trail the halo is ours times the walls' Fresnel transmission (measured 0.964 / 0.9583
+    = 1.006; 0.958 without the distortion, 1.000 without the walls). The trail is left out:
+    the 0.25 mm beam in 5 mm pixels gets few of a pixel's sub-pixel positions."""
+    import cv2
+
+    from scatterscan.simulator.render import beam_footprint
+
+    d = tiny_scene(walls=True)
+    d["cameras"] = [dict(name="front", model="pinhole", width=W, height=H,
+                         K=[[190.0, 0.0, 23.5], [0.0, 190.0, 17.5], [0.0, 0.0, 1.0]],
+                         R=[[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
+                         t=[0.0, -40.0, 1000.0], dist=[-0.15, 0.02, 0.0, 0.0, 0.0])]
+    sc, surfaces, prim_body, medium, cam, geo, r, total = _render(mi, d)
+    assert cam.model == "pinhole" and cam.wall is not None
+    ours_mask = object_masks(sc, cam, surfaces, prim_body)
+    assert ours_mask.sum() > 100
+    assert (r.mask(cam) ^ ours_mask).sum() <= 2
+    c = r.last_components
+    ours = render_camera(sc, cam, geo, surfaces, medium)
+    near = cv2.dilate(beam_footprint(cam, geo, sc).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    m = _rings(cam, geo, ((4, 40),))[0] & ~ours_mask & ~near
+    assert m.sum() > 1000
+    t = (1 - ((1.49 - 1) / 2.49) ** 2) * (1 - ((1.49 - 1.333) / 2.823) ** 2)
+    ratio = c["halo"][m].mean() / ours[m].mean()
+    assert abs(ratio / t - 1) < 0.02, ratio
