@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import subprocess
 import sys
 import time
@@ -93,18 +94,28 @@ def _render(toml: Path, scan: Path, variant: str, shots: int, spp: int, bracket:
     return None
 
 
-def run_scene(name: str, work: Path, shots: int, spp: int, resume: bool) -> dict:
+def run_scene(name: str, work: Path, shots: int, spp: int, resume: bool,
+              variants=tuple(VARIANTS), report_only: bool = False) -> dict:
     _, bracket = bs.SCENES[name]
     toml = bs.SCENES_DIR / f"{name}.toml"
     row = {"name": name}
     for variant in VARIANTS:
+        if variant not in variants:
+            continue
         scan = work / f"{name}-{variant}"
         res = work / f"{name}-{variant}-res"
         truth = work / f"{name}-{variant}.truth.csv"
+        timing = work / f"{name}-{variant}.render.json"
+        if timing.exists():
+            row[f"{variant}_render_s"] = json.loads(timing.read_text())["seconds"]
+        if report_only and not (res / "points.csv").exists():
+            continue
         if not (resume and (scan / "scan.toml").exists()):
             t0 = time.perf_counter()
             refused = _render(toml, scan, variant, shots, spp, bracket)
             row[f"{variant}_render_s"] = time.perf_counter() - t0
+            (work / f"{name}-{variant}.render.json").write_text(
+                json.dumps({"seconds": row[f"{variant}_render_s"], "refused": refused}))
             if refused:
                 row[variant] = None
                 row[f"{variant}_note"] = refused
@@ -127,12 +138,17 @@ def main(argv=None) -> int:
     ap.add_argument("--shots", type=int, default=4, help="first N shots of each scene")
     ap.add_argument("--spp", type=int, default=64, help="Mitsuba camera paths per pixel")
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--variants", default=",".join(VARIANTS),
+                    help="which renders: " + ", ".join(VARIANTS))
+    ap.add_argument("--report-only", action="store_true",
+                    help="write the table from the results in --work, rendering nothing")
     ap.add_argument("--out", type=Path, default=HERE / "independent.md")
     args = ap.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
     bs.write_scenes()
-    rows = [run_scene(n, args.work, args.shots, args.spp, args.resume)
-            for n in args.scenes.split(",")]
+    variants = tuple(args.variants.split(","))
+    rows = [run_scene(n, args.work, args.shots, args.spp, args.resume or args.report_only,
+                      variants, args.report_only) for n in args.scenes.split(",")]
     lines = [
         "# Independent benchmark set (Mitsuba renders, `python benchmarks/bench_independent.py"
         f" --shots {args.shots} --spp {args.spp}`)",
