@@ -152,88 +152,13 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
     if out.exists() and not force:
         raise SceneError(f"{out}: output folder exists (use --force to replace it)")
     surfaces, prim_body, medium, cams, backend = _renderer(renderer, scene, settings, mitsuba)
-    rng = np.random.default_rng(seed)
+    job = _Job(scene, cams, backend, (surfaces, prim_body, medium), np.random.default_rng(seed), noise,
+               bracket)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    tmp = _private_sibling(out)
     try:
-        # mkdtemp makes the folder private (0o700); the scan folder it becomes gets the
-        # permissions of any folder created here (0o777 less the umask)
-        umask = os.umask(0o022)
-        os.umask(umask)
-        tmp.chmod(0o777 & ~umask)
-        cam_files: dict[str, dict] = {c.name: {} for c in cams}
-        masks = {}
-        for cam in cams:
-            (tmp / cam.name).mkdir()
-            if scene.occlusion == "mask" or bracket:  # the mask file, the bracket's gain
-                masks[cam.name] = backend.mask(cam)
-            bg = backend.room(cam, with_objects=False)
-            fg = backend.room(cam, with_objects=True)
-            room_gain = 2.0**14 / scene.room_light
-            for name, img in (("background", bg), ("foreground", fg)):
-                img = expose_float(img, scene.sensor, rng, noise, gain=room_gain
-                                   / scene.sensor.exposure)
-                write_float_tiff(tmp / cam.name / f"{name}.tif", img)
-                cam_files[cam.name][name] = f"{cam.name}/{name}.tif"
-            if scene.occlusion == "mask":
-                m = masks[cam.name].astype(np.uint8)
-                if scene.mask_dilate_px:
-                    k = 2 * scene.mask_dilate_px + 1
-                    m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
-                write_png(tmp / cam.name / "mask.png", m * 255)
-                cam_files[cam.name]["mask"] = f"{cam.name}/mask.png"
-        shots_out = []
-        truth = []
-        total = len(scene.shots) * len(cams)
-        done = 0
-        gain = None
-        multi = any(s.beams is not None for s in scene.shots)
-        for shot in scene.shots:
-            geos = [trace_shot(scene, shot, surfaces, prim_body, medium, b)
-                    for b in range(len(shot.beam_list()))]
-            entry: dict = {"id": shot.id}
-            images, exposures = {}, []
-            rows = []
-            for b, geo in enumerate(geos):
-                rows.append({"shot": shot.id, "x": geo.spot[0], "y": geo.spot[1],
-                             "z": geo.spot[2]})
-                if multi:
-                    rows[-1]["beam"] = b + 1
-            for cam in cams:
-                rad = backend.shot(cam, geos)
-                for row, geo in zip(rows, geos, strict=True):
-                    uv = cam.project(geo.spot)
-                    row[f"u_{cam.name}"], row[f"v_{cam.name}"] = float(uv[0]), float(uv[1])
-                if bracket:
-                    if gain is None:
-                        outside = rad[~masks[cam.name]]
-                        gain = auto_gain(float(np.percentile(outside, 99.95)), scene.sensor)
-                    for t, q in expose_bracket(rad, scene.sensor, rng, gain, noise):
-                        f = f"{cam.name}/{shot.id}_{t:g}s.tif"
-                        write_uint_tiff(tmp / f, q, scene.sensor.bits)
-                        exposures.append({"camera": cam.name, "file": f, "time": t})
-                else:
-                    img = expose_float(rad, scene.sensor, rng, noise)
-                    f = f"{cam.name}/{shot.id}.tif"
-                    write_float_tiff(tmp / f, img)
-                    images[cam.name] = f
-                done += 1
-                if progress:
-                    progress("render", done, total)
-            if bracket:
-                entry["exposures"] = exposures
-            else:
-                entry["images"] = images
-            if len(geos) > 1:
-                entry["beams"] = len(geos)
-            if known_beam and len(geos) == 1:
-                entry["laser"] = {"origin": geos[0].origin.tolist(),
-                                  "direction": geos[0].direction.tolist()}
-            elif known_beam:
-                entry["lasers"] = [{"origin": g.origin.tolist(), "direction": g.direction.tolist()}
-                                   for g in geos]
-            shots_out.append(entry)
-            truth.extend(rows)
+        cam_files, masks = _write_rooms(job, tmp)
+        shots_out, truth = _write_shots(job, tmp, masks, known_beam, progress)
         manifest = {
             "format": "scatterscan-scan/1",
             "name": scene.name,
@@ -244,25 +169,147 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
             "shots": shots_out,
         }
         write_manifest(tmp / "scan.toml", manifest)
-        buf = io.StringIO()
-        cols = ["shot", "x", "y", "z"] + [f"{a}_{c.name}" for c in cams for a in ("u", "v")]
-        if multi:
-            cols.append("beam")
-        w = csv.DictWriter(buf, cols, lineterminator="\n")
-        w.writeheader()
-        for r in truth:
-            w.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
         if out.exists():
             shutil.rmtree(out)
         tmp.rename(out)
-        atomic_write_text(truth_csv, buf.getvalue())
-        surface_ply = None
-        tris = target_triangles(scene)
-        if len(tris):
-            surface_ply = write_mesh_ply(surface_path_for(out), tris)
-        elif surface_path_for(out).exists():
-            surface_path_for(out).unlink()
+        atomic_write_text(truth_csv, _truth_text(truth, cams))
+        surface_ply = _write_surface(scene, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return SimulationResult(out, truth_csv, truth, surface_ply)
+
+
+@dataclass
+class _Job:
+    """What every step of one :func:`simulate_scan` shares; ``rng`` is drawn from in a fixed
+    order (the rooms camera by camera, then the shots), so a seed gives the same files."""
+
+    scene: Scene
+    cams: list
+    backend: object
+    geometry: tuple  # (surfaces, prim_body, medium) of check_scene, for trace_shot
+    rng: np.random.Generator
+    noise: bool
+    bracket: bool
+
+
+def _private_sibling(out: Path) -> Path:
+    """A temporary folder beside ``out`` with the permissions a new folder gets here
+    (``mkdtemp`` makes it private, 0o700; the scan folder it becomes should not be)."""
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    umask = os.umask(0o022)
+    os.umask(umask)
+    tmp.chmod(0o777 & ~umask)
+    return tmp
+
+
+def _write_rooms(job: _Job, tmp: Path) -> tuple[dict[str, dict], dict[str, np.ndarray]]:
+    """Each camera's background and foreground images and its mask file; the files per
+    camera for the manifest, and the target masks (the mask file's, the bracket's gain)."""
+    scene = job.scene
+    cam_files: dict[str, dict] = {c.name: {} for c in job.cams}
+    masks = {}
+    for cam in job.cams:
+        (tmp / cam.name).mkdir()
+        if scene.occlusion == "mask" or job.bracket:
+            masks[cam.name] = job.backend.mask(cam)
+        bg = job.backend.room(cam, with_objects=False)
+        fg = job.backend.room(cam, with_objects=True)
+        room_gain = 2.0**14 / scene.room_light
+        for name, img in (("background", bg), ("foreground", fg)):
+            img = expose_float(img, scene.sensor, job.rng, job.noise, gain=room_gain / scene.sensor.exposure)
+            write_float_tiff(tmp / cam.name / f"{name}.tif", img)
+            cam_files[cam.name][name] = f"{cam.name}/{name}.tif"
+        if scene.occlusion == "mask":
+            m = masks[cam.name].astype(np.uint8)
+            if scene.mask_dilate_px:
+                k = 2 * scene.mask_dilate_px + 1
+                m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+            write_png(tmp / cam.name / "mask.png", m * 255)
+            cam_files[cam.name]["mask"] = f"{cam.name}/mask.png"
+    return cam_files, masks
+
+
+def _write_shots(job: _Job, tmp: Path, masks: dict[str, np.ndarray], known_beam: bool,
+                 progress: Callable[[str, int, int], None] | None) -> tuple[list[dict], list[dict]]:
+    """Render and write every shot: the manifest's ``[[shots]]`` entries and the truth rows."""
+    scene, shots_out, truth = job.scene, [], []
+    total, done = len(scene.shots) * len(job.cams), 0
+    gain: list[float] = []  # the bracket's gain, set by the first camera's first shot
+    multi = any(s.beams is not None for s in scene.shots)
+    for shot in scene.shots:
+        geos = [trace_shot(scene, shot, *job.geometry, b) for b in range(len(shot.beam_list()))]
+        rows = [{"shot": shot.id, "x": g.spot[0], "y": g.spot[1], "z": g.spot[2]}
+                | ({"beam": b + 1} if multi else {}) for b, g in enumerate(geos)]
+        entry: dict = {"id": shot.id}
+        images, exposures = {}, []
+        for cam in job.cams:
+            rad = job.backend.shot(cam, geos)
+            for row, geo in zip(rows, geos, strict=True):
+                uv = cam.project(geo.spot)
+                row[f"u_{cam.name}"], row[f"v_{cam.name}"] = float(uv[0]), float(uv[1])
+            if job.bracket:
+                exposures += _write_bracket(job, tmp, cam, shot.id, rad, masks, gain)
+            else:
+                f = f"{cam.name}/{shot.id}.tif"
+                write_float_tiff(tmp / f, expose_float(rad, scene.sensor, job.rng, job.noise))
+                images[cam.name] = f
+            done += 1
+            if progress:
+                progress("render", done, total)
+        entry.update({"exposures": exposures} if job.bracket else {"images": images})
+        entry.update(_beams_entry(geos, known_beam))
+        shots_out.append(entry)
+        truth.extend(rows)
+    return shots_out, truth
+
+
+def _write_bracket(job: _Job, tmp: Path, cam, shot_id: str, rad: np.ndarray,
+                   masks: dict[str, np.ndarray], gain: list[float]) -> list[dict]:
+    """One camera's exposure bracket of a shot as integer TIFFs; ``gain`` (one value for the
+    whole scan) is set from the first image's brightest light outside the target."""
+    sensor = job.scene.sensor
+    if not gain:
+        gain.append(auto_gain(float(np.percentile(rad[~masks[cam.name]], 99.95)), sensor))
+    exposures = []
+    for t, q in expose_bracket(rad, sensor, job.rng, gain[0], job.noise):
+        f = f"{cam.name}/{shot_id}_{t:g}s.tif"
+        write_uint_tiff(tmp / f, q, sensor.bits)
+        exposures.append({"camera": cam.name, "file": f, "time": t})
+    return exposures
+
+
+def _beams_entry(geos: list, known_beam: bool) -> dict:
+    """A shot's ``beams`` count (several beams) and, with ``known_beam``, its ``laser`` or
+    ``lasers``."""
+    entry: dict = {"beams": len(geos)} if len(geos) > 1 else {}
+    if known_beam and len(geos) == 1:
+        entry["laser"] = {"origin": geos[0].origin.tolist(), "direction": geos[0].direction.tolist()}
+    elif known_beam:
+        entry["lasers"] = [{"origin": g.origin.tolist(), "direction": g.direction.tolist()} for g in geos]
+    return entry
+
+
+def _truth_text(truth: list[dict], cams: list) -> str:
+    """``NAME.truth.csv``: the spots and their projections, 6 decimals."""
+    buf = io.StringIO()
+    cols = ["shot", "x", "y", "z"] + [f"{a}_{c.name}" for c in cams for a in ("u", "v")]
+    if any("beam" in r for r in truth):
+        cols.append("beam")
+    w = csv.DictWriter(buf, cols, lineterminator="\n")
+    w.writeheader()
+    for r in truth:
+        w.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
+    return buf.getvalue()
+
+
+def _write_surface(scene: Scene, out: Path) -> Path | None:
+    """The targets' true surface beside the folder (none without triangles: a stale one is
+    removed)."""
+    tris = target_triangles(scene)
+    if len(tris):
+        return write_mesh_ply(surface_path_for(out), tris)
+    if surface_path_for(out).exists():
+        surface_path_for(out).unlink()
+    return None
