@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 
 from scatterscan.calibrate.errors import CalibrationError
-from scatterscan.calibrate.manifest_edit import set_medium, update_cameras, update_cameras_text
+from scatterscan.calibrate.manifest_edit import (
+    set_camera_table,
+    set_camera_table_text,
+    set_medium,
+    update_cameras,
+    update_cameras_text,
+)
 from scatterscan.geometry.camera import Camera
 from scatterscan.io.scan import load_scan
 
@@ -143,3 +149,61 @@ def test_errors_name_the_file(tmp_path):
     p.write_text("format = \n")
     with pytest.raises(CalibrationError, match=r"scan.toml: invalid TOML"):
         update_cameras(p, [NEW_FRONT])
+
+
+PSF_VALUES = {"core_px": 0.7, "tail_fraction": 0.005, "tail_px": 15.0, "tail_power": 1.5}
+
+
+def test_camera_table_added_after_the_cameras_last_key():
+    out = set_camera_table_text(MANIFEST, "side", "psf", PSF_VALUES)
+    assert out == MANIFEST.replace(
+        'mask = "side/mask.png"\n',
+        'mask = "side/mask.png"\npsf = { core_px = 0.7, tail_fraction = 0.005, tail_px = 15.0, tail_power = 1.5 }\n')
+    data = tomllib.loads(out)
+    assert data["cameras"][1]["psf"] == PSF_VALUES and "psf" not in data["cameras"][0]
+
+
+def test_camera_table_set_in_place_keeps_comments_and_other_keys():
+    text = MANIFEST.replace('channel = "g"\n', 'channel = "g"\npsf = { tail_px = 3.0, note = "old" }  # lens\n')
+    out = set_camera_table_text(text, "front", "psf", PSF_VALUES)
+    assert out == text.replace(
+        'psf = { tail_px = 3.0, note = "old" }  # lens',
+        'psf = { tail_px = 15.0, note = "old", core_px = 0.7, tail_fraction = 0.005, tail_power = 1.5 }  # lens')
+    assert set_camera_table_text(out, "front", "psf", PSF_VALUES) == out  # the same values: the same text
+
+
+def test_camera_sub_table_set_where_its_values_stand():
+    text = MANIFEST.replace("\n# shots follow", "\n[cameras.psf]  # measured\ncore_px = 1.0  # px\n"
+                            "tail_px = 9.0\n\n# shots follow")
+    out = set_camera_table_text(text, "side", "psf", PSF_VALUES)
+    assert "[cameras.psf]  # measured\ncore_px = 0.7  # px\ntail_px = 15.0\n" \
+           "tail_fraction = 0.005\ntail_power = 1.5\n\n# shots follow" in out
+    assert tomllib.loads(out)["cameras"][1]["psf"] == PSF_VALUES
+
+
+@pytest.mark.parametrize(("text", "camera", "message"), [
+    (MANIFEST, "top", r"scan.toml: no camera 'top' in \[\[cameras\]\]"),
+    (MANIFEST.replace('channel = "g"\n', 'channel = "g"\npsf.core_px = 1.0\n'), "front",
+     r"scan.toml: cameras\[0\].psf: written as dotted keys"),
+    ('format = "scatterscan-scan/1"\ncameras = [{ name = "a" }]\n', "a", "cameras: written as an inline array"),
+])
+def test_camera_table_errors(text, camera, message):
+    with pytest.raises(CalibrationError, match=message):
+        set_camera_table_text(text, camera, "psf", PSF_VALUES)
+
+
+def test_set_camera_table_file_validates_the_keys(tmp_path):
+    scan = tmp_path / "scan"
+    (scan / "front").mkdir(parents=True)
+    (scan / "side").mkdir()
+    for f in ("front/mask.png", "side/mask.png", "front/p01.tif", "side/p01.tif"):
+        (scan / f).write_bytes(b"")
+    (scan / "scan.toml").write_text(MANIFEST)
+    set_camera_table(scan, "front", "psf", PSF_VALUES)
+    assert load_scan(scan).camera_spec("front").psf.tail_px == 15.0
+    before = (scan / "scan.toml").read_text()
+    with pytest.raises(CalibrationError, match=r"cameras\[0\]\.psf\.tail_fraction: input should be less than 0.5"):
+        set_camera_table(scan, "front", "psf", {**PSF_VALUES, "tail_fraction": 0.6})
+    assert (scan / "scan.toml").read_text() == before  # not written
+    with pytest.raises(CalibrationError, match="not found"):
+        set_camera_table(tmp_path / "none", "front", "psf", PSF_VALUES)

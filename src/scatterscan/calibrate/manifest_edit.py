@@ -8,7 +8,11 @@ it was (comments, order, spacing, other keys such as ``mask`` or ``channel``):
   stand (a trailing comment on the line is kept); a missing key is added after the
   table's last key; ``dist`` is removed from a camera that becomes orthographic;
 * a camera not in the file becomes a new ``[[cameras]]`` table after the last one;
-* :func:`set_medium` does the same for the ``[medium]`` table's values.
+* :func:`set_medium` does the same for the ``[medium]`` table's values;
+* :func:`set_camera_table` sets keys of a table of one camera (``[[cameras]] psf = {...}``),
+  its other keys kept: an inline table is rewritten in place (its comment kept), a
+  ``[cameras.KEY]`` sub-table's values are set where they stand, and a camera without
+  the table gets a new inline table after its last key.
 
 The file is scanned with a small TOML lexer (table headers, keys, values including
 multi-line arrays and strings, comments). The result is parsed again with
@@ -34,7 +38,8 @@ from ..geometry.camera import Camera
 from ..io.scan import FORMAT, MANIFEST_NAME, ScanError, dumps_toml, validate_manifest, write_manifest
 from .errors import CalibrationError
 
-__all__ = ["update_cameras", "set_medium", "update_cameras_text", "set_medium_text"]
+__all__ = ["update_cameras", "set_camera_table", "set_camera_table_text", "set_medium", "update_cameras_text",
+           "set_medium_text"]
 
 _CAMERA_KEYS = ("model", "width", "height", "K", "R", "t", "dist")
 _BARE = re.compile(r"[A-Za-z0-9_-]+")
@@ -448,3 +453,98 @@ def set_medium(path: str | os.PathLike[str], medium: Mapping[str, float], *, val
         raise CalibrationError(f"{p}: not found (a scan folder holds a {MANIFEST_NAME})")
     raw = _read(p)
     return _write(p, raw, set_medium_text(raw, medium, str(p)), validate)
+
+
+def _camera_table(tables: list[_Table], before: Mapping[str, Any], camera: str, key: str, where: str
+                  ) -> tuple[_Table, _Table | None, str]:
+    """The ``[[cameras]]`` table named ``camera``, its ``[cameras.KEY]`` sub-table (the
+    tables after it up to the next ``[[cameras]]`` belong to it) or None, and its key path."""
+    arrays = [i for i, t in enumerate(tables) if t.array and t.name == ("cameras",)]
+    for n, i in enumerate(arrays):
+        if str(before["cameras"][n].get("name")) != camera:
+            continue
+        stop = arrays[n + 1] if n + 1 < len(arrays) else len(tables)
+        sub = next((t for t in tables[i + 1:stop] if not t.array and t.name == ("cameras", key)), None)
+        return tables[i], sub, f"cameras[{n}]"
+    raise CalibrationError(f"{where}: no camera {camera!r} in [[cameras]]")
+
+
+def set_camera_table_text(text: str, camera: str, key: str, values: Mapping[str, float],
+                          where: str = MANIFEST_NAME) -> str:
+    """The manifest text with the keys ``values`` of camera ``camera``'s table ``key`` set
+    (its other keys kept; see the module doc); other bytes kept.
+
+    Raises
+    ------
+    CalibrationError
+        Text that is not TOML, cameras written inline, no such camera, or ``key`` written
+        as dotted keys (``psf.core_px = ...``, not editable in place).
+    """
+    before, _, tables = _parse_editable(
+        text, where, "cameras", "written as an inline array; use [[cameras]] tables to edit it in place")
+    t, sub, loc = _camera_table(tables, before, camera, key, where)
+    if any(kv.key[0] == key and len(kv.key) > 1 for kv in t.items):
+        raise CalibrationError(f"{where}: {loc}.{key}: written as dotted keys; use an inline table "
+                               f"({key} = {{...}}) to edit it in place")
+    vals = {k: float(v) for k, v in values.items()}
+    old = next(c for c in before["cameras"] if str(c.get("name")) == camera).get(key, {})
+    merged = {**old, **vals}
+    nl = _newline(text)
+    inline = "{ " + ", ".join(f"{k} = {_value_text(v, nl)}" for k, v in merged.items()) + " }"
+    kv = next((kv for kv in t.items if kv.key == (key,)), None)
+    if kv is not None:
+        edits = [(kv.value_start, kv.value_end, inline)]
+    elif sub is not None:
+        edits = _sub_table_edits(text, sub, vals)
+    else:
+        end = _table_body_end(t)
+        edits = [(end, end, ("" if text[end - 1] == "\n" else nl) + f"{key} = {inline}{nl}")]
+    out = _apply(text, edits)
+    _verify_camera_table(before, out, camera, key, vals, where)
+    return out
+
+
+def _sub_table_edits(text: str, sub: _Table, vals: Mapping[str, float]) -> list[tuple[int, int, str]]:
+    """Edits of a ``[cameras.KEY]`` sub-table: its values where they stand, the others
+    added after its last key."""
+    nl = _newline(text)
+    present = {k.key: k for k in sub.items}
+    edits = [(present[(k,)].value_start, present[(k,)].value_end, _value_text(v, nl))
+             for k, v in vals.items() if (k,) in present]
+    extra = "".join(f"{k} = {_value_text(v, nl)}{nl}" for k, v in vals.items() if (k,) not in present)
+    if extra:
+        end = _table_body_end(sub)
+        edits.append((end, end, ("" if text[end - 1] == "\n" else nl) + extra))
+    return edits
+
+
+def _verify_camera_table(before: Mapping[str, Any], out: str, camera: str, key: str,
+                         vals: Mapping[str, float], where: str) -> None:
+    after = tomllib.loads(out)
+    want = [dict(c) for c in before["cameras"]]
+    for c in want:
+        if str(c.get("name")) == camera:
+            c[key] = {**c.get(key, {}), **vals}
+    if after.get("cameras") != want or {k: v for k, v in after.items() if k != "cameras"} != {
+            k: v for k, v in before.items() if k != "cameras"}:
+        raise CalibrationError(f"{where}: internal error: the edited camera {camera!r} does not read back "
+                               "as written")
+
+
+def set_camera_table(path: str | os.PathLike[str], camera: str, key: str, values: Mapping[str, float],
+                     *, validate: bool = True) -> Path:
+    """Set camera ``camera``'s table ``key`` of an existing scan manifest in place
+    (:func:`set_camera_table_text`).
+
+    Raises
+    ------
+    CalibrationError
+        Missing or invalid manifest, no such camera, or an invalid result (naming the key).
+    """
+    p = Path(path)
+    if p.is_dir():
+        p = p / MANIFEST_NAME
+    if not p.is_file():
+        raise CalibrationError(f"{p}: not found (a scan folder holds a {MANIFEST_NAME})")
+    raw = _read(p)
+    return _write(p, raw, set_camera_table_text(raw, camera, key, values, str(p)), validate)

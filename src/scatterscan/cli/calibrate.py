@@ -1,4 +1,4 @@
-"""``scatterscan calibrate cameras | beam | galvo | medium`` (Typer, thin).
+"""``scatterscan calibrate cameras | beam | galvo | medium | psf`` (Typer, thin).
 
 Every command parses its options and calls the Python API of
 :mod:`scatterscan.calibrate`. Errors in the input are one line on stderr
@@ -23,7 +23,7 @@ from ..calibrate.errors import CalibrationError
 __all__ = ["calibrate_app"]
 
 calibrate_app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
-                            help="Calibrate a rig: cameras, laser beams, a galvanometer, the medium.")
+                            help="Calibrate a rig: cameras, laser beams, a galvanometer, the medium, a lens's PSF.")
 _err = Console(stderr=True)
 
 
@@ -320,3 +320,49 @@ def medium(
         typer.echo(f"g = {est.g:.3f} (not estimated: {est.info.get('note', 'held')})")
     if write:
         typer.echo(f"wrote [medium] of {s.manifest_path}")
+
+
+@calibrate_app.command()
+def psf(
+    scan: Annotated[Path, typer.Argument(help="Scan folder whose camera's lens PSF to measure (written in place).")],
+    camera: Annotated[str, typer.Option(help="The camera whose lens it is.")],
+    image: Annotated[list[Path] | None, typer.Option(
+        help="Image of a point source by that camera (repeat with --time for a bracket).")] = None,
+    time: Annotated[list[float] | None, typer.Option(help="Exposure time of each --image, s.")] = None,
+    shot: Annotated[str | None, typer.Option(
+        help="Instead of --image: a shot of SCAN whose lit spot is seen in clear water or air.")] = None,
+    tail_power: Annotated[float | None, typer.Option(help="Hold the tail's power at this value (> 1).")] = None,
+    inner_px: Annotated[float | None, typer.Option(
+        help="Radius holding the source, px (default 6 x its width).")] = None,
+    write: Annotated[bool, typer.Option(help="Write [[cameras]] psf into SCAN/scan.toml.")] = True,
+    json_out: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """Fit a camera lens's point-spread function (core, glare tail) to an image of a point source."""
+    from ..calibrate.manifest_edit import set_camera_table
+    from ..calibrate.psf import PSFFitSettings, calibrate_psf
+
+    files = None
+    if image:
+        times = list(time) if time else [None] * len(image)
+        if len(times) != len(image):
+            _fail(f"--time: give one per --image ({len(image)} images, {len(times)} times)")
+        files = list(zip(image, times, strict=True))
+    elif time:
+        _fail("--time: only with --image")
+    try:
+        cal = calibrate_psf(scan, camera, files, shot, PSFFitSettings(tail_power=tail_power, inner_px=inner_px))
+        if write:
+            set_camera_table(scan, camera, "psf", cal.psf.as_dict())
+    except CalibrationError as e:
+        _fail(str(e))
+    if json_out:
+        _print_json({"camera": camera, **cal.summary(), "written": write})
+        return
+    p, e = cal.psf, cal.errors
+    typer.echo(f"{camera}: tail_fraction = {p.tail_fraction:.4g} +- {e['tail_fraction']:.2g}, tail_px = "
+               f"{p.tail_px:.4g} +- {e['tail_px']:.2g}, tail_power = {p.tail_power:.4g} +- {e['tail_power']:.2g}; "
+               f"core_px = {p.core_px:.3g} (with the source's own size: an upper bound)")
+    typer.echo(f"  source at ({cal.centre[0]:.1f}, {cal.centre[1]:.1f}), rings {cal.inner_px:.0f}-"
+               f"{cal.outer_px:.0f} px, reduced chi2 {cal.chi2:.2f}")
+    if write:
+        typer.echo(f"wrote [[cameras]] psf of {camera} in {Path(scan) / 'scan.toml' if Path(scan).is_dir() else scan}")

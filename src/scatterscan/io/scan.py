@@ -36,6 +36,10 @@ Compatible extensions (optional keys, not in the spec)
   float and RAW files are linear, 16-bit files are linear, 8-bit files are
   non-linear camera output (response calibrated from the bracket). See
   :mod:`scatterscan.io.hdr`.
+* ``[[cameras]] psf = {core_px, tail_fraction, tail_px, tail_power}``: the camera
+  lens's point-spread function (:mod:`scatterscan.physics.psf`), as measured by
+  ``scatterscan calibrate psf``; the reconstruction removes its tail from every image
+  of the camera. See ``docs/lens-psf.md``.
 """
 
 from __future__ import annotations
@@ -74,6 +78,7 @@ __all__ = [
     "Laser",
     "Manifest",
     "Medium",
+    "PSFSpec",
     "Scan",
     "ScanError",
     "Shot",
@@ -173,6 +178,20 @@ class Tank(_Model):
         return self
 
 
+class PSFSpec(_Model):
+    """``[[cameras]] psf``: the lens's point-spread function (px), every key required.
+
+    The ranges are those of :class:`scatterscan.physics.psf.PSF`: a core of
+    ``core_px >= 0``, a tail that holds less light than the core (its removal converges)
+    and falls fast enough to hold a finite amount (``tail_power > 1``).
+    """
+
+    core_px: Annotated[Float, Field(ge=0)]
+    tail_fraction: Annotated[Float, Field(ge=0, lt=0.5)]
+    tail_px: Annotated[Float, Field(gt=0)]
+    tail_power: Annotated[Float, Field(gt=1)]
+
+
 class CameraSpec(_Model):
     """One ``[[cameras]]`` entry."""
 
@@ -189,6 +208,7 @@ class CameraSpec(_Model):
     foreground: RelPath | None = None
     mask: RelPath | None = None
     response: Literal["auto", "linear", "nonlinear"] = "auto"
+    psf: PSFSpec | None = None
 
     @field_validator("K")
     @classmethod

@@ -3,7 +3,9 @@
 :func:`load_shot_images` reads the files of one shot (one thread per camera), merges a
 bracket into an HDR (:mod:`scatterscan.io.hdr`), clips the radiance at 0 in place (the
 stages read the HDR's own float32 array, never a float64 copy: ``docs/performance.md``)
-and refuses an image that is dark, negative or not finite, naming its file.
+and refuses an image that is dark, negative or not finite, naming its file. A camera
+whose manifest entry has a lens ``psf`` gets the PSF's tail removed from its radiance
+(:func:`correct_glare`), before any other stage sees it (``docs/lens-psf.md``).
 """
 
 from __future__ import annotations
@@ -18,10 +20,11 @@ from ..errors import ShotError
 from ..geometry.camera import Camera
 from ..io.hdr import HDR, HDRError, clip_radiance, merge_files
 from ..io.imageio import ImageError
-from ..io.scan import Scan
+from ..io.scan import CameraSpec, Scan
+from ..physics.psf import PSF, remove_tail
 from ..threads import per_camera_or_raise
 
-__all__ = ["ShotImages", "camera_radiance", "load_shot_images"]
+__all__ = ["ShotImages", "camera_psf", "camera_radiance", "correct_glare", "load_shot_images"]
 
 #: Pixels of the regular subsample whose 99.9th percentile is the image's level for the
 #: dark and negative checks (a full sort of a 16 Mpx image takes a second).
@@ -63,6 +66,21 @@ def camera_radiance(scan: Scan, files: list[tuple[Path, float | None]], cam: Cam
     return merge_files(files, spec.channel, response=spec.response, shape=(cam.height, cam.width))
 
 
+def camera_psf(spec: CameraSpec) -> PSF | None:
+    """The lens PSF of a camera's manifest entry (``[[cameras]] psf``), or None."""
+    return None if spec.psf is None else PSF(**spec.psf.model_dump())
+
+
+def correct_glare(radiance: NDArray[np.float32], psf: PSF | None) -> NDArray[np.float32]:
+    """The radiance without the lens's glare: the PSF's tail removed
+    (:func:`scatterscan.physics.psf.remove_tail`), clipped at 0 again (the glare removed
+    from a dark pixel may exceed its noisy value); ``radiance`` itself without a tail."""
+    if psf is None or not psf.has_tail:
+        return radiance
+    out = remove_tail(radiance, psf).astype(np.float32)
+    return np.maximum(out, 0.0, out=out)
+
+
 def _checked(hdr: HDR, where: str) -> NDArray[np.float32]:
     """The HDR's radiance clipped at 0 in place, after the checks (``where``: its file)."""
     rad = hdr.radiance
@@ -95,7 +113,8 @@ def load_shot_images(scan: Scan, shot_id: str, refraction: bool = True) -> ShotI
             hdr = camera_radiance(scan, files[name], cams[name])
         except (ImageError, HDRError) as e:
             raise ShotError("bad_image", str(e)) from None
-        return _checked(hdr, files[name][0][0].name), np.asarray(hdr.saturated, bool)
+        img = _checked(hdr, files[name][0][0].name)
+        return correct_glare(img, camera_psf(scan.camera_spec(name))), np.asarray(hdr.saturated, bool)
 
     names = [n for n in cams if n in files]
     done = per_camera_or_raise(load, names)

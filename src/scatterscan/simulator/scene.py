@@ -24,6 +24,7 @@ from ..constants import (
 )
 from ..geometry.camera import Camera
 from ..geometry.primitives import Surfaces
+from ..io.scan import PSFSpec
 from ..physics.medium import Medium, preset
 
 __all__ = [
@@ -161,7 +162,9 @@ class Body(_Model):
 
 
 class CameraSpec(_Model):
-    """A camera, with the manifest's fields."""
+    """A camera, with the manifest's fields; ``psf``: its lens's point-spread function,
+    applied to the rendered radiance before the sensor (not written to the manifest:
+    a rig measures it with ``scatterscan calibrate psf``)."""
 
     name: str = Field(pattern=r"^[A-Za-z0-9_-]+$")
     model: Literal["orthographic", "pinhole"] = "orthographic"
@@ -171,6 +174,7 @@ class CameraSpec(_Model):
     R: list[list[float]]
     t: Vec3
     dist: list[float] | None = None
+    psf: PSFSpec | None = None
 
     def camera(self) -> Camera:
         return Camera(self.name, self.model, self.width, self.height, np.array(self.K),

@@ -22,6 +22,7 @@ from ..fileutil import atomic_write_text
 from ..geometry.mesh import write_mesh_ply
 from ..io.imageio import write_float_tiff, write_png, write_uint_tiff
 from ..io.scan import write_manifest
+from .lens import through_lens
 from .render import RenderSettings, check_scene, object_masks, render_camera, room_light, trace_shot
 from .scene import Scene, SceneError
 from .sensor import auto_gain, expose_bracket, expose_float
@@ -109,6 +110,7 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
         tmp.chmod(0o777 & ~umask)
         cam_files: dict[str, dict] = {c.name: {} for c in cams}
         masks = {}
+        lens = {c.name: c.psf for c in scene.cameras}
         for cam in cams:
             (tmp / cam.name).mkdir()
             if scene.occlusion == "mask" or bracket:  # the mask file, the bracket's gain
@@ -117,8 +119,8 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
             fg = room_light(scene, cam, surfaces, prim_body, with_objects=True)
             room_gain = 2.0**14 / scene.room_light
             for name, img in (("background", bg), ("foreground", fg)):
-                img = expose_float(img, scene.sensor, rng, noise, gain=room_gain
-                                   / scene.sensor.exposure)
+                img = expose_float(through_lens(img, lens[cam.name]), scene.sensor, rng, noise,
+                                   gain=room_gain / scene.sensor.exposure)
                 write_float_tiff(tmp / cam.name / f"{name}.tif", img)
                 cam_files[cam.name][name] = f"{cam.name}/{name}.tif"
             if scene.occlusion == "mask":
@@ -150,6 +152,7 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
                 rad = render_camera(scene, cam, geos[0], surfaces, medium, settings)
                 for geo in geos[1:]:
                     rad += render_camera(scene, cam, geo, surfaces, medium, settings)
+                rad = through_lens(rad, lens[cam.name])
                 for row, geo in zip(rows, geos, strict=True):
                     uv = cam.project(geo.spot)
                     row[f"u_{cam.name}"], row[f"v_{cam.name}"] = float(uv[0]), float(uv[1])
