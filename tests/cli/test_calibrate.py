@@ -139,5 +139,76 @@ def test_main_app_has_the_calibrate_commands():
 
     r = CliRunner().invoke(main_app, ["calibrate", "--help"])
     assert r.exit_code == 0, r.output
-    for cmd in ("cameras", "beam", "galvo", "medium"):
+    for cmd in ("cameras", "beam", "galvo", "medium", "psf"):
         assert cmd in r.output
+
+
+POINT_MANIFEST = '''format = "scatterscan-scan/1"
+shots = [{ id = "p01", images = { front = "front/p01.tif" } }]
+
+[[cameras]]  # the lens to measure
+name = "front"
+model = "orthographic"
+width = 256
+height = 256
+K = [[1.0, 0.0, 127.5], [0.0, 1.0, 127.5], [0.0, 0.0, 1.0]]
+R = [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]
+t = [0.0, 0.0, 4000.0]
+'''
+
+
+@pytest.fixture
+def point_scan(tmp_path):
+    """A one-camera scan whose shot p01 (also ``pt.tif`` beside it) is a point through a
+    lens of a 0.7 px core and 0.5 % of its light in a 15 px tail of power 1.5."""
+    from scatterscan.io.imageio import write_float_tiff
+    from scatterscan.physics.psf import PSF, convolve
+
+    img = np.zeros((256, 256))
+    img[128, 120] = 1e9
+    img = np.random.default_rng(0).poisson(convolve(img, PSF(0.7, 0.005, 15.0, 1.5)) + 100.0)
+    scan = tmp_path / "scan"
+    (scan / "front").mkdir(parents=True)
+    (scan / "scan.toml").write_text(POINT_MANIFEST)
+    for f in ("front/p01.tif", "pt.tif"):
+        write_float_tiff(scan / f, img.astype(np.float32))
+    return scan
+
+
+def test_psf_writes_the_camera_psf_in_place(point_scan):
+    r = runner.invoke(app, ["calibrate", "psf", str(point_scan), "--camera", "front",
+                            "--image", str(point_scan / "pt.tif"), "--json"])
+    assert r.exit_code == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["camera"] == "front" and out["written"] is True
+    text = (point_scan / "scan.toml").read_text()
+    assert text.startswith(POINT_MANIFEST)  # the comment and every other key kept
+    psf = tomllib.loads(text)["cameras"][0]["psf"]
+    assert psf == out["psf"]
+    assert psf["tail_fraction"] == pytest.approx(0.005, rel=0.02)
+    assert psf["tail_px"] == pytest.approx(15.0, rel=0.03)
+    assert psf["tail_power"] == pytest.approx(1.5, abs=0.02)
+
+
+def test_psf_from_a_shot_without_writing(point_scan):
+    r = runner.invoke(app, ["calibrate", "psf", str(point_scan), "--camera", "front", "--shot", "p01",
+                            "--tail-power", "1.5", "--no-write"])
+    assert r.exit_code == 0, r.stderr
+    assert r.stdout.startswith("front: tail_fraction = 0.00")
+    assert "tail_power = 1.5 +- 0" in r.stdout and "wrote" not in r.stdout
+    assert (point_scan / "scan.toml").read_text() == POINT_MANIFEST
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--camera", "top", "--shot", "p01"], "no camera 'top' (cameras: front)"),
+    (["--camera", "front", "--image", "pt.tif", "--time", "1", "--time", "2"],
+     "--time: give one per --image (1 images, 2 times)"),
+    (["--camera", "front", "--time", "1", "--shot", "p01"], "--time: only with --image"),
+    (["--camera", "front"], "as image files or as a shot of the scan, not both"),
+    (["--camera", "front", "--shot", "p01", "--tail-power", "0.5"], "tail_power: must be > 1"),
+])
+def test_psf_errors(point_scan, args, message):
+    args = [str(point_scan / a) if a.endswith(".tif") else a for a in args]
+    r = runner.invoke(app, ["calibrate", "psf", str(point_scan), *args])
+    _one_error_line(r, message)
+    assert (point_scan / "scan.toml").read_text() == POINT_MANIFEST

@@ -239,6 +239,10 @@ def test_write_manifest_validates(tmp_path: Path) -> None:
 
 
 # -------------------------------------------------------------- bad manifests
+#: A lens PSF (``[[cameras]] psf``, ``docs/lens-psf.md``).
+LENS_PSF = {"core_px": 0.7, "tail_fraction": 0.005, "tail_px": 15.0, "tail_power": 1.5}
+
+
 def _set(path: tuple, value):
     def modify(d: dict) -> None:
         for k in path[:-1]:
@@ -409,6 +413,13 @@ BAD = [
     ),
     (_set(("cameras", 0, "mask"), ""), "cameras[0].mask: must be a non-empty relative path"),
     (_set(("name",), 3), "name: input should be a valid string (got 3)"),
+    (_set(("cameras", 0, "psf"), {**LENS_PSF, "tail_fraction": 0.6}),
+     "cameras[0].psf.tail_fraction: input should be less than 0.5 (got 0.6)"),
+    (_set(("cameras", 1, "psf"), {**LENS_PSF, "tail_power": 1.0}),
+     "cameras[1].psf.tail_power: input should be greater than 1 (got 1.0)"),
+    (_set(("cameras", 0, "psf"), {k: v for k, v in LENS_PSF.items() if k != "tail_px"}),
+     "cameras[0].psf.tail_px: missing required key"),
+    (_set(("cameras", 0, "psf"), {**LENS_PSF, "ring_px": 3.0}), "cameras[0].psf.ring_px: unknown key"),
 ]
 
 
@@ -448,6 +459,13 @@ def test_response_extension(tmp_path: Path) -> None:
     assert scan.camera_spec("right").response == "auto"
     # the default is not written back (readers that only know the spec stay happy)
     assert "response" not in dumps_toml(load_scan(tmp_path / "scan").manifest.cameras[1])
+
+
+def test_psf_extension(tmp_path: Path) -> None:
+    scan = _load_modified(tmp_path, _set(("cameras", 0, "psf"), LENS_PSF))
+    assert scan.camera_spec("left").psf.model_dump() == LENS_PSF
+    assert scan.camera_spec("right").psf is None
+    assert "psf" not in dumps_toml(scan.manifest.cameras[1])  # none: not written back
 
 
 # ------------------------------------------------------------- folder checks

@@ -149,3 +149,9 @@ def test_convolution_is_linear_and_positive(eps: float, s: float, p: float, core
     ca, cb = convolve(a, psf), convolve(b, psf)
     assert np.allclose(convolve(2.0 * a + b, psf), 2.0 * ca + cb, rtol=1e-12, atol=1e-14)
     assert ca.min() > -1e-14 and ca.sum() <= a.sum() * (1 + 1e-12)
+
+
+def test_as_dict_names_the_manifest_keys() -> None:
+    psf = PSF(0.7, 0.005, 15.0, 1.5)
+    assert psf.as_dict() == {"core_px": 0.7, "tail_fraction": 0.005, "tail_px": 15.0, "tail_power": 1.5}
+    assert PSF(**psf.as_dict()) == psf
