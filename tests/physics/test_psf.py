@@ -155,3 +155,14 @@ def test_as_dict_names_the_manifest_keys() -> None:
     psf = PSF(0.7, 0.005, 15.0, 1.5)
     assert psf.as_dict() == {"core_px": 0.7, "tail_fraction": 0.005, "tail_px": 15.0, "tail_power": 1.5}
     assert PSF(**psf.as_dict()) == psf
+
+
+def test_float32_images_in_single_precision() -> None:
+    img = np.zeros((60, 80))
+    img[30, 20] = 1e4
+    img += np.random.default_rng(3).random(img.shape) * 1e-2
+    psf = PSF(0.7, 0.005, 15.0, 1.5)
+    for f in (lambda x: convolve(x, psf), lambda x: remove_tail(x, psf)):
+        ref, single = f(img), f(img.astype(np.float32))
+        assert single.dtype == np.float32
+        assert np.abs(single - ref).max() < 1e-6 * ref.max()

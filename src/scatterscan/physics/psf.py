@@ -205,9 +205,10 @@ def _fft_shape(shape: tuple[int, int]) -> tuple[int, int]:
 
 
 @lru_cache(maxsize=4)
-def _spectrum(psf: PSF, part: Part, shape: tuple[int, int]) -> NDArray[np.complex128]:
+def _spectrum(psf: PSF, part: Part, shape: tuple[int, int], single: bool) -> NDArray[np.complexfloating]:
     """The real FFT of the kernel of every offset within the frame ``shape``, laid out
-    circularly (offset ``d`` at index ``d mod N``) on the :func:`_fft_shape` grid."""
+    circularly (offset ``d`` at index ``d mod N``) on the :func:`_fft_shape` grid;
+    complex64 when ``single``."""
     n = _fft_shape(shape)
     circ = []
     for size, length in zip(shape, n, strict=True):
@@ -216,22 +217,26 @@ def _spectrum(psf: PSF, part: Part, shape: tuple[int, int]) -> NDArray[np.comple
         d[np.abs(d) > size - 1] = np.nan  # offsets beyond the frame: no kernel
         circ.append(d)
     k = _kernel_at(psf, circ[0][:, None], circ[1][None, :], part)
-    return scipy.fft.rfft2(np.nan_to_num(k, nan=0.0))
+    spec = scipy.fft.rfft2(np.nan_to_num(k, nan=0.0))
+    return spec.astype(np.complex64) if single else spec
 
 
 def convolve(image: NDArray, psf: PSF, part: Part = "all") -> NDArray:
     """``image`` convolved with the PSF (or its unit tail), the frame's size and dtype.
 
-    The convolution is linear (FFT in float64 on a grid of twice the frame): light
-    that the lens sends beyond the frame is lost and none comes in from beyond it.
+    The convolution is linear (FFT on a grid of twice the frame): light that the lens
+    sends beyond the frame is lost and none comes in from beyond it. A float32 image is
+    transformed in single precision (about half the time of float64; the result differs
+    by ~1e-7 of its largest value: ``docs/lens-psf.md``), any other in float64.
     """
     img = np.asarray(image)
     if img.ndim != 2:
         raise ValueError(f"image must be 2-D, got shape {img.shape}")
     shape = (int(img.shape[0]), int(img.shape[1]))
-    spec = _spectrum(psf, part, shape)
+    single = img.dtype == np.float32
+    spec = _spectrum(psf, part, shape, single)
     n = _fft_shape(shape)
-    out = scipy.fft.irfft2(scipy.fft.rfft2(img.astype(np.float64), s=n) * spec, s=n)
+    out = scipy.fft.irfft2(scipy.fft.rfft2(img.astype(np.float32 if single else np.float64), s=n) * spec, s=n)
     return out[: shape[0], : shape[1]].astype(img.dtype if img.dtype.kind == "f" else np.float64)
 
 
@@ -264,15 +269,16 @@ def remove_tail(image: NDArray, psf: PSF, tol: float = TAIL_TOLERANCE) -> NDArra
     Returns
     -------
     ndarray
-        The corrected image, ``image``'s dtype (float64 when it is not a float);
+        The corrected image, ``image``'s dtype (float64 when it is not float32 or
+        float64; a float32 image is computed in single precision, :func:`convolve`);
         ``image`` itself when the PSF has no tail.
     """
     eps = psf.tail_fraction
     if eps == 0:
         return image
-    j = np.asarray(image, np.float64)
+    j = np.asarray(image)
+    j = j if j.dtype in (np.float32, np.float64) else j.astype(np.float64)
     est = j
     for _ in range(tail_iterations(eps, tol)):
         est = (j - eps * convolve(est, psf, "tail")) / (1.0 - eps)
-    dtype = image.dtype if image.dtype.kind == "f" else np.float64
-    return est.astype(dtype)
+    return est.astype(j.dtype)
