@@ -12,13 +12,16 @@ import io
 import json
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, NoReturn
+from typing import TYPE_CHECKING, Annotated, Any, NoReturn
 
 import numpy as np
 import typer
 from rich.console import Console
 
 from ..calibrate.errors import CalibrationError
+
+if TYPE_CHECKING:
+    from ..calibrate.psf import PSFCalibration
 
 __all__ = ["calibrate_app"]
 
@@ -358,11 +361,15 @@ def psf(
     if json_out:
         _print_json({"camera": camera, **cal.summary(), "written": write})
         return
+    _echo_psf(camera, cal)
+    if write:
+        typer.echo(f"wrote [[cameras]] psf of {camera} in {Path(scan) / 'scan.toml' if Path(scan).is_dir() else scan}")
+
+
+def _echo_psf(camera: str, cal: PSFCalibration) -> None:
     p, e = cal.psf, cal.errors
     typer.echo(f"{camera}: tail_fraction = {p.tail_fraction:.4g} +- {e['tail_fraction']:.2g}, tail_px = "
                f"{p.tail_px:.4g} +- {e['tail_px']:.2g}, tail_power = {p.tail_power:.4g} +- {e['tail_power']:.2g}; "
                f"core_px = {p.core_px:.3g} (with the source's own size: an upper bound)")
     typer.echo(f"  source at ({cal.centre[0]:.1f}, {cal.centre[1]:.1f}), rings {cal.inner_px:.0f}-"
                f"{cal.outer_px:.0f} px, reduced chi2 {cal.chi2:.2f}")
-    if write:
-        typer.echo(f"wrote [[cameras]] psf of {camera} in {Path(scan) / 'scan.toml' if Path(scan).is_dir() else scan}")
