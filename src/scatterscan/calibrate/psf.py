@@ -120,10 +120,8 @@ class _Rings:
     sub: NDArray
     ring_of_sub: NDArray
     mean: NDArray
-    count: NDArray
     inner_sum: float
     inner_n: int
-    inner_r: NDArray
     smooth: float  # the source's variance per axis with the pixel's box (w², at least 1/12), px²
     sigma: NDArray = field(default_factory=lambda: np.zeros(0))
 
@@ -133,8 +131,8 @@ RING_SAMPLE = 1024
 
 
 # ------------------------------------------------------------------ the source
-def _source(img: NDArray, where: str, settings: PSFFitSettings) -> tuple[float, float, float, float]:
-    """Centroid ``(u, v)``, rms width ``w`` (px) and background level of the brightest blob."""
+def _source(img: NDArray, where: str, settings: PSFFitSettings) -> tuple[float, float, float]:
+    """Centroid ``(u, v)`` and rms width ``w`` (px) of the brightest blob."""
     if img.ndim != 2 or img.size < 64:
         raise CalibrationError(f"{where}: not a 2-D image of at least 8 x 8 pixels")
     if not np.all(np.isfinite(img)):
@@ -159,7 +157,7 @@ def _source(img: NDArray, where: str, settings: PSFFitSettings) -> tuple[float, 
     if w > settings.max_source_px:
         raise CalibrationError(f"{where}: the brightest blob at ({u:.0f}, {v:.0f}) is {w:.1f} px wide "
                                f"(rms), not a point source (at most {settings.max_source_px:g} px)")
-    return u, v, w, bg
+    return u, v, w
 
 
 def _window(img: NDArray, u: float, v: float, rad: float) -> tuple[NDArray, NDArray, NDArray]:
@@ -192,8 +190,8 @@ def _rings(img: NDArray, u: float, v: float, w: float, r_in: float, n_rings: int
     subs = [i[:: max(1, i.size // RING_SAMPLE)] for i in idx]
     return _Rings(r=r, data=data, idx=idx, sub=np.concatenate(subs),
                   ring_of_sub=np.repeat(np.arange(len(subs)), [s.size for s in subs]),
-                  mean=np.array([data[i].mean() for i in idx]), count=np.array([i.size for i in idx]),
-                  inner_sum=float(data[inner].sum()), inner_n=int(inner.sum()), inner_r=r[inner],
+                  mean=np.array([data[i].mean() for i in idx]),
+                  inner_sum=float(data[inner].sum()), inner_n=int(inner.sum()),
                   smooth=max(w * w, 1.0 / 12.0))
 
 
@@ -298,7 +296,7 @@ def fit_psf(image: NDArray, saturated: NDArray | None = None,
     img = np.asarray(image, np.float64)
     if settings.tail_power is not None and not settings.tail_power > 1:
         raise CalibrationError(f"tail_power: must be > 1, got {settings.tail_power!r}")
-    u, v, w, _ = _source(img, where, settings)
+    u, v, w = _source(img, where, settings)
     r_in = settings.inner_px if settings.inner_px is not None else max(6.0, 6.0 * w)
     _check_placement(img.shape, u, v, r_in, saturated, where)
     rings = _rings(img, u, v, w, r_in, settings.n_rings, where)
@@ -318,7 +316,7 @@ def _check_placement(shape: tuple[int, ...], u: float, v: float, r_in: float,
         raise CalibrationError(f"{where}: the source at ({u:.0f}, {v:.0f}) lies within {r_in:.0f} px "
                                "of the image's edge: its light is not all in the image")
     if saturated is not None and np.any(saturated):
-        uu, vv, val = _window(np.asarray(saturated, np.float64), u, v, r_in)
+        val = _window(np.asarray(saturated, np.float64), u, v, r_in)[2]
         if val.any():
             raise CalibrationError(f"{where}: the source saturates ({int(val.sum())} pixels): "
                                    "take a shorter exposure or a bracket")
