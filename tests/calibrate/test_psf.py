@@ -71,6 +71,14 @@ def test_images_without_a_tail_to_fit(image: np.ndarray, message: str) -> None:
         fit_psf(image, where="pt.tif")
 
 
+def test_light_around_the_source_that_is_no_tail(lens_image: np.ndarray) -> None:
+    v, u = np.mgrid[0:256, 0:256]
+    ring = 20.0 * np.exp(-0.5 * ((np.hypot(u - 120, v - 128) - 60.0) / 8.0) ** 2)  # a glow 60 px out
+    with pytest.raises(CalibrationError, match=r"pt.tif: the light 6-\d+ px from the source does not fall as a "
+                       r"lens's tail \(reduced chi2 [\d.e+]+, at most 10\)"):
+        fit_psf(lens_image + ring, where="pt.tif")
+
+
 def test_saturated_source(lens_image: np.ndarray) -> None:
     sat = np.zeros(lens_image.shape, bool)
     sat[128, 120] = True

@@ -62,6 +62,9 @@ class PSFFitSettings:
         Largest relative 1σ error of ``tail_px`` and of ``tail_power - 1`` accepted.
     max_source_px : float
         Largest rms width of the source, px (a wider blob is not a point source).
+    max_chi2 : float
+        Largest reduced χ² of the rings about the fitted tail (more: other light around
+        the source, such as a halo or a trail).
     """
 
     tail_power: float | None = None
@@ -70,6 +73,7 @@ class PSFFitSettings:
     min_significance: float = 5.0
     max_relative_error: float = 0.3
     max_source_px: float = 5.0
+    max_chi2: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -333,6 +337,11 @@ def _result(rings: _Rings, theta: NDArray, cov: NDArray, chi2: float, centre: tu
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
     eps, eps_sd = a / flux, float(sd[0]) / flux
     r_max = float(rings.r.max())
+    if chi2 > settings.max_chi2:
+        raise CalibrationError(
+            f"{where}: the light {r_in:.0f}-{r_max:.0f} px from the source does not fall as a lens's tail "
+            f"(reduced chi2 {chi2:.3g}, at most {settings.max_chi2:g}): the field around the source must be "
+            "dark (no halo, trail or other light: a source in clear water or air)")
     if not (a > settings.min_significance * sd[0]):
         raise CalibrationError(
             f"{where}: the image does not constrain the tail: the light {r_in:.0f}-{r_max:.0f} px from "

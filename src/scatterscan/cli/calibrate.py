@@ -330,13 +330,15 @@ def psf(
     scan: Annotated[Path, typer.Argument(help="Scan folder whose camera's lens PSF to measure (written in place).")],
     camera: Annotated[str, typer.Option(help="The camera whose lens it is.")],
     image: Annotated[list[Path] | None, typer.Option(
-        help="Image of a point source by that camera (repeat with --time for a bracket).")] = None,
-    time: Annotated[list[float] | None, typer.Option(help="Exposure time of each --image, s.")] = None,
+        metavar="FILE", help="Image of a point source by that camera (repeat with --time for a bracket).")] = None,
+    time: Annotated[list[float] | None, typer.Option(metavar="T", help="Exposure time of each --image, s.")] = None,
     shot: Annotated[str | None, typer.Option(
         help="Instead of --image: a shot of SCAN whose lit spot is seen in clear water or air.")] = None,
     tail_power: Annotated[float | None, typer.Option(help="Hold the tail's power at this value (> 1).")] = None,
     inner_px: Annotated[float | None, typer.Option(
-        help="Radius holding the source, px (default 6 x its width).")] = None,
+        help="Radius holding the source, px (default: 6 x its rms width, at least 6).")] = None,
+    max_chi2: Annotated[float, typer.Option(
+        help="Largest reduced chi2 of the fitted tail (more: light around the source that is no tail).")] = 10.0,
     write: Annotated[bool, typer.Option(help="Write [[cameras]] psf into SCAN/scan.toml.")] = True,
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
@@ -353,7 +355,7 @@ def psf(
     elif time:
         _fail("--time: only with --image")
     try:
-        cal = calibrate_psf(scan, camera, files, shot, PSFFitSettings(tail_power=tail_power, inner_px=inner_px))
+        cal = calibrate_psf(scan, camera, files, shot, PSFFitSettings(tail_power=tail_power, inner_px=inner_px, max_chi2=max_chi2))
         if write:
             set_camera_table(scan, camera, "psf", cal.psf.as_dict())
     except CalibrationError as e:
