@@ -355,7 +355,8 @@ def psf(
     elif time:
         _fail("--time: only with --image")
     try:
-        cal = calibrate_psf(scan, camera, files, shot, PSFFitSettings(tail_power=tail_power, inner_px=inner_px, max_chi2=max_chi2))
+        settings = PSFFitSettings(tail_power=tail_power, inner_px=inner_px, max_chi2=max_chi2)
+        cal = calibrate_psf(scan, camera, files, shot, settings)
         if write:
             set_camera_table(scan, camera, "psf", cal.psf.as_dict())
     except CalibrationError as e:
