@@ -206,6 +206,7 @@ def test_psf_from_a_shot_without_writing(point_scan):
     (["--camera", "front", "--time", "1", "--shot", "p01"], "--time: only with --image"),
     (["--camera", "front"], "as image files or as a shot of the scan, not both"),
     (["--camera", "front", "--shot", "p01", "--tail-power", "0.5"], "tail_power: must be > 1"),
+    (["--camera", "front", "--shot", "p01", "--max-chi2", "0.5"], "does not fall as a lens's tail"),
 ])
 def test_psf_errors(point_scan, args, message):
     args = [str(point_scan / a) if a.endswith(".tif") else a for a in args]
