@@ -23,6 +23,7 @@ from ..fileutil import atomic_write_text
 from ..geometry.mesh import write_mesh_ply
 from ..io.imageio import write_float_tiff, write_png, write_uint_tiff
 from ..io.scan import write_manifest
+from .lens import through_lens
 from .render import RenderSettings, check_scene, object_masks, render_camera, room_light, trace_shot
 from .scene import Scene, SceneError
 from .sensor import auto_gain, expose_bracket, expose_float
@@ -193,6 +194,11 @@ class _Job:
     noise: bool
     bracket: bool
 
+    @property
+    def lens(self) -> dict:
+        """Each camera's lens PSF (``[[cameras]] psf`` of the scene) or None."""
+        return {c.name: c.psf for c in self.scene.cameras}
+
 
 def _private_sibling(out: Path) -> Path:
     """A temporary folder beside ``out`` with the permissions a new folder gets here
@@ -218,7 +224,8 @@ def _write_rooms(job: _Job, tmp: Path) -> tuple[dict[str, dict], dict[str, np.nd
         fg = job.backend.room(cam, with_objects=True)
         room_gain = 2.0**14 / scene.room_light
         for name, img in (("background", bg), ("foreground", fg)):
-            img = expose_float(img, scene.sensor, job.rng, job.noise, gain=room_gain / scene.sensor.exposure)
+            img = expose_float(through_lens(img, job.lens[cam.name]), scene.sensor, job.rng, job.noise,
+                               gain=room_gain / scene.sensor.exposure)
             write_float_tiff(tmp / cam.name / f"{name}.tif", img)
             cam_files[cam.name][name] = f"{cam.name}/{name}.tif"
         if scene.occlusion == "mask":
@@ -245,7 +252,7 @@ def _write_shots(job: _Job, tmp: Path, masks: dict[str, np.ndarray], known_beam:
         entry: dict = {"id": shot.id}
         images, exposures = {}, []
         for cam in job.cams:
-            rad = job.backend.shot(cam, geos)
+            rad = through_lens(job.backend.shot(cam, geos), job.lens[cam.name])
             for row, geo in zip(rows, geos, strict=True):
                 uv = cam.project(geo.spot)
                 row[f"u_{cam.name}"], row[f"v_{cam.name}"] = float(uv[0]), float(uv[1])
