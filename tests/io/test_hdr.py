@@ -110,8 +110,8 @@ def test_bad_brackets(images, times, message: str) -> None:
         merge_bracket(images, times, True, 65535)
 
 
-# ----------------------------------------------------------- Debevec path
-def test_debevec_monotone() -> None:
+# ------------------------------------------ non-linear: the response recovered from the bracket
+def test_nonlinear_monotone() -> None:
     L = _radiance((60, 80), seed=3)
     hdr = merge_bracket(_gamma8(L), TIMES, False, 255)
     assert hdr.radiance.dtype == np.float32 and np.all(np.isfinite(hdr.radiance))
@@ -127,7 +127,7 @@ def test_debevec_monotone() -> None:
     assert 0.9 < slope < 1.1
 
 
-def test_debevec_saturated_flagged() -> None:
+def test_nonlinear_saturated_flagged() -> None:
     L = _radiance((40, 50), seed=4)
     L[0, :3] = 1e9
     hdr = merge_bracket(_gamma8(L), TIMES, False, 255)
@@ -137,7 +137,7 @@ def test_debevec_saturated_flagged() -> None:
     assert np.all(hdr.radiance[0, :3] >= np.percentile(hdr.radiance[hdr.valid], 99))
 
 
-def test_debevec_needs_bracket_and_levels() -> None:
+def test_nonlinear_needs_bracket_and_levels() -> None:
     with pytest.raises(HDRError, match="exposure bracket"):
         merge_bracket([np.zeros((4, 4), np.uint8)], [1.0], False, 255)
     with pytest.raises(HDRError, match="max_value"):

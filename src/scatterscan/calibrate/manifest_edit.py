@@ -8,7 +8,9 @@ it was (comments, order, spacing, other keys such as ``mask`` or ``channel``):
   stand (a trailing comment on the line is kept); a missing key is added after the
   table's last key; ``dist`` is removed from a camera that becomes orthographic;
 * a camera not in the file becomes a new ``[[cameras]]`` table after the last one;
-* :func:`set_medium` does the same for the ``[medium]`` table's values.
+* :func:`set_medium` does the same for the ``[medium]`` table's values;
+* :func:`set_camera_key_text` sets one key of one existing camera (e.g. its
+  ``response``, written by ``scatterscan calibrate response``).
 
 The file is scanned with a small TOML lexer (table headers, keys, values including
 multi-line arrays and strings, comments). The result is parsed again with
@@ -34,7 +36,7 @@ from ..geometry.camera import Camera
 from ..io.scan import FORMAT, MANIFEST_NAME, ScanError, dumps_toml, validate_manifest, write_manifest
 from .errors import CalibrationError
 
-__all__ = ["update_cameras", "set_medium", "update_cameras_text", "set_medium_text"]
+__all__ = ["update_cameras", "set_medium", "update_cameras_text", "set_medium_text", "set_camera_key_text"]
 
 _CAMERA_KEYS = ("model", "width", "height", "K", "R", "t", "dist")
 _BARE = re.compile(r"[A-Za-z0-9_-]+")
@@ -448,3 +450,34 @@ def set_medium(path: str | os.PathLike[str], medium: Mapping[str, float], *, val
         raise CalibrationError(f"{p}: not found (a scan folder holds a {MANIFEST_NAME})")
     raw = _read(p)
     return _write(p, raw, set_medium_text(raw, medium, str(p)), validate)
+
+
+def set_camera_key_text(text: str, camera: str, key: str, value: Any, where: str = MANIFEST_NAME) -> str:
+    """The manifest text with camera ``camera``'s ``key`` set to ``value``: replaced where
+    it stands, or added after the table's last key; other bytes kept. The input is not
+    validated.
+
+    Raises
+    ------
+    CalibrationError
+        Text that is not TOML, ``cameras`` given as an inline array, or no camera of that name.
+    """
+    before, _, tables = _parse_editable(
+        text, where, "cameras", "written as an inline array; use [[cameras]] tables to edit it in place")
+    cams = list(before.get("cameras", []))
+    names = [str(c.get("name")) for c in cams]
+    if camera not in names:
+        raise CalibrationError(f"{where}: no camera {camera!r} (cameras: {', '.join(names)})")
+    t = [t for t in tables if t.array and t.name == ("cameras",)][names.index(camera)]
+    nl = _newline(text)
+    kv = next((kv for kv in t.items if kv.key == (key,)), None)
+    if kv is not None:
+        out = _apply(text, [(kv.value_start, kv.value_end, _value_text(value, nl))])
+    else:
+        end = _table_body_end(t)
+        pre = "" if end == 0 or text[end - 1] == "\n" else nl
+        out = _apply(text, [(end, end, f"{pre}{key} = {_value_text(value, nl)}{nl}")])
+    want = {**before, "cameras": [dict(c, **{key: value}) if str(c.get("name")) == camera else c for c in cams]}
+    if tomllib.loads(out) != want:
+        raise CalibrationError(f"{where}: internal error: camera {camera!r} does not read back as written")
+    return out

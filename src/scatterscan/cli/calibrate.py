@@ -1,4 +1,4 @@
-"""``scatterscan calibrate cameras | beam | galvo | medium`` (Typer, thin).
+"""``scatterscan calibrate cameras | beam | galvo | medium | response`` (Typer, thin).
 
 Every command parses its options and calls the Python API of
 :mod:`scatterscan.calibrate`. Errors in the input are one line on stderr
@@ -23,7 +23,7 @@ from ..calibrate.errors import CalibrationError
 __all__ = ["calibrate_app"]
 
 calibrate_app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
-                            help="Calibrate a rig: cameras, laser beams, a galvanometer, the medium.")
+                            help="Calibrate a rig: cameras, laser beams, a galvanometer, the medium, responses.")
 _err = Console(stderr=True)
 
 
@@ -320,3 +320,47 @@ def medium(
         typer.echo(f"g = {est.g:.3f} (not estimated: {est.info.get('note', 'held')})")
     if write:
         typer.echo(f"wrote [medium] of {s.manifest_path}")
+
+
+def _times(text: str | None) -> list[float]:
+    if not text:
+        return []
+    try:
+        return [float(x) for x in text.split(",")]
+    except ValueError:
+        _fail(f"--times: expected exposure times in seconds like '1,2,4,8', got {text!r}")
+
+
+@calibrate_app.command()
+def response(
+    scan: Annotated[Path, typer.Argument(help="Scan folder whose camera this is.")],
+    camera: Annotated[str, typer.Option(help="The camera's name in scan.toml.")],
+    bracket: Annotated[list[Path] | None, typer.Option(
+        help="A file of the bracket of a static scene (repeat, in the order of --times).")] = None,
+    times: Annotated[str | None, typer.Option(help="The bracket's exposure times, s: '1,2,4,8'.")] = None,
+    shot: Annotated[str | None, typer.Option(help="Instead of --bracket: a calibration shot of the scan.")] = None,
+    output: Annotated[str | None, typer.Option(
+        "-o", "--output", help="The curve's path in the scan folder (default CAMERA_response.csv).")] = None,
+    smoothness: Annotated[float, typer.Option(min=0.0, help="Weight of the curve's smoothness prior.")] = 30.0,
+    write: Annotated[bool, typer.Option(help="Write the curve and set response = 'curve:FILE'.")] = True,
+    json_out: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """Recover a camera's response curve from an exposure bracket; store it in the scan."""
+    from ..calibrate.response import calibrate_response
+    from ..io.response import RecoverySettings
+
+    try:
+        cal = calibrate_response(scan, camera, files=list(bracket or []), times=_times(times), shot=shot,
+                                 output=output, settings=RecoverySettings(smoothness=smoothness), write=write)
+    except CalibrationError as e:
+        _fail(str(e))
+    if json_out:
+        _print_json(cal.summary())
+        return
+    rec = cal.recovery
+    typer.echo(f"{camera}: response from {rec.n_pixels} pixels, codes {rec.codes[0]}-{rec.codes[1]} well "
+               f"exposed, RMS residual {rec.rms_log:.4f} (ln exposure)")
+    for w in cal.warnings:
+        _err.print("warning: " + w, markup=False, highlight=False, soft_wrap=True)
+    for w in cal.written:
+        typer.echo(f"wrote {w}")

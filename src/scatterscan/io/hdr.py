@@ -1,6 +1,6 @@
 """Exposure brackets to radiance (relative units: value per second of exposure).
 
-Two paths:
+Three paths:
 
 * **linear** input (floating point, RAW, and by default 16-bit files): a
   per-pixel weighted mean of ``z / t`` over the exposures where the pixel is
@@ -10,10 +10,18 @@ Two paths:
   collect more photons, so for a linear sensor they deserve more weight than a
   plain hat gives them). Floating-point input has no saturation level
   (``max_value=None``): then the result is ``sum(z) / sum(t)``.
-* **non-linear** 8-bit camera output: OpenCV's Debevec calibration and merge
-  (``cv2.createCalibrateDebevec``, ``cv2.createMergeDebevec``); the result has
-  an arbitrary global scale. 16-bit files declared non-linear are reduced to
-  8 bits first (OpenCV's calibration needs 8-bit input).
+* **a stored response curve** (``[[cameras]] response = "curve:FILE"``,
+  :class:`scatterscan.io.response.ResponseCurve`): each value becomes its relative
+  exposure ``E(z)`` through the curve, and the radiance is the weighted mean of
+  ``E(z) / t`` over the exposures where the pixel is neither dark nor saturated. The
+  weight of a value is the inverse of the variance that one code step gives its log
+  exposure, ``1 / g'(z)^2`` (``g = ln E``: small where the curve is steep, in a toe or a
+  shoulder), tapered to zero over the last 5 % of the range before the dark and the
+  saturation levels. A single file with a curve is linearised as it is.
+* **non-linear** 8/16-bit camera output without a curve: the response is recovered from
+  the shot's own bracket (:func:`scatterscan.io.response.recover_response`; a bracket of
+  a static scene, ``scatterscan calibrate response``, determines it better) and the
+  bracket is merged through it as above; the result has an arbitrary global scale.
 
 Which files are linear is decided by :func:`scatterscan.io.imageio.read_image`:
 16-bit non-RAW files count as linear unless ``response="nonlinear"`` (manifest
@@ -35,9 +43,14 @@ import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .imageio import Image, read_image
+from .imageio import Image, Response, read_image
+from .response import RecoverySettings, ResponseCurve, ResponseError, default_low, recover_response
 
 __all__ = ["HDR", "HDRError", "as_radiance", "clip_radiance", "default_low", "merge_bracket", "merge_files"]
+
+#: the merge weight through a curve falls to zero over this fraction of the range before
+#: the dark and the saturation levels (no step in a pixel's radiance as it saturates)
+TAPER = 0.05
 
 
 class HDRError(ValueError):
@@ -61,11 +74,6 @@ class HDR:
     radiance: NDArray[np.float32]
     valid: NDArray[np.bool_]
     saturated: NDArray[np.bool_]
-
-
-def default_low(max_value: float) -> float:
-    """Default under-exposure level: ``max_value / 4096``, at least 2 counts for integer data."""
-    return max(max_value / 4096.0, 2.0 if max_value >= 255 else 0.0)
 
 
 def _check(images: Sequence[ArrayLike], times: Sequence[float]) -> tuple[list[NDArray], NDArray]:
@@ -108,6 +116,7 @@ def merge_bracket(
     low: float | None = None,
     high: float = 0.98,
     copy: bool = True,
+    curve: ResponseCurve | None = None,
 ) -> HDR:
     """Merge an exposure bracket into radiance.
 
@@ -119,7 +128,8 @@ def merge_bracket(
         Exposure times, s (any order).
     linear : bool
         Whether values are proportional to radiance (else: 8/16-bit camera
-        output with an unknown response, merged with Debevec's method).
+        output, merged through ``curve``, or through a curve recovered from the
+        bracket itself).
     max_value : float or None
         Saturation level of the files (``255``, ``65535``), None for float data.
     low : float, optional
@@ -129,16 +139,20 @@ def merge_bracket(
     copy : bool
         False: a single float32 exposure of 1 s is returned as the radiance itself, not
         a copy (for a caller that owns the array, e.g. :func:`merge_files`).
+    curve : ResponseCurve, optional
+        The camera's calibrated response (non-linear integer input only).
 
     Returns
     -------
     HDR
     """
     arrays, t = _check(images, times)
-    if not linear:
+    if not linear or curve is not None:
         if max_value is None:
             raise HDRError("non-linear input needs integer camera output (max_value)")
-        return _merge_debevec(arrays, t, float(max_value), low, high)
+        if curve is None:
+            curve = _curve_of_shot(arrays, t, float(max_value), low, high)
+        return _merge_curve(arrays, t, float(max_value), curve, low, high)
     shape = arrays[0].shape
     if max_value is None:
         if len(arrays) == 1 and t[0] == 1.0 and arrays[0].dtype == np.float32:
@@ -150,10 +164,7 @@ def merge_bracket(
                 total += z
             rad = (total / t.sum()).astype(np.float32)
         return HDR(rad, np.ones(shape, dtype=bool), np.zeros(shape, dtype=bool))
-    lo = default_low(max_value) if low is None else float(low)
-    hi = high * float(max_value)
-    if not hi > lo:
-        raise HDRError(f"saturation level {hi} must exceed the under-exposure level {lo}")
+    lo, hi = _levels(float(max_value), low, high)
     flags = _Flags(shape, lo, hi)
     num, wsum = np.zeros(shape), np.zeros(shape)
     ns_z, ns_t = np.zeros(shape), np.zeros(shape)  # sums over unsaturated samples
@@ -166,45 +177,73 @@ def merge_bracket(
         wsum += w
         ns_z += np.where(sat, 0.0, z)
         ns_t += np.where(sat, 0.0, ti)
+    return _finish(flags, num, wsum, ns_z, ns_t, arrays[int(np.argmin(t))] / t.min())
+
+
+def _levels(max_value: float, low: float | None, high: float) -> tuple[float, float]:
+    """The dark and the saturation levels of files of saturation level ``max_value``."""
+    lo = default_low(max_value) if low is None else float(low)
+    hi = high * max_value
+    if not hi > lo:
+        raise HDRError(f"saturation level {hi} must exceed the under-exposure level {lo}")
+    return lo, hi
+
+
+def _finish(flags: _Flags, num: NDArray, wsum: NDArray, ns_sum: NDArray, ns_t: NDArray,
+            shortest: NDArray) -> HDR:
+    """The weighted mean where a sample was well exposed; else the unsaturated samples'
+    ``sum / sum(t)``; else (saturated everywhere) the shortest exposure's lower bound."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        # no well-exposed sample: the unsaturated samples' sum(z) / sum(t) ...
-        rad = np.where(flags.valid, num / wsum, ns_z / ns_t)
-    # ... or, saturated everywhere, the shortest exposure scaled (a lower bound)
-    k = int(np.argmin(t))
-    rad = np.where(flags.all_sat, arrays[k] / t[k], rad)
+        rad = np.where(flags.valid, num / wsum, ns_sum / ns_t)
+    rad = np.where(flags.all_sat, shortest, rad)
     return HDR(rad.astype(np.float32), flags.valid, flags.all_sat)
 
 
-def _merge_debevec(
-    arrays: list[NDArray], t: NDArray, max_value: float, low: float | None, high: float
-) -> HDR:
-    import cv2
-
+def _curve_of_shot(arrays: list[NDArray], t: NDArray, max_value: float, low: float | None,
+                   high: float) -> ResponseCurve:
+    """The response recovered from the bracket itself (no calibrated curve)."""
     if len(t) < 2:
-        raise HDRError("non-linear camera output needs an exposure bracket (2+ exposures)")
-    z8 = [np.clip(np.rint(a * (255.0 / max_value)), 0, 255).astype(np.uint8) for a in arrays]
-    imgs = [cv2.merge([z, z, z]) for z in z8]
-    times32 = t.astype(np.float32)
-    response = cv2.createCalibrateDebevec().process(imgs, times32)
-    merged = cv2.createMergeDebevec().process(imgs, times32, response)
-    del imgs
-    rad = merged.mean(axis=2, dtype=np.float64)
-    curve = response.astype(np.float64).reshape(256, -1).mean(axis=1)  # exposure of each z
-    lo = default_low(255.0) if low is None else float(low) * 255.0 / max_value
-    flags = _Flags(z8[0].shape, lo, high * 255.0)
-    for z in z8:
-        flags.add(z)
-    k_short, k_long = int(np.argmin(t)), int(np.argmax(t))
-    rad = np.where(np.isfinite(rad), rad, curve[z8[k_long]] / t[k_long])
-    rad = np.where(flags.all_sat, curve[z8[k_short]] / t[k_short], rad)
-    return HDR(rad.astype(np.float32), flags.valid, flags.all_sat)
+        raise HDRError("non-linear camera output needs an exposure bracket (2+ exposures) "
+                       "or a calibrated response curve")
+    try:
+        return recover_response(arrays, t, max_value, RecoverySettings(low=low, high=high)).curve
+    except ResponseError as e:
+        raise HDRError(f"recovering the camera response from the shot: {e}") from None
+
+
+def _merge_curve(arrays: list[NDArray], t: NDArray, max_value: float, curve: ResponseCurve,
+                 low: float | None, high: float) -> HDR:
+    """The bracket through ``curve``: the weighted mean of ``E(z) / t`` (module docstring)."""
+    lo, hi = _levels(max_value, low, high)
+    top = int(round(max_value))
+    exposure, slope = curve.tables(max_value)
+    v = np.arange(top + 1, dtype=np.float64)
+    span = TAPER * max_value
+    taper = np.clip((v - lo) / span, 0.0, 1.0) * np.clip((hi - v) / span, 0.0, 1.0)
+    weight = taper / np.maximum(slope, 1e-300) ** 2
+    shape = arrays[0].shape
+    flags = _Flags(shape, lo, hi)
+    num, wsum = np.zeros(shape), np.zeros(shape)
+    ns_e, ns_t = np.zeros(shape), np.zeros(shape)
+    for a, ti in zip(arrays, t, strict=True):
+        z = np.clip(np.rint(a), 0, top).astype(np.intp)
+        sat, good = flags.add(a)
+        w = np.where(good, weight[z], 0.0)
+        e = exposure[z]
+        num += w * (e / ti)
+        wsum += w
+        ns_e += np.where(sat, 0.0, e)
+        ns_t += np.where(sat, 0.0, ti)
+    k = int(np.argmin(t))
+    shortest = exposure[np.clip(np.rint(arrays[k]), 0, top).astype(np.intp)] / t[k]
+    return _finish(flags, num, wsum, ns_e, ns_t, shortest)
 
 
 def merge_files(
     files: Sequence[tuple[str | os.PathLike[str], float | None]],
     channel: Literal["mean", "r", "g", "b"] = "mean",
     *,
-    response: Literal["auto", "linear", "nonlinear"] = "auto",
+    response: Response | ResponseCurve = "auto",
     shape: tuple[int, int] | None = None,
 ) -> HDR:
     """Read the files of one camera of a shot and merge them into radiance.
@@ -214,8 +253,12 @@ def merge_files(
     files : sequence of (path, time or None)
         As given by :meth:`scatterscan.io.scan.Scan.shot_files`; a single file may
         have no time (taken as 1 s).
-    channel, response, shape
+    channel, shape
         Passed to :func:`scatterscan.io.imageio.read_image`.
+    response : {"auto", "linear", "nonlinear"} or ResponseCurve
+        Passed to :func:`~scatterscan.io.imageio.read_image`; a curve
+        (:meth:`scatterscan.io.scan.Scan.camera_response`) makes integer files
+        non-linear camera output merged through it, and refuses other files.
 
     Returns
     -------
@@ -226,11 +269,15 @@ def merge_files(
     scatterscan.io.imageio.ImageError
         A file is missing or unreadable.
     HDRError
-        Mixed file kinds, missing times in a bracket, or a single non-linear file.
+        Mixed file kinds, missing times in a bracket, a single non-linear file without
+        a curve, a curve given for floating-point or RAW files, or a bracket whose
+        response cannot be recovered.
     """
     if not files:
         raise HDRError("no image files")
-    imgs: list[Image] = [read_image(p, channel, response=response, shape=shape) for p, _ in files]
+    curve = response if isinstance(response, ResponseCurve) else None
+    mode = "nonlinear" if curve is not None else response
+    imgs: list[Image] = [read_image(p, channel, response=mode, shape=shape) for p, _ in files]
     times = [tm for _, tm in files]
     if len(files) == 1 and times[0] is None:
         times = [1.0]
@@ -240,16 +287,20 @@ def merge_files(
     if len(kinds) != 1:
         raise HDRError(f"bracket mixes file kinds (linear, bits): {sorted(kinds, key=str)}")
     first = imgs[0]
-    if not first.linear and len(imgs) == 1:
-        where = os.fspath(files[0][0])
+    where = os.fspath(files[0][0])
+    if curve is not None and first.linear:
+        kind = "floating-point" if first.bit_depth is None else "camera RAW (linear)"
+        raise HDRError(f"{where}: the camera's response curve applies to 8/16-bit camera output, "
+                       f"not to {kind} files")
+    if not first.linear and curve is None and len(imgs) == 1:
         raise HDRError(
-            f"{where}: {first.bit_depth}-bit camera output needs an exposure bracket "
-            "(or response = 'linear')"
+            f"{where}: {first.bit_depth}-bit camera output needs an exposure bracket, "
+            "a calibrated response curve (scatterscan calibrate response) or response = 'linear'"
         )
     # the arrays were read here: a single float exposure needs no copy
     return merge_bracket(
         [im.data for im in imgs], [float(x) for x in times], first.linear, first.max_value,
-        copy=False,
+        copy=False, curve=curve,
     )
 
 

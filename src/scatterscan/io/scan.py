@@ -31,11 +31,14 @@ Compatible extensions (optional keys, not in the spec)
   per beam. ``[[shots]] lasers = [{origin, direction}, ...]``: the shot's N known
   beams (instead of ``laser``; ``beams`` may then be left out). See
   ``docs/scan-format-extensions.md``.
-* ``[[cameras]] response = "auto" | "linear" | "nonlinear"`` (default
+* ``[[cameras]] response = "auto" | "linear" | "nonlinear" | "curve:FILE"`` (default
   ``"auto"``): how 8/16-bit files of that camera map to radiance. ``auto``:
   float and RAW files are linear, 16-bit files are linear, 8-bit files are
-  non-linear camera output (response calibrated from the bracket). See
-  :mod:`scatterscan.io.hdr`.
+  non-linear camera output (response recovered from the shot's bracket).
+  ``curve:FILE``: the camera's calibrated response curve, a CSV in the scan folder
+  (a path like the others: relative, inside the folder, must exist; its content is
+  checked on load), written by ``scatterscan calibrate response``. See
+  :mod:`scatterscan.io.hdr` and :mod:`scatterscan.io.response`.
 """
 
 from __future__ import annotations
@@ -46,7 +49,7 @@ import posixpath
 import re
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path, PurePath
 from typing import Annotated, Any, Literal
 
@@ -66,6 +69,7 @@ from pydantic import (
 from ..fileutil import atomic_write_text
 from ..geometry.camera import Camera
 from ..geometry.refraction import attach_wall
+from .response import CURVE_PREFIX, ResponseCurve, ResponseError, read_response_curve
 
 __all__ = [
     "FORMAT",
@@ -125,6 +129,19 @@ def _check_relpath(v: str) -> str:
     return v
 
 
+RESPONSE_MODES = ("auto", "linear", "nonlinear")
+
+
+def _check_response(v: str) -> str:
+    if v in RESPONSE_MODES:
+        return v
+    if not v.startswith(CURVE_PREFIX):
+        raise ValueError(f"must be 'auto', 'linear', 'nonlinear' or 'curve:FILE' (a response curve "
+                         f"CSV in the scan folder), got {v!r}")
+    _check_relpath(v[len(CURVE_PREFIX):])
+    return v
+
+
 def _check_vec3(v: tuple[float, ...]) -> tuple[float, ...]:
     if len(v) != 3:
         raise ValueError(f"must have 3 entries, got {len(v)}")
@@ -142,6 +159,7 @@ Name = Annotated[str, Field(strict=True), AfterValidator(_check_name)]
 RelPath = Annotated[str, Field(strict=True), AfterValidator(_check_relpath)]
 Vec3 = Annotated[tuple[Float, ...], AfterValidator(_check_vec3)]
 Matrix3 = Annotated[tuple[tuple[Float, ...], ...], AfterValidator(_check_3x3)]
+ResponseKey = Annotated[str, Field(strict=True), AfterValidator(_check_response)]
 
 
 class _Model(BaseModel):
@@ -188,7 +206,7 @@ class CameraSpec(_Model):
     background: RelPath | None = None
     foreground: RelPath | None = None
     mask: RelPath | None = None
-    response: Literal["auto", "linear", "nonlinear"] = "auto"
+    response: ResponseKey = "auto"
 
     @field_validator("K")
     @classmethod
@@ -218,6 +236,11 @@ class CameraSpec(_Model):
         if len(d) not in (4, 5):
             raise ValueError(f"must have 4 or 5 entries (k1 k2 p1 p2 [k3]), got {len(d)}")
         return d
+
+    @property
+    def response_file(self) -> str | None:
+        """The relative path of the camera's response curve (``response = "curve:FILE"``), or None."""
+        return self.response[len(CURVE_PREFIX):] if self.response.startswith(CURVE_PREFIX) else None
 
     def to_camera(self) -> Camera:
         """The :class:`~scatterscan.geometry.camera.Camera` of this entry."""
@@ -348,6 +371,8 @@ class Manifest(_Model):
                 rel = getattr(cam, key)
                 if rel is not None:
                     out.append((("cameras", i, key), rel, True))
+            if cam.response_file is not None:
+                out.append((("cameras", i, "response"), cam.response_file, True))
         for i, shot in enumerate(self.shots):
             for cam, rel in (shot.images or {}).items():
                 out.append((("shots", i, "images", cam), rel, False))
@@ -369,11 +394,15 @@ class Scan:
         The validated ``scan.toml``.
     manifest_path : Path
         The manifest file as it was given.
+    responses : mapping
+        ``camera -> ResponseCurve`` of the cameras with ``response = "curve:FILE"``, read
+        and checked by :func:`load_scan` (a Scan made otherwise reads them on demand).
     """
 
     root: Path
     manifest: Manifest
     manifest_path: Path
+    responses: Mapping[str, ResponseCurve] = field(default_factory=dict)
 
     @property
     def name(self) -> str | None:
@@ -430,6 +459,23 @@ class Scan:
         """Absolute path of a camera's mask/background/foreground file, or None."""
         rel = getattr(self.camera_spec(name), kind)
         return None if rel is None else self.path(rel)
+
+    def camera_response(self, name: str) -> Literal["auto", "linear", "nonlinear"] | ResponseCurve:
+        """What :func:`scatterscan.io.hdr.merge_files` takes as the camera's ``response``:
+        the manifest's mode, or the curve read from its ``curve:FILE``.
+
+        Raises
+        ------
+        ScanError
+            The curve file is no longer readable or valid (it was when the scan loaded).
+        """
+        spec = self.camera_spec(name)
+        if spec.response_file is None:
+            return spec.response  # type: ignore[return-value]
+        if name in self.responses:
+            return self.responses[name]
+        i = self.camera_names.index(name)
+        return _read_curve(self.manifest_path, ("cameras", i, "response"), self.path(spec.response_file))
 
     def shot(self, shot_id: str) -> Shot:
         """The manifest entry of shot ``shot_id`` (KeyError if unknown)."""
@@ -566,6 +612,7 @@ def load_scan(path: str | os.PathLike[str]) -> Scan:
         raise ScanError(f"{manifest_path}: cannot read: {e.strerror or e}") from None
     manifest = validate_manifest(data, manifest_path)
     root = manifest_path.parent.resolve()
+    responses: dict[str, ResponseCurve] = {}
     for loc, rel, must_exist in manifest.file_keys():
         target = (root / posixpath.normpath(rel)).resolve()
         if not target.is_relative_to(root):
@@ -575,7 +622,17 @@ def load_scan(path: str | os.PathLike[str]) -> Scan:
             )
         if must_exist and not target.is_file():
             raise ScanError(f"{manifest_path}: {_format_loc(loc)}: file not found: {rel}")
-    return Scan(root=root, manifest=manifest, manifest_path=manifest_path)
+        if loc[-1] == "response":
+            responses[manifest.cameras[int(loc[1])].name] = _read_curve(manifest_path, loc, target)
+    return Scan(root=root, manifest=manifest, manifest_path=manifest_path, responses=responses)
+
+
+def _read_curve(manifest_path: Path, loc: tuple[str | int, ...], path: Path) -> ResponseCurve:
+    """A camera's response curve file, its problems as a :class:`ScanError` naming the key."""
+    try:
+        return read_response_curve(path)
+    except ResponseError as e:
+        raise ScanError(f"{manifest_path}: {_format_loc(loc)}: {e}") from None
 
 
 # --------------------------------------------------------------------- writing

@@ -60,7 +60,8 @@ def camera_radiance(scan: Scan, files: list[tuple[Path, float | None]], cam: Cam
     ImageError, HDRError
     """
     spec = scan.camera_spec(cam.name)
-    return merge_files(files, spec.channel, response=spec.response, shape=(cam.height, cam.width))
+    return merge_files(files, spec.channel, response=scan.camera_response(cam.name),
+                       shape=(cam.height, cam.width))
 
 
 def _checked(hdr: HDR, where: str) -> NDArray[np.float32]:

@@ -237,7 +237,9 @@ class SensorSpec(_Model):
     gain: float = Field(2.0**36 / 10.0, gt=0)
     read_noise: float = Field(2.0, ge=0)
     full_well: float = Field(2.0**20, gt=0)
-    response: Literal["linear", "gamma"] = "linear"
+    response: Literal["linear", "gamma", "film"] = "linear"
+    film_contrast: float = Field(1.3, gt=0)
+    film_shoulder: float = Field(0.3, gt=0)
     bits: Literal[8, 16] = 16
     bracket: list[float] = [1.0, 2.0, 4.0, 8.0, 15.0, 20.0, 30.0]
 

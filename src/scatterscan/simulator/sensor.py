@@ -6,18 +6,42 @@ Radiance ``L`` (W/(mm^2 sr) per the scene's beam power) becomes electrons
 
 * Float HDR output: ``max(e, 0) / (G t)``, radiance units again (no saturation), as the
   Mitsuba sample (``shared/samples``) does.
-* Exposure brackets: counts ``e / full_well`` through the response (``linear``:
-  16-bit linear; ``gamma``: ``x^(1/2.2)`` like a camera's tone curve, 8- or
-  16-bit) and quantised; saturated pixels stay at the top code.
+* Exposure brackets: the fraction of the well ``x = e / full_well`` through the
+  response (:func:`tone_curve`) and quantised; saturated pixels stay at the top code.
+  Responses: ``linear`` (16-bit linear), ``gamma`` (``x^(1/2.2)``, a camera's tone
+  curve) and ``film``, an S curve in log exposure with a toe and a shoulder,
+  ``y = (1 + k) x^p / (x^p + k)`` (``p = film_contrast``, ``k = film_shoulder``): for small
+  ``x`` it rises as ``x^p`` (p > 1: a toe that compresses the shadows), and it bends
+  over toward ``1 + k`` before the well is full (the shoulder); ``y(1) = 1``.
+* A static, textured, well-lit calibration target (:func:`calibration_radiance`) and
+  its bracket (:func:`calibration_bracket`, :func:`write_calibration_bracket`): what
+  ``scatterscan calibrate response`` recovers a camera's response from.
 """
 
 from __future__ import annotations
 
-import numpy as np
+from pathlib import Path
 
+import numpy as np
+from scipy.ndimage import gaussian_filter
+
+from ..io.imageio import write_uint_tiff
 from .scene import SensorSpec
 
-__all__ = ["expose_float", "expose_bracket", "auto_gain"]
+__all__ = [
+    "GAMMA",
+    "auto_gain",
+    "calibration_bracket",
+    "calibration_radiance",
+    "expose_bracket",
+    "expose_float",
+    "inverse_tone_curve",
+    "tone_curve",
+    "write_calibration_bracket",
+]
+
+#: the exponent of the ``gamma`` response, ``y = x^(1/GAMMA)`` (sRGB-like cameras)
+GAMMA = 2.2
 
 
 def _electrons(radiance, gain, time, read_noise, rng, noise: bool):
@@ -45,9 +69,7 @@ def expose_bracket(radiance, spec: SensorSpec, rng: np.random.Generator, gain: f
     out = []
     for t in spec.bracket:
         e = _electrons(radiance, gain, t, spec.read_noise, rng, noise)
-        x = np.clip(e / spec.full_well, 0.0, 1.0)
-        if spec.response == "gamma":
-            x = x ** (1 / 2.2)
+        x = tone_curve(np.clip(e / spec.full_well, 0.0, 1.0), spec)
         q = np.round(x * top).astype(np.uint16 if spec.bits == 16 else np.uint8)
         out.append((float(t), q))
     return out
@@ -56,3 +78,65 @@ def expose_bracket(radiance, spec: SensorSpec, rng: np.random.Generator, gain: f
 def auto_gain(peak_radiance: float, spec: SensorSpec) -> float:
     """Bracket gain (e-/radiance/s) so that ``peak_radiance`` fills half the well at the shortest time."""
     return 0.5 * spec.full_well / (max(peak_radiance, 1e-30) * min(spec.bracket))
+
+
+def tone_curve(x, spec: SensorSpec) -> np.ndarray:
+    """The response: the fraction of the well ``x`` in ``[0, 1]`` -> output in ``[0, 1]``."""
+    x = np.asarray(x, dtype=np.float64)
+    if spec.response == "gamma":
+        return x ** (1 / GAMMA)
+    if spec.response == "film":
+        p, k = spec.film_contrast, spec.film_shoulder
+        xp = x**p
+        return (1.0 + k) * xp / (xp + k)
+    return x
+
+
+def inverse_tone_curve(y, spec: SensorSpec) -> np.ndarray:
+    """The inverse of :func:`tone_curve`: output in ``[0, 1]`` -> fraction of the well."""
+    y = np.asarray(y, dtype=np.float64)
+    if spec.response == "gamma":
+        return y**GAMMA
+    if spec.response == "film":
+        p, k = spec.film_contrast, spec.film_shoulder
+        return (k * y / (1.0 + k - y)) ** (1.0 / p)
+    return y
+
+
+def calibration_radiance(shape: tuple[int, int], rng: np.random.Generator, decades: float = 5.0,
+                         blur_px: float = 1.5) -> np.ndarray:
+    """A static textured target: radiance spread evenly in log over ``decades`` decades,
+    brightest 1 (relative units), in blobs of about ``blur_px`` pixels (a printed texture
+    under bright, even light)."""
+    noise = gaussian_filter(rng.standard_normal(shape), blur_px)
+    rank = np.argsort(np.argsort(noise, axis=None)).reshape(shape)
+    u = (rank + 0.5) / rank.size  # uniform on (0, 1)
+    return 10.0 ** (decades * (u - 1.0))
+
+
+def calibration_bracket(spec: SensorSpec, shape: tuple[int, int], rng: np.random.Generator,
+                        noise: bool = True, decades: float = 5.0) -> list[tuple[float, np.ndarray]]:
+    """The bracket ``spec.bracket`` of :func:`calibration_radiance` through the sensor: the
+    brightest texels fill the well twice over in the shortest exposure (saturated in every
+    exposure), the darkest reach ``2 * 10^-decades`` of it."""
+    rad = calibration_radiance(shape, rng, decades)
+    gain = 2.0 * spec.full_well / min(spec.bracket)
+    return expose_bracket(rad, spec, rng, gain, noise)
+
+
+def write_calibration_bracket(folder: str | Path, spec: SensorSpec, shape: tuple[int, int],
+                              seed: int = 0, prefix: str = "calibration",
+                              decades: float = 5.0) -> list[tuple[Path, float]]:
+    """Write :func:`calibration_bracket` as ``folder/PREFIX_<t>s.tif`` files (``spec.bits``).
+
+    Returns
+    -------
+    list of (Path, float)
+        The files and their exposure times, shortest first.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for t, q in calibration_bracket(spec, shape, np.random.default_rng(seed), decades=decades):
+        out.append((write_uint_tiff(folder / f"{prefix}_{t:g}s.tif", q, spec.bits), t))
+    return sorted(out, key=lambda ft: ft[1])

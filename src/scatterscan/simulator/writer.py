@@ -189,7 +189,7 @@ def simulate_scan(scene: Scene, out: str | Path, *, noise: bool = True, bracket:
             "medium": {"sigma_t": medium.sigma_t, "albedo": medium.albedo, "g": medium.g},
             "tank": scene.tank.model_dump(),
             "cameras": [_camera_entry(c, cam_files[c.name],
-                                     bracket and scene.sensor.response == "gamma") for c in cams],
+                                     bracket and scene.sensor.response != "linear") for c in cams],
             "shots": shots_out,
         }
         write_manifest(tmp / "scan.toml", manifest)

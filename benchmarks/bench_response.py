@@ -1,0 +1,105 @@
+"""8-bit brackets through a camera response vs the float scan of the same shots.
+
+Usage::
+
+    python benchmarks/bench_response.py [--work DIR] [--width 320] [--height 240] [--shots 6]
+
+Simulates the white plate (seed 0, default noise) at a small size four times: float
+images; 16-bit linear brackets; 8-bit brackets through the ``film`` response (a toe
+and a shoulder, ``docs/scenes.md``); 8-bit brackets through the ``gamma`` response. The
+8-bit scans are reconstructed twice: with the response recovered from each shot's own
+bracket (``response = "nonlinear"``, what the simulator writes), and with a curve that
+``calibrate_response`` (``scatterscan calibrate response``) recovered from a bracket of
+a static textured target (:func:`scatterscan.simulator.sensor.write_calibration_bracket`,
+the same sensor) written into the scan folder. Prints a Markdown table of the 3D errors
+(``evaluate``) with each median relative to the float scan's (the issue's target: 8-bit
+brackets within 25 % of it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+from pathlib import Path
+
+from scatterscan import evaluate
+from scatterscan.calibrate.response import calibrate_response
+from scatterscan.io.scan import load_scan
+from scatterscan.run.batch import reconstruct_scan
+from scatterscan.simulator.scene import Scene, SensorSpec
+from scatterscan.simulator.scenes import builtin_scene
+from scatterscan.simulator.sensor import write_calibration_bracket
+from scatterscan.simulator.writer import simulate_scan
+
+#: the scans: name, sensor, whether bracketed
+SCANS = (
+    ("float", SensorSpec(), False),
+    ("16-bit linear", SensorSpec(), True),
+    ("8-bit film", SensorSpec(response="film", bits=8), True),
+    ("8-bit gamma", SensorSpec(response="gamma", bits=8), True),
+)
+
+
+def _simulate(scene: Scene, sensor: SensorSpec, bracket: bool, scan: Path) -> None:
+    if not scan.exists():
+        simulate_scan(scene.model_copy(update={"sensor": sensor}), scan, bracket=bracket, seed=0)
+
+
+def _calibrated(scan: Path, sensor: SensorSpec) -> Path:
+    """A copy of ``scan`` whose cameras have a curve from a calibration bracket."""
+    out = scan.with_name(scan.name + "-calibrated")
+    if out.exists():
+        return out
+    shutil.copytree(scan, out)
+    for cam in load_scan(out).camera_names:
+        spec = load_scan(out).camera_spec(cam)
+        files = write_calibration_bracket(out / "calibration" / cam, sensor, (spec.height, spec.width))
+        cal = calibrate_response(out, cam, files=[f for f, _ in files], times=[t for _, t in files])
+        print(f"{scan.name} {cam}: curve from codes {cal.recovery.codes}, "
+              f"RMS {cal.recovery.rms_log:.4f}", flush=True)
+    return out
+
+
+def _median(scan: Path, truth: Path) -> tuple[str, float | None, float | None]:
+    out = scan.with_name("out-" + scan.name)
+    reconstruct_scan(scan, out)
+    s = evaluate(out / "points.csv", truth).summary
+    return f"{s.n_ok}/{s.n}", s.median_3d_mm, s.max_3d_mm
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--work", type=Path, default=Path("bench-response"))
+    ap.add_argument("--width", type=int, default=320)
+    ap.add_argument("--height", type=int, default=240)
+    ap.add_argument("--shots", type=int, default=6)
+    args = ap.parse_args()
+    scene = builtin_scene("white-plate", args.width, args.height, args.shots)
+    runs = []
+    for name, sensor, bracket in SCANS:
+        scan = args.work / name.replace(" ", "-")
+        _simulate(scene, sensor, bracket, scan)
+        truth = scan.parent / f"{scan.name}.truth.csv"
+        if sensor.bits == 8:
+            runs.append((name, "recovered from each shot", scan, truth))
+            runs.append((name, "calibrated curve", _calibrated(scan, sensor), truth))
+        else:
+            runs.append((name, "linear", scan, truth))
+    rows, ref = [], None
+    for name, response, scan, truth in runs:
+        ok, med, worst = _median(scan, truth)
+        ref = med if ref is None else ref
+        rel = "–" if med is None or not ref else f"{(med / ref - 1) * 100:+.0f} %"
+        rows.append(f"| {name} | {response} | {ok} | {_fmt(med)} | {_fmt(worst)} | {rel} |")
+        print(rows[-1], flush=True)
+    head = ("| scan | response | ok | median 3D (mm) | max 3D (mm) | median vs float |\n"
+            "|---|---|---|---|---|---|")
+    print(head + "\n" + "\n".join(rows))
+
+
+def _fmt(v: float | None) -> str:
+    return "–" if v is None else f"{v:.3f}"
+
+
+if __name__ == "__main__":
+    main()
