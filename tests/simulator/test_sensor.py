@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from scatterscan.simulator.scene import SensorSpec
-from scatterscan.simulator.sensor import auto_gain, expose_bracket, expose_float
+from scatterscan.simulator.sensor import (
+    auto_gain,
+    calibration_bracket,
+    expose_bracket,
+    expose_float,
+    inverse_tone_curve,
+    tone_curve,
+)
 
 N = 400_000
 
@@ -106,3 +113,27 @@ def test_auto_gain_puts_the_peak_at_half_the_well_in_the_shortest_exposure():
     g = auto_gain(2e-7, spec)
     assert 2e-7 * g * 0.5 == pytest.approx(spec.full_well / 2, rel=1e-14)
     assert np.isfinite(auto_gain(0.0, spec))
+
+
+@pytest.mark.parametrize("response", ["linear", "gamma", "film"])
+def test_tone_curve_inverse_and_ends(response):
+    spec = SensorSpec(response=response)
+    x = np.linspace(0.0, 1.0, 101)
+    y = tone_curve(x, spec)
+    assert y[0] == 0.0 and y[-1] == pytest.approx(1.0) and np.all(np.diff(y) > 0)
+    np.testing.assert_allclose(inverse_tone_curve(y, spec), x, atol=1e-12)
+
+
+def test_film_toe_and_shoulder():
+    spec = SensorSpec(response="film", film_contrast=1.3, film_shoulder=0.3)
+    lo = tone_curve(np.array([1e-4, 2e-4]), spec)
+    assert lo[1] / lo[0] == pytest.approx(2**1.3, rel=1e-3)  # x^p in the shadows
+    slope = np.diff(tone_curve(np.array([0.5, 0.51, 0.99, 1.0]), spec))[[0, 2]]
+    assert slope[1] < 0.6 * slope[0]  # it bends over before the well is full
+
+
+def test_calibration_bracket_spans_the_codes():
+    spec = SensorSpec(response="film", bits=8, bracket=[1.0, 4.0])
+    (t1, q1), (t4, q4) = calibration_bracket(spec, (64, 64), np.random.default_rng(0))
+    assert (t1, t4) == (1.0, 4.0) and q1.dtype == np.uint8
+    assert q1.max() == 255 and q1.min() == 0 and np.unique(q1).size > 200
