@@ -13,7 +13,8 @@ bracket (``response = "nonlinear"``, what the simulator writes), and with a curv
 a static textured target (:func:`scatterscan.simulator.sensor.write_calibration_bracket`,
 the same sensor) written into the scan folder. Prints a Markdown table of the 3D errors
 (``evaluate``) with each median relative to the float scan's (the issue's target: 8-bit
-brackets within 25 % of it).
+brackets within 25 % of it) and to the 16-bit linear bracket's (the same exposures and
+the same photon noise: the simulator draws it before the response and the quantisation).
 """
 
 from __future__ import annotations
@@ -60,10 +61,12 @@ def _calibrated(scan: Path, sensor: SensorSpec) -> Path:
     return out
 
 
-def _median(scan: Path, truth: Path) -> tuple[str, float | None, float | None]:
+def _errors(scan: Path, truth: Path) -> tuple[str, float | None, float | None]:
+    """Shots ok, and the median and the largest 3D error, mm, of ``scan`` reconstructed."""
     out = scan.with_name("out-" + scan.name)
     reconstruct_scan(scan, out)
     s = evaluate(out / "points.csv", truth).summary
+    print(f"{scan.name}: {s.n_ok}/{s.n} ok, median {_fmt(s.median_3d_mm)} mm", flush=True)
     return f"{s.n_ok}/{s.n}", s.median_3d_mm, s.max_3d_mm
 
 
@@ -85,16 +88,18 @@ def main() -> None:
             runs.append((name, "calibrated curve", _calibrated(scan, sensor), truth))
         else:
             runs.append((name, "linear", scan, truth))
-    rows, ref = [], None
-    for name, response, scan, truth in runs:
-        ok, med, worst = _median(scan, truth)
-        ref = med if ref is None else ref
-        rel = "–" if med is None or not ref else f"{(med / ref - 1) * 100:+.0f} %"
-        rows.append(f"| {name} | {response} | {ok} | {_fmt(med)} | {_fmt(worst)} | {rel} |")
-        print(rows[-1], flush=True)
-    head = ("| scan | response | ok | median 3D (mm) | max 3D (mm) | median vs float |\n"
-            "|---|---|---|---|---|---|")
+    results = [(name, response, *_errors(scan, truth)) for name, response, scan, truth in runs]
+    refs = [r[3] for r in results[:2]]  # the float scan's and the 16-bit linear bracket's medians
+    rows = [f"| {name} | {response} | {ok} | {_fmt(med)} | {_fmt(worst)} | "
+            + " | ".join(_rel(med, ref) for ref in refs) + " |"
+            for name, response, ok, med, worst in results]
+    head = ("| scan | response | ok | median 3D (mm) | max 3D (mm) | median vs float | "
+            "median vs 16-bit linear |\n|---|---|---|---|---|---|---|")
     print(head + "\n" + "\n".join(rows))
+
+
+def _rel(med: float | None, ref: float | None) -> str:
+    return "–" if med is None or not ref else f"{(med / ref - 1) * 100:+.0f} %"
 
 
 def _fmt(v: float | None) -> str:
