@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 from scatterscan.calibrate.errors import CalibrationError
-from scatterscan.calibrate.manifest_edit import set_medium, update_cameras, update_cameras_text
+from scatterscan.calibrate.manifest_edit import (
+    set_camera_key_text,
+    set_medium,
+    update_cameras,
+    update_cameras_text,
+)
 from scatterscan.geometry.camera import Camera
 from scatterscan.io.scan import load_scan
 
@@ -143,3 +148,16 @@ def test_errors_name_the_file(tmp_path):
     p.write_text("format = \n")
     with pytest.raises(CalibrationError, match=r"scan.toml: invalid TOML"):
         update_cameras(p, [NEW_FRONT])
+
+
+def test_set_camera_key_adds_then_replaces_in_place():
+    added = set_camera_key_text(MANIFEST, "side", "response", "curve:side.csv")
+    assert added == MANIFEST.replace('mask = "side/mask.png"\n',
+                                     'mask = "side/mask.png"\nresponse = "curve:side.csv"\n')
+    crlf = set_camera_key_text(MANIFEST.replace("\n", "\r\n"), "front", "channel", "r")
+    assert crlf == MANIFEST.replace('channel = "g"', 'channel = "r"').replace("\n", "\r\n")
+
+
+def test_set_camera_key_unknown_camera():
+    with pytest.raises(CalibrationError, match="scan.toml: no camera 'back' \\(cameras: front, side\\)"):
+        set_camera_key_text(MANIFEST, "back", "response", "linear")
