@@ -3,33 +3,41 @@
 Usage::
 
     python benchmarks/bench_response.py [--work DIR] [--width 320] [--height 240] [--shots 6]
+                                        [--resume]
 
 Simulates the white plate (seed 0, default noise) at a small size four times: float
 images; 16-bit linear brackets; 8-bit brackets through the ``film`` response (a toe
 and a shoulder, ``docs/scenes.md``); 8-bit brackets through the ``gamma`` response. The
-8-bit scans are reconstructed twice: with the response recovered from each shot's own
-bracket (``response = "nonlinear"``, what the simulator writes), and with a curve that
+8-bit scans are reconstructed three times: with the response recovered from each shot's
+own bracket (``response = "nonlinear"``, what the simulator writes); with a curve that
 ``calibrate_response`` (``scatterscan calibrate response``) recovered from a bracket of
 a static textured target (:func:`scatterscan.simulator.sensor.write_calibration_bracket`,
-the same sensor) written into the scan folder. Prints a Markdown table of the 3D errors
-(``evaluate``) with each median relative to the float scan's (the issue's target: 8-bit
-brackets within 25 % of it) and to the 16-bit linear bracket's (the same exposures and
-the same photon noise: the simulator draws it before the response and the quantisation).
+the same sensor) written into the scan folder; and, for reference, with the sensor's
+true response as the curve (the best the 8-bit files allow). Prints a Markdown table of
+the 3D errors (``evaluate``) with each median relative to the float scan's (the issue's
+target: 8-bit brackets within 25 % of it) and to the 16-bit linear bracket's (the same
+exposures and the same photon noise: the simulator draws it before the response and the
+quantisation). ``--resume`` keeps the scans and the shots already reconstructed in
+``--work``.
 """
 
 from __future__ import annotations
 
 import argparse
 import shutil
+import tomllib
 from pathlib import Path
+
+import numpy as np
 
 from scatterscan import evaluate
 from scatterscan.calibrate.response import calibrate_response
-from scatterscan.io.scan import load_scan
+from scatterscan.io.response import ResponseCurve, write_response_curve
+from scatterscan.io.scan import load_scan, write_manifest
 from scatterscan.run.batch import reconstruct_scan
 from scatterscan.simulator.scene import Scene, SensorSpec
 from scatterscan.simulator.scenes import builtin_scene
-from scatterscan.simulator.sensor import write_calibration_bracket
+from scatterscan.simulator.sensor import inverse_tone_curve, write_calibration_bracket
 from scatterscan.simulator.writer import simulate_scan
 
 #: the scans: name, sensor, whether bracketed
@@ -61,10 +69,26 @@ def _calibrated(scan: Path, sensor: SensorSpec) -> Path:
     return out
 
 
-def _errors(scan: Path, truth: Path) -> tuple[str, float | None, float | None]:
+def _true_curve(scan: Path, sensor: SensorSpec) -> Path:
+    """A copy of ``scan`` whose cameras have the sensor's true response as their curve
+    (code 0 at the exposure of half a code): what the 8-bit files themselves allow."""
+    out = scan.with_name(scan.name + "-true-curve")
+    if out.exists():
+        return out
+    shutil.copytree(scan, out)
+    codes = np.maximum(np.arange(256), 0.5) / 255.0
+    write_response_curve(out / "true_response.csv", ResponseCurve(np.log(inverse_tone_curve(codes, sensor))))
+    data = tomllib.loads((out / "scan.toml").read_text())
+    for cam in data["cameras"]:
+        cam["response"] = "curve:true_response.csv"
+    write_manifest(out / "scan.toml", data)
+    return out
+
+
+def _errors(scan: Path, truth: Path, resume: bool) -> tuple[str, float | None, float | None]:
     """Shots ok, and the median and the largest 3D error, mm, of ``scan`` reconstructed."""
     out = scan.with_name("out-" + scan.name)
-    reconstruct_scan(scan, out)
+    reconstruct_scan(scan, out, resume=resume)
     s = evaluate(out / "points.csv", truth).summary
     print(f"{scan.name}: {s.n_ok}/{s.n} ok, median {_fmt(s.median_3d_mm)} mm", flush=True)
     return f"{s.n_ok}/{s.n}", s.median_3d_mm, s.max_3d_mm
@@ -76,6 +100,8 @@ def main() -> None:
     ap.add_argument("--width", type=int, default=320)
     ap.add_argument("--height", type=int, default=240)
     ap.add_argument("--shots", type=int, default=6)
+    ap.add_argument("--resume", action="store_true",
+                    help="keep the shots already reconstructed in --work (same settings)")
     args = ap.parse_args()
     scene = builtin_scene("white-plate", args.width, args.height, args.shots)
     runs = []
@@ -86,9 +112,10 @@ def main() -> None:
         if sensor.bits == 8:
             runs.append((name, "recovered from each shot", scan, truth))
             runs.append((name, "calibrated curve", _calibrated(scan, sensor), truth))
+            runs.append((name, "the sensor's true curve", _true_curve(scan, sensor), truth))
         else:
             runs.append((name, "linear", scan, truth))
-    results = [(name, response, *_errors(scan, truth)) for name, response, scan, truth in runs]
+    results = [(name, response, *_errors(scan, truth, args.resume)) for name, response, scan, truth in runs]
     refs = [r[3] for r in results[:2]]  # the float scan's and the 16-bit linear bracket's medians
     rows = [f"| {name} | {response} | {ok} | {_fmt(med)} | {_fmt(worst)} | "
             + " | ".join(_rel(med, ref) for ref in refs) + " |"
