@@ -341,7 +341,7 @@ def response(
     shot: Annotated[str | None, typer.Option(help="Instead of --bracket: a calibration shot of the scan.")] = None,
     output: Annotated[str | None, typer.Option(
         "-o", "--output", help="The curve's path in the scan folder (default CAMERA_response.csv).")] = None,
-    smoothness: Annotated[float, typer.Option(min=0.0, help="Weight of the curve's smoothness prior.")] = 30.0,
+    smoothness: Annotated[float, typer.Option(min=0.0, help="Weight of the curve's smoothness prior.")] = 1.0,
     write: Annotated[bool, typer.Option(help="Write the curve and set response = 'curve:FILE'.")] = True,
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:

@@ -216,7 +216,7 @@ class RecoverySettings:
         Seed of the pixel sampling.
     """
 
-    smoothness: float = 30.0
+    smoothness: float = 1.0
     per_code: int = 3
     max_pixels: int = 5000
     low: float | None = None
