@@ -336,7 +336,7 @@ def response(
     scan: Annotated[Path, typer.Argument(help="Scan folder whose camera this is.")],
     camera: Annotated[str, typer.Option(help="The camera's name in scan.toml.")],
     bracket: Annotated[list[Path] | None, typer.Option(
-        help="A file of the bracket of a static scene (repeat, in the order of --times).")] = None,
+        metavar="FILE", help="A file of the bracket of a static scene (repeat, in the order of --times).")] = None,
     times: Annotated[str | None, typer.Option(help="The bracket's exposure times, s: '1,2,4,8'.")] = None,
     shot: Annotated[str | None, typer.Option(help="Instead of --bracket: a calibration shot of the scan.")] = None,
     output: Annotated[str | None, typer.Option(
