@@ -9,6 +9,7 @@ import pytest
 
 from scatterscan.calibrate.errors import CalibrationError
 from scatterscan.calibrate.manifest_edit import (
+    set_camera_key_text,
     set_camera_table,
     set_camera_table_text,
     set_medium,
@@ -207,3 +208,14 @@ def test_set_camera_table_file_validates_the_keys(tmp_path):
     assert (scan / "scan.toml").read_text() == before  # not written
     with pytest.raises(CalibrationError, match="not found"):
         set_camera_table(tmp_path / "none", "front", "psf", PSF_VALUES)
+def test_set_camera_key_adds_then_replaces_in_place():
+    added = set_camera_key_text(MANIFEST, "side", "response", "curve:side.csv")
+    assert added == MANIFEST.replace('mask = "side/mask.png"\n',
+                                     'mask = "side/mask.png"\nresponse = "curve:side.csv"\n')
+    crlf = set_camera_key_text(MANIFEST.replace("\n", "\r\n"), "front", "channel", "r")
+    assert crlf == MANIFEST.replace('channel = "g"', 'channel = "r"').replace("\n", "\r\n")
+
+
+def test_set_camera_key_unknown_camera():
+    with pytest.raises(CalibrationError, match="scan.toml: no camera 'back' \\(cameras: front, side\\)"):
+        set_camera_key_text(MANIFEST, "back", "response", "linear")

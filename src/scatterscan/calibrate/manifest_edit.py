@@ -12,7 +12,9 @@ it was (comments, order, spacing, other keys such as ``mask`` or ``channel``):
 * :func:`set_camera_table` sets keys of a table of one camera (``[[cameras]] psf = {...}``),
   its other keys kept: an inline table is rewritten in place (its comment kept), a
   ``[cameras.KEY]`` sub-table's values are set where they stand, and a camera without
-  the table gets a new inline table after its last key.
+  the table gets a new inline table after its last key;
+* :func:`set_camera_key_text` sets one key of one existing camera (e.g. its
+  ``response``, written by ``scatterscan calibrate response``).
 
 The file is scanned with a small TOML lexer (table headers, keys, values including
 multi-line arrays and strings, comments). The result is parsed again with
@@ -40,8 +42,8 @@ from ..io.scan import FORMAT, MANIFEST_NAME, ScanError, Tank, dumps_toml, valida
 from .errors import CalibrationError
 from .wall import TankWalls, wall_problems
 
-__all__ = ["set_camera_table", "set_camera_table_text", "set_medium", "set_medium_text", "set_table_text",
-           "update_cameras", "update_cameras_text", "update_rig"]
+__all__ = ["set_camera_key_text", "set_camera_table", "set_camera_table_text", "set_medium", "set_medium_text",
+           "set_table_text", "update_cameras", "update_cameras_text", "update_rig"]
 
 _CAMERA_KEYS = ("model", "width", "height", "K", "R", "t", "dist")
 _BARE = re.compile(r"[A-Za-z0-9_-]+")
@@ -652,3 +654,34 @@ def set_camera_table(path: str | os.PathLike[str], camera: str, key: str, values
         raise CalibrationError(f"{p}: not found (a scan folder holds a {MANIFEST_NAME})")
     raw = _read(p)
     return _write(p, raw, set_camera_table_text(raw, camera, key, values, str(p)), validate)
+
+
+def set_camera_key_text(text: str, camera: str, key: str, value: Any, where: str = MANIFEST_NAME) -> str:
+    """The manifest text with camera ``camera``'s ``key`` set to ``value``: replaced where
+    it stands, or added after the table's last key; other bytes kept. The input is not
+    validated.
+
+    Raises
+    ------
+    CalibrationError
+        Text that is not TOML, ``cameras`` given as an inline array, or no camera of that name.
+    """
+    before, _, tables = _parse_editable(
+        text, where, "cameras", "written as an inline array; use [[cameras]] tables to edit it in place")
+    cams = list(before.get("cameras", []))
+    names = [str(c.get("name")) for c in cams]
+    if camera not in names:
+        raise CalibrationError(f"{where}: no camera {camera!r} (cameras: {', '.join(names)})")
+    t = [t for t in tables if t.array and t.name == ("cameras",)][names.index(camera)]
+    nl = _newline(text)
+    kv = next((kv for kv in t.items if kv.key == (key,)), None)
+    if kv is not None:
+        out = _apply(text, [(kv.value_start, kv.value_end, _value_text(value, nl))])
+    else:
+        end = _table_body_end(t)
+        pre = "" if end == 0 or text[end - 1] == "\n" else nl
+        out = _apply(text, [(end, end, f"{pre}{key} = {_value_text(value, nl)}{nl}")])
+    want = {**before, "cameras": [dict(c, **{key: value}) if str(c.get("name")) == camera else c for c in cams]}
+    if tomllib.loads(out) != want:
+        raise CalibrationError(f"{where}: internal error: camera {camera!r} does not read back as written")
+    return out
