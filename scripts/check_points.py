@@ -9,6 +9,7 @@ simulated image, to tell a simulator change from a reconstruction change) is com
 
     python scripts/check_points.py            # compare (exit 1 on any difference)
     python scripts/check_points.py --write    # store the current hashes as the reference
+    python scripts/check_points.py --write --only sweep   # replace one case's (an intended change)
 
 The hashes are exact floating-point results: they hold for the package versions recorded
 in the reference file. Where NumPy, SciPy, Numba or OpenCV differ from those, a difference
@@ -142,8 +143,9 @@ def main() -> int:
         work = a.work or Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
         got = run_cases(work, set(a.only) if a.only else None)
-    if a.write:
-        GOLDEN.write_text(json.dumps({"versions": versions, "cases": got}, indent=1) + "\n")
+    if a.write:  # with --only: those cases replaced, the others kept
+        cases = json.loads(GOLDEN.read_text())["cases"] if a.only and GOLDEN.exists() else {}
+        GOLDEN.write_text(json.dumps({"versions": versions, "cases": cases | got}, indent=1) + "\n")
         print(f"wrote {GOLDEN}")
         return 0
     ref = json.loads(GOLDEN.read_text())
