@@ -13,8 +13,7 @@ from pathlib import Path
 from .evaluation import Evaluation
 from .evaluation import evaluate as _evaluate_points
 from .io.results import PointsTable, TruthTable
-from .io.scan import Scan
-from .io.scan import load_scan as _load_scan
+from .io.scan import Scan, load_scan
 from .run.batch import RunSettings, ScanResult, collect, run_shots
 from .shot.settings import ReconstructSettings
 from .simulator.render import RenderSettings
@@ -22,26 +21,6 @@ from .simulator.scene import Scene
 from .simulator.writer import simulate_scan
 
 __all__ = ["evaluate", "load_scan", "reconstruct", "simulate", "write_results"]
-
-
-def load_scan(path: str | os.PathLike[str]) -> Scan:
-    """Read and validate a scan folder (``scan.toml`` and the files it names).
-
-    Parameters
-    ----------
-    path : path-like
-        The scan folder, or its ``scan.toml``.
-
-    Returns
-    -------
-    Scan
-
-    Raises
-    ------
-    scatterscan.io.scan.ScanError
-        One line naming the file and the key that is wrong.
-    """
-    return _load_scan(path)
 
 
 def simulate(scene: Scene, out_dir: str | os.PathLike[str], *, noise: bool = True, seed: int = 0,
@@ -79,7 +58,7 @@ def simulate(scene: Scene, out_dir: str | os.PathLike[str], *, noise: bool = Tru
 
     """
     res = simulate_scan(scene, out_dir, noise=noise, bracket=bracket, seed=seed, force=force, settings=render)
-    return _load_scan(res.scan_dir)
+    return load_scan(res.scan_dir)
 
 
 def reconstruct(scan: Scan | str | os.PathLike[str], settings: ReconstructSettings | None = None,
@@ -112,7 +91,7 @@ def reconstruct(scan: Scan | str | os.PathLike[str], settings: ReconstructSettin
     """
     from .detect.mask import scan_masks
 
-    scan = scan if isinstance(scan, Scan) else _load_scan(scan)
+    scan = scan if isinstance(scan, Scan) else load_scan(scan)
     settings = settings or ReconstructSettings()
     masks = scan_masks(scan)
     done = {}

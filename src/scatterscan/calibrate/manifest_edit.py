@@ -30,7 +30,7 @@ from __future__ import annotations
 import os
 import re
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -413,6 +413,18 @@ def _write(p: Path, raw: str, out: str, validate: bool) -> Path:
     return atomic_write_bytes(p, out.encode("utf-8"))
 
 
+def _edit_existing(path: str | os.PathLike[str], edit: Callable[[str, str], str], validate: bool) -> Path:
+    """Apply ``edit(text, where)`` to an existing manifest (a ``scan.toml`` or its folder) and
+    write the result in place (:func:`_write`)."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / MANIFEST_NAME
+    if not p.is_file():
+        raise CalibrationError(f"{p}: not found (a scan folder holds a {MANIFEST_NAME})")
+    raw = _read(p)
+    return _write(p, raw, edit(raw, str(p)), validate)
+
+
 def set_table_text(text: str, table: str, values: Mapping[str, Any], where: str = MANIFEST_NAME) -> str:
     """The manifest text with the values of a top-level table set, other bytes kept.
 
@@ -471,13 +483,7 @@ def set_medium(path: str | os.PathLike[str], medium: Mapping[str, float], *, val
     CalibrationError
         Missing or invalid manifest, or an invalid result (naming the key).
     """
-    p = Path(path)
-    if p.is_dir():
-        p = p / MANIFEST_NAME
-    if not p.is_file():
-        raise CalibrationError(f"{p}: not found (a scan folder holds a {MANIFEST_NAME})")
-    raw = _read(p)
-    return _write(p, raw, set_medium_text(raw, medium, str(p)), validate)
+    return _edit_existing(path, lambda raw, where: set_medium_text(raw, medium, where), validate)
 
 
 def update_rig(path: str | os.PathLike[str], cameras: Sequence[Camera], tank: Mapping[str, Any] | None,
@@ -647,13 +653,8 @@ def set_camera_table(path: str | os.PathLike[str], camera: str, key: str, values
     CalibrationError
         Missing or invalid manifest, no such camera, or an invalid result (naming the key).
     """
-    p = Path(path)
-    if p.is_dir():
-        p = p / MANIFEST_NAME
-    if not p.is_file():
-        raise CalibrationError(f"{p}: not found (a scan folder holds a {MANIFEST_NAME})")
-    raw = _read(p)
-    return _write(p, raw, set_camera_table_text(raw, camera, key, values, str(p)), validate)
+    return _edit_existing(path, lambda raw, where: set_camera_table_text(raw, camera, key, values, where),
+                          validate)
 
 
 def set_camera_key_text(text: str, camera: str, key: str, value: Any, where: str = MANIFEST_NAME) -> str:
