@@ -192,6 +192,10 @@ def reconstruct(
                                          "beam's trails cross in the object mask (mirror-like "
                                          "targets), take their crossing as the point; "
                                          "--no-mirror always fits the halo.")] = True,
+    screen_depth: Annotated[bool, typer.Option(help="--model fit: where the masks' visual hull "
+                                               "stands in for what hides the spot, fit each "
+                                               "planar face's depth to its shadow on the halo; "
+                                               "--no-screen-depth keeps the hull's faces.")] = True,
 ) -> None:
     """Find the occluded reflecting point of every shot: OUTPUT/points.csv, .ply, report.json."""
     from ..estimate.fit.types import FitSettings
@@ -205,6 +209,7 @@ def reconstruct(
     if falloff not in FALLOFFS:
         _fail(f"--falloff: must be one of {', '.join(FALLOFFS)}, got {falloff!r}")
     settings = ReconstructSettings(model=model, refraction=refraction, mirror=mirror,  # type: ignore[arg-type]
+                                   screen_depth=screen_depth,
                                    ratio=RatioSettings(falloff=falloff),  # type: ignore[arg-type]
                                    fit=FitSettings(double_scattering=double_scattering))
     try:

@@ -15,7 +15,7 @@ started from the matching's quick joint fit where the model matched the trails
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -34,7 +34,8 @@ from .base import Estimate, JointStart, ShotData, ShotEstimates
 from .fit.multi import fit_points, rank_assignments
 from .fit.point import TrailLine, fit_point
 from .fit.types import FitResult, FitSettings, FitView
-from .screens import screens_from_masks, spot_hidden
+from .screen_depth import DepthSettings, ScreenDepth, fit_with_screen_depths
+from .screens import Screens, screen_faces, spot_hidden
 
 __all__ = ["FitEstimator", "excluded_pixels", "hidden_spots", "other_beam_band", "refit_without_other_beam"]
 
@@ -69,16 +70,25 @@ def camera_spot_hidden(data: ShotData, trails: dict[str, Trail2D], n: str) -> bo
     return spot_hidden(data.images[n], mask, tr.trail_mask, trail_box=tr.mask_slices)
 
 
-def hidden_spots(data: ShotData, hidden: list[bool]) -> tuple[Surfaces | None, list[ScreenInfo]]:
+def hidden_spots(data: ShotData, hidden: list[bool]) -> tuple[Screens | None, list[dict]]:
     """The screens that hide the spot from the cameras where ``hidden`` (in the order of
-    ``data.images``), from the masks; None when no spot is hidden (or one camera)."""
+    ``data.images``), from the masks, and their info per camera; None when no spot is
+    hidden (or one camera)."""
     names = list(data.images)
     if not (any(hidden) and len(names) >= 2):
         return None, []
-    screens, info = screens_from_masks(
+    return screen_faces(
         [data.cameras[n] for n in names], [data.masks.masks[n] for n in names], hidden, data.box,
         margins_px=[data.masks.margin_px(n) for n in names])
-    return screens, [ScreenInfo(**d) for d in info]
+
+
+def _screen_info(info: list[dict], depth: ScreenDepth | None) -> list[ScreenInfo]:
+    """The report's screens, with each face's fitted depth offset where it was kept."""
+    out = []
+    for d in info:
+        off = depth.offsets_mm.get(d["camera"]) if depth is not None and depth.kept else None
+        out.append(ScreenInfo(**d, depth_offset_mm=off))
+    return out
 
 
 def other_beam_band(cam: Camera, P: NDArray, direction: NDArray, box: tuple[NDArray, NDArray],
@@ -190,6 +200,9 @@ class FitEstimator:
     mask_margin_px: int = 2
     refit_chi2: float = 3.0
     joint_rounds: int = 8
+    #: the depth fit of the screens that hide the spot (:mod:`~scatterscan.estimate.screen_depth`);
+    #: None: the visual hull's faces as they are
+    screen_depth: DepthSettings | None = field(default_factory=DepthSettings)
     name: str = "fit"
 
     def estimate(self, data: ShotData) -> ShotEstimates:
@@ -218,19 +231,32 @@ class FitEstimator:
 
         prepared = per_camera_or_raise(prepare, names)
         hidden = [prepared[n][1] for n in names]
-        screens, screen_info = hidden_spots(data, hidden)
-        one = _OneBeam([prepared[n][0] for n in names], target.beam.line, target.t_range, screens,
+        screens, info = hidden_spots(data, hidden)
+        one = _OneBeam([prepared[n][0] for n in names], target.beam.line, target.t_range,
+                       None if screens is None else screens.surfaces,
                        [TrailLine(data.cameras[n], tr) for n, tr in trails.items()])
+        depth = None
         try:
-            res = fit_point(one.views, one.beam, one.t_range, data.medium, data.box, surfaces=screens,
-                            settings=self.fit, trails=one.lines)
+            if screens is not None and self.screen_depth is not None:
+                res, depth = fit_with_screen_depths(one.views, one.beam, one.t_range, data.medium,
+                                                    data.box, screens, info, self.fit, one.lines,
+                                                    self.screen_depth)
+                if depth is not None and depth.kept:
+                    one = replace(one, screens=screens.shifted(
+                        [depth.offsets_mm.get(n, 0.0) for n in names]))
+            else:
+                res = fit_point(one.views, one.beam, one.t_range, data.medium, data.box,
+                                surfaces=one.screens, settings=self.fit, trails=one.lines)
         except ValueError as e:
             raise ShotError("no_fit", str(e)) from None
+        screen_info = _screen_info(info, depth)
         other = None
         if res.glossy and not res.reduced_chi2 <= self.refit_chi2:
             res, other = refit_without_other_beam(res, one, data, trails, self.fit)
         dis = _disagreement(res)
         report = _fit_report(res, names, hidden, screen_info, other, dis)
+        if depth is not None:
+            report = report.model_copy(update={"screen_chi2_hull": depth.chi2_hull})
         return Estimate(res.point, res.reduced_chi2, res.t_sigma, dis, report, reduced_chi2=res.reduced_chi2)
 
     # --------------------------------------------------------- several beams
@@ -245,7 +271,8 @@ class FitEstimator:
             views.append(FitView(data.cameras[n], data.images[n], ex))
         first = {n: v[0] for n, v in data.trails.found.items()}
         hidden = [camera_spot_hidden(data, first, n) for n in data.images]
-        return views, hidden_spots(data, hidden)[0]
+        screens = hidden_spots(data, hidden)[0]
+        return views, None if screens is None else screens.surfaces
 
     def ranker(self, data: ShotData) -> Ranker:
         """Ranks the assignments of trails to beams by the model

@@ -20,6 +20,8 @@ import copy
 import hashlib
 import threading
 from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import cv2
 import numba as nb
@@ -30,7 +32,7 @@ from ..geometry.camera import Camera
 from ..geometry.primitives import Surfaces, box_intervals
 from ..io.hdr import as_radiance
 
-__all__ = ["hull_face_points", "screens_from_masks", "spot_hidden"]
+__all__ = ["Screens", "hull_face_points", "screen_faces", "screens_from_masks", "spot_hidden"]
 
 #: Outward offset of face outlines (px): half a pixel takes the contour of pixel centres to
 #: the pixel edges.
@@ -279,9 +281,84 @@ def close_seams(faces, tol_mm: float = 2.0, overlap_mm: float = 0.5) -> None:
                     P[k] = P[k] + (-side * overlap_mm - h) / float(u @ n_b) * u
 
 
+@dataclass(frozen=True)
+class Screens:
+    """The blockers inferred from the masks, with the camera whose hull face each is.
+
+    The masks fix a face's outline in its camera's image, not its depth: the visual hull
+    only bounds an occluder (and a hull cut by the other cameras' image frames puts the
+    face at a frame's edge). :meth:`shifted` moves each camera's face along that camera's
+    rays, which keeps its outline in the image and so the spot hidden, for a fit of the
+    depth to the shadow the occluder casts on the halo.
+
+    Attributes
+    ----------
+    surfaces : Surfaces
+        Triangles (``poly_nv = 3``).
+    owner : (P,) int ndarray
+        Per triangle, the index (into :attr:`cameras`) of the camera whose face it is.
+    cameras : list of Camera
+    """
+
+    surfaces: Surfaces
+    owner: NDArray[np.int64]
+    cameras: list[Camera]
+
+    def faces(self) -> list[int]:
+        """The indices of the cameras that have a face."""
+        return sorted({int(k) for k in self.owner})
+
+    def shifted(self, offsets_mm: Sequence[float]) -> Surfaces:
+        """The triangles with camera ``i``'s moved ``offsets_mm[i]`` along that camera's ray
+        through each vertex (away from the camera where positive)."""
+        polys = self.surfaces.polys.copy()
+        for i, cam in enumerate(self.cameras):
+            sel = self.owner == i
+            if not sel.any() or offsets_mm[i] == 0:
+                continue
+            X = polys[sel].reshape(-1, 3)
+            _, d = cam.rays(cam.project(X))
+            polys[sel] = (X + float(offsets_mm[i]) * d).reshape(-1, 4, 3)
+        s = self.surfaces
+        return Surfaces(polys, s.poly_nv, s.poly_group, s.groups, s.disks, s.spheres)
+
+    def depth_range(self, i: int, point: NDArray, box, margin_mm: float) -> tuple[float, float]:
+        """The offsets of camera ``i``'s face that keep every vertex inside ``box`` and the
+        face ``margin_mm`` in front of ``point`` (the spot it hides) along the camera's ray
+        through ``point``."""
+        X = self.surfaces.polys[self.owner == i, :3].reshape(-1, 3)
+        cam = self.cameras[i]
+        _, d = cam.rays(cam.project(X))
+        lo, hi = -np.inf, np.inf
+        for k in range(3):  # the box's slab per axis, along each vertex's ray
+            with np.errstate(divide="ignore", invalid="ignore"):
+                a = (np.asarray(box[0])[k] - X[:, k]) / d[:, k]
+                b = (np.asarray(box[1])[k] - X[:, k]) / d[:, k]
+            near, far = np.fmin(a, b), np.fmax(a, b)
+            lo = max(lo, float(np.nanmax(np.where(np.isfinite(near), near, -np.inf))))
+            hi = min(hi, float(np.nanmin(np.where(np.isfinite(far), far, np.inf))))
+        o, dp = cam.rays(cam.project(np.asarray(point, float)[None]))
+        n = np.cross(X[1] - X[0], X[2] - X[0])
+        denom = float(dp[0] @ n)
+        if abs(denom) > 1e-12:  # the face's plane along the spot's ray, then the spot's
+            s_face = float((X[0] - o[0]) @ n) / denom
+            s_point = float((np.asarray(point, float) - o[0]) @ dp[0])
+            hi = min(hi, s_point - s_face - margin_mm)
+        return min(lo, 0.0), max(hi, 0.0)
+
+
 def screens_from_masks(cams: list[Camera], masks: list[NDArray], hidden: list[bool], box,
                        stride_px: int | None = None, margins_px: list[int] | None = None
                        ) -> tuple[Surfaces, list[dict]]:
+    """Blockers of reflected light: the hull faces seen by the cameras where the spot is
+    hidden (:func:`screen_faces`'s triangles)."""
+    screens, info = screen_faces(cams, masks, hidden, box, stride_px, margins_px)
+    return screens.surfaces, info
+
+
+def screen_faces(cams: list[Camera], masks: list[NDArray], hidden: list[bool], box,
+                 stride_px: int | None = None, margins_px: list[int] | None = None
+                 ) -> tuple[Screens, list[dict]]:
     """Blockers of reflected light: the hull faces seen by the cameras where the spot is hidden.
 
     ``margins_px``: how much each mask was dilated beyond the object (a generous mask
@@ -297,8 +374,7 @@ def screens_from_masks(cams: list[Camera], masks: list[NDArray], hidden: list[bo
 
     Returns
     -------
-    surfaces : Surfaces
-        Triangles (``poly_nv = 3``).
+    screens : Screens
     info : list of dict
         Per camera: number of triangles, planarity.
     """
@@ -306,36 +382,36 @@ def screens_from_masks(cams: list[Camera], masks: list[NDArray], hidden: list[bo
     with _CACHE_LOCK:
         if key in _CACHE:
             _CACHE.move_to_end(key)
-            surf, info = _CACHE[key]
-            return surf, copy.deepcopy(info)
-    surf, info = _screens_from_masks(cams, masks, hidden, box, stride_px, margins_px)
+            screens, info = _CACHE[key]
+            return screens, copy.deepcopy(info)
+    screens, info = _screens_from_masks(cams, masks, hidden, box, stride_px, margins_px)
     with _CACHE_LOCK:
-        _CACHE[key] = (surf, copy.deepcopy(info))
+        _CACHE[key] = (screens, copy.deepcopy(info))
         while len(_CACHE) > _CACHE_SIZE:
             _CACHE.popitem(last=False)
-    return surf, info
+    return screens, info
 
 
-#: screens of the last calls of :func:`screens_from_masks`, by :func:`_screens_key`
-_CACHE: OrderedDict[bytes, tuple[Surfaces, list[dict]]] = OrderedDict()
+#: screens of the last calls of :func:`screen_faces`, by :func:`_screens_key`
+_CACHE: OrderedDict[bytes, tuple[Screens, list[dict]]] = OrderedDict()
 _CACHE_SIZE = 4
 _CACHE_LOCK = threading.Lock()
 
 
 def clear_screens_cache() -> None:
-    """Forget the kept screens (:func:`screens_from_masks`)."""
+    """Forget the kept screens (:func:`screen_faces`)."""
     with _CACHE_LOCK:
         _CACHE.clear()
 
 
 def cached_screens() -> int:
-    """How many results of :func:`screens_from_masks` are kept."""
+    """How many results of :func:`screen_faces` are kept."""
     with _CACHE_LOCK:
         return len(_CACHE)
 
 
 def _screens_key(cams, masks, hidden, box, stride_px, margins_px) -> bytes:
-    """A digest of everything :func:`screens_from_masks` depends on."""
+    """A digest of everything :func:`screen_faces` depends on."""
     h = hashlib.blake2b(digest_size=20)
     for cam, m in zip(cams, masks, strict=True):
         h.update(repr((cam.name, cam.model, cam.width, cam.height, cam.wall)).encode())
@@ -351,13 +427,15 @@ def _screens_key(cams, masks, hidden, box, stride_px, margins_px) -> bytes:
 
 
 def _screens_from_masks(cams, masks, hidden, box, stride_px, margins_px):
-    """:func:`screens_from_masks`, computed."""
+    """:func:`screen_faces`, computed."""
     if margins_px is not None:
         masks = [cv2.erode(m.astype(np.uint8), cv2.getStructuringElement(
             cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))).astype(bool) if k > 0 else m
             for m, k in zip(masks, margins_px, strict=True)]
     tris: list[NDArray] = []
+    owner: list[int] = []
     faces = []
+    face_owner: list[int] = []
     info = []
     for i, cam in enumerate(cams):
         if not hidden[i]:
@@ -371,22 +449,27 @@ def _screens_from_masks(cams, masks, hidden, box, stride_px, margins_px):
         info.append({"camera": cam.name, "planar_faces": len(f), "curved_triangles": len(t),
                      "face_points": int(X.shape[0])})
         faces.extend(f)
+        face_owner.extend([i] * len(f))
         tris.extend(t)
+        owner.extend([i] * len(t))
     close_seams(faces)
-    for P, tri_idx, _, _ in faces:
+    for (P, tri_idx, _, _), i in zip(faces, face_owner, strict=True):
         for i0, i1, i2 in tri_idx:
             tris.append(P[[i0, i1, i2]])
+            owner.append(i)
     polys = np.zeros((len(tris), 4, 3))
     for k, t in enumerate(tris):
         polys[k, :3] = t
         polys[k, 3] = t[2]
+    own = np.asarray(owner, np.int64)
     # drop degenerate triangles
     if len(tris):
         area = np.linalg.norm(np.cross(polys[:, 1] - polys[:, 0], polys[:, 2] - polys[:, 0]), axis=1)
-        polys = polys[area > 1e-6]
+        polys, own = polys[area > 1e-6], own[area > 1e-6]
     n = polys.shape[0]
-    return Surfaces(polys, np.full(n, 3, np.int64), np.full(n, -1, np.int64), np.zeros((0, 6)),
-                    np.zeros((0, 7)), np.zeros((0, 8))), info
+    surfaces = Surfaces(polys, np.full(n, 3, np.int64), np.full(n, -1, np.int64), np.zeros((0, 6)),
+                        np.zeros((0, 7)), np.zeros((0, 8)))
+    return Screens(surfaces, own, list(cams)), info
 
 
 def spot_hidden(image: NDArray, mask: NDArray, trail_mask: NDArray, ratio: float = 100.0,

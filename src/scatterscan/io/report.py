@@ -191,6 +191,9 @@ class ScreenInfo(_Model):
     planar_faces: int | None = None
     curved_triangles: int | None = None
     face_points: int | None = None
+    #: the fitted offset of the face along the camera's rays (mm, away from the camera
+    #: where positive) from where the visual hull put it; None: the hull's face
+    depth_offset_mm: float | None = None
 
 
 class FitEstimate(_Model):
@@ -210,6 +213,8 @@ class FitEstimate(_Model):
     noise_gain: dict[str, Real]
     spot_hidden: dict[str, bool] = {}
     screens: list[ScreenInfo] = []
+    #: the chi-square with the visual hull's faces, where their depth was fitted
+    screen_chi2_hull: float | None = None
     glossy: bool = False
     lobe: LobeInfo | None = None
     joint: dict[str, Real] = {}

@@ -31,6 +31,7 @@ from ..estimate.base import BeamTarget, Estimate, Estimator, JointStart, ShotDat
 from ..estimate.fit_estimator import FitEstimator
 from ..estimate.mirror import MirrorEstimator, MirrorPoint, mirror_point
 from ..estimate.paper_estimator import PaperEstimator
+from ..estimate.screen_depth import DepthSettings
 from ..io.report import BeamReport, MatchingInfo, MediumFromTrail, ShotReport
 from ..io.results import PointRow
 from ..io.scan import Scan, Shot
@@ -61,7 +62,8 @@ def select_estimator(settings: ReconstructSettings, crossing: MirrorPoint | None
         return PaperEstimator(settings.ratio)
     if crossing is not None and settings.mirror:
         return MirrorEstimator(crossing)
-    return FitEstimator(settings.fit, settings.mask_margin_px, settings.max_reduced_chi2, settings.joint_rounds)
+    return FitEstimator(settings.fit, settings.mask_margin_px, settings.max_reduced_chi2, settings.joint_rounds,
+                        screen_depth=DepthSettings() if settings.screen_depth else None)
 
 
 @dataclass

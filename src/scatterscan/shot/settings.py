@@ -52,6 +52,10 @@ class ReconstructSettings:
         trails crossing in the object mask (a mirror-like target), the point is their
         crossing (:mod:`scatterscan.estimate.mirror`) rather than the halo fit
         (``--no-mirror``: always the halo fit).
+    screen_depth : bool
+        With ``model="fit"``: where the masks' visual hull stands in for what hides the
+        spot, fit each planar face's depth to the shadow it casts on the halo
+        (:mod:`scatterscan.estimate.screen_depth`; ``--no-screen-depth``: the hull's faces).
     fit : FitSettings
         Settings of the model fit.
     ratio : RatioSettings
@@ -74,6 +78,7 @@ class ReconstructSettings:
     refraction: bool = True
     joint_rounds: int = 8
     mirror: bool = True
+    screen_depth: bool = True
     fit: FitSettings = field(default_factory=FitSettings)
     ratio: RatioSettings = field(default_factory=RatioSettings)
 

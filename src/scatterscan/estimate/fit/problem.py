@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from ...geometry.camera import HALO_SUBPIXELS, subpixel_offsets
 from ...geometry.lines import Line3D
-from ...geometry.primitives import box_intervals
+from ...geometry.primitives import Surfaces, box_intervals
 from ...physics.halo import Lobe, halo_basis, halo_basis_footprint, halo_radiance
 from ...threads import per_camera_or_raise
 from .irls import irls
@@ -198,6 +198,13 @@ class FitProblem:
         """A view with a fixed double-scattering basis ``(N, 3)`` added to the halo's."""
         out = self._view()
         out.double = double
+        return out
+
+    def with_surfaces(self, surfaces: Surfaces) -> FitProblem:
+        """A view with other blockers of reflected light (e.g. screens moved in depth); the
+        pixels' footprints, set at construction, stay as they are."""
+        out = self._view()
+        out.surfaces = surfaces
         return out
 
     def with_beam(self, beam: Line3D) -> FitProblem:

@@ -1,0 +1,135 @@
+"""The depth of the screens that hide the spot, fitted to the shadow they cast on the halo.
+
+The masks fix an occluder's outline in the image of the camera it hides the spot from,
+not its depth: the visual hull (:mod:`~scatterscan.estimate.screens`) only bounds it,
+and where the other cameras' image frames cut the hull, the face lies at a frame's edge.
+The occluder's depth sets the shadow it casts on the light the spot sends into the
+medium, and so where the halo seen above it is dark: on the `plate-occluded` benchmark
+scene a face 5-20 mm off its sheet puts the point 5 mm along the beam
+(``benchmarks/independent.md``). Here each hidden camera's planar face becomes a
+parameter, its offset along that camera's rays (the outline in the image, and so the
+hidden spot, stay), fitted with the point: Nelder-Mead over ``(t, offsets)`` on a seeded
+subset of the fit's pixels, each offset within the tank and in front of the spot; then
+the full fit (:func:`~scatterscan.estimate.fit.fit_point`) with the faces moved, kept
+where its chi-square is lower than the hull's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..geometry.lines import Line3D
+from ..physics.medium import Medium
+from .fit import FitProblem, FitResult, FitSettings, FitView, TrailLine, fit_point
+from .screens import Screens
+
+__all__ = ["DepthSettings", "ScreenDepth", "fit_with_screen_depths"]
+
+
+@dataclass(frozen=True)
+class DepthSettings:
+    """Settings of the screens' depth fit.
+
+    Attributes
+    ----------
+    pixels : int
+        Pixels per camera of the Nelder-Mead search (a seeded subset of the fit's).
+    evaluations : int
+        At most this many evaluations of the loss in that search.
+    start_step_mm : float
+        The start simplex's step of each face's offset (the point's is the fit's coarse
+        step).
+    margin_mm : float
+        A face stays this far in front of the spot it hides.
+    """
+
+    pixels: int = 1000
+    evaluations: int = 100
+    start_step_mm: float = 10.0
+    margin_mm: float = 2.0
+
+
+@dataclass(frozen=True)
+class ScreenDepth:
+    """What the depth fit did: each hidden camera's face offset (mm along its rays, away
+    from the camera where positive), the chi-square with the hull's faces and with the
+    moved ones, and whether the moved ones were kept."""
+
+    offsets_mm: dict[str, float]
+    chi2_hull: float
+    chi2: float
+    kept: bool
+
+
+def _planar_faces(screens: Screens, info: list[dict]) -> list[int]:
+    """The cameras whose face is planar (a few triangles: a sheet)."""
+    return [i for i in screens.faces()
+            if info[i].get("planar_faces") and not info[i].get("curved_triangles")]
+
+
+def fit_with_screen_depths(views: list[FitView], beam: Line3D, t_range: tuple[float, float],
+                           medium: Medium, box, screens: Screens, info: list[dict],
+                           settings: FitSettings, trails: list[TrailLine] | None,
+                           depth: DepthSettings = DepthSettings()
+                           ) -> tuple[FitResult, ScreenDepth | None]:
+    """:func:`~scatterscan.estimate.fit.fit_point` with the hidden cameras' planar faces
+    moved in depth to where the halo's shadow puts them (see the module docstring).
+
+    ``screens`` and ``info`` are :func:`~scatterscan.estimate.screens.screen_faces`' for
+    the cameras of ``views`` (in that order). Returns the fit kept and what the depth fit
+    did (None where no face is planar).
+    """
+    res = fit_point(views, beam, t_range, medium, box, surfaces=screens.surfaces, settings=settings,
+                    trails=trails)
+    faces = _planar_faces(screens, info)
+    if not faces or not np.linalg.norm(res.m) > 0:
+        return res, None
+    offsets = _search(views, beam, t_range, medium, box, screens, faces, settings, depth, res)
+    names = [v.camera.name for v in views]
+    moved = fit_point(views, beam, t_range, medium, box, surfaces=screens.shifted(offsets),
+                      settings=settings, trails=trails)
+    kept = bool(moved.chi2 < res.chi2)
+    report = ScreenDepth({names[i]: float(offsets[i]) for i in faces}, float(res.chi2),
+                         float(moved.chi2), kept)
+    return (moved if kept else res), report
+
+
+def _search(views, beam, t_range, medium, box, screens: Screens, faces: list[int],
+            settings: FitSettings, depth: DepthSettings, res: FitResult) -> NDArray:
+    """Nelder-Mead over ``(t, offsets of faces)`` from the hull's fit; the offsets found
+    (zero for the cameras without a planar face)."""
+    from scipy.optimize import minimize
+
+    seg = beam.at(np.asarray(t_range, float))
+    prob = FitProblem(views, beam, seg, medium, (np.asarray(box[0]), np.asarray(box[1])),
+                      screens.surfaces, settings).subset(depth.pixels)
+    bounds = [(float(t_range[0]), float(t_range[1]))]
+    bounds += [screens.depth_range(i, res.point, box, depth.margin_mm) for i in faces]
+    m_start = [np.asarray(res.m, float)]
+
+    def offsets_of(x: NDArray) -> NDArray:
+        out = np.zeros(len(screens.cameras))
+        out[faces] = x[1:]
+        return out
+
+    def loss(x: NDArray) -> float:
+        chi, m = prob.with_surfaces(screens.shifted(offsets_of(x))).evaluate(float(x[0]), m_start[0])[:2]
+        if np.linalg.norm(m) > 0:
+            m_start[0] = np.asarray(m, float)
+        return float(chi)
+
+    x0 = np.concatenate([[res.t], np.zeros(len(faces))])
+    simplex = [x0]
+    for k in range(x0.size):
+        x = x0.copy()
+        step = settings.coarse_step_mm if k == 0 else depth.start_step_mm
+        lo, hi = bounds[k]
+        x[k] = x[k] + step if x[k] + step <= hi else x[k] - step
+        simplex.append(x)
+    out = minimize(loss, x0, method="Nelder-Mead", bounds=bounds,
+                   options={"initial_simplex": np.array(simplex), "maxfev": depth.evaluations,
+                            "xatol": 0.1 * settings.fine_step_mm, "fatol": 0.1})
+    return offsets_of(out.x)
