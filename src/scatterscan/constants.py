@@ -29,6 +29,11 @@ PAPER_WALL_MM = 9.0
 N_ACRYLIC = 1.49
 #: Refractive index of water at 532 nm.
 N_WATER = 1.333
+#: The model fit's relative noise floor: each pixel's variance holds (this x its
+#: prediction)^2, for what the model gets wrong in proportion to the light. A term the
+#: model lacks that is smaller than this share of the halo is within it: light scattered
+#: twice is added to the fit and the simulator ("auto") where it is at least this share.
+REL_FLOOR = 0.03
 
 
 def paper_tank_box() -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -121,9 +121,10 @@ def simulate(
     seed: Annotated[int, typer.Option(help="Noise seed.")] = 0,
     known_beam: Annotated[bool, typer.Option(help="Write each shot's beam as `laser` "
                                              "(several beams: `lasers`).")] = False,
-    double_scattering: Annotated[bool, typer.Option(
-        "--double-scattering", help="Also render light scattered twice in the medium "
-        "(every 8th pixel, interpolated; slower).")] = False,
+    double_scattering: Annotated[bool | None, typer.Option(
+        "--double-scattering/--no-double-scattering", help="Also render light scattered twice in "
+        "the medium (every 8th pixel, interpolated; slower), or leave it out; default: where it is "
+        "at least 3 % of the halo (a probe of 12 x 9 pixels), as the fit decides.")] = None,
     force: Annotated[bool, typer.Option(help="Replace an existing output folder.")] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
     renderer: Annotated[str, typer.Option(help="'own' (our simulator) or 'mitsuba' (Mitsuba 3's "
@@ -149,7 +150,8 @@ def simulate(
             task = prog.add_task(f"simulate {sc.name}", total=len(sc.shots) * len(sc.cameras))
             r = simulate_scan(sc, output, noise=noise, bracket=bracket, seed=seed, force=force,
                               known_beam=known_beam,
-                              settings=RenderSettings(double_scattering=double_scattering),
+                              settings=RenderSettings(double_scattering="auto" if double_scattering is None
+                                                      else double_scattering),
                               progress=lambda stage, d, t: prog.update(task, completed=d),
                               renderer=renderer, mitsuba=mitsuba)
     except MitsubaUnavailable as e:
@@ -185,9 +187,10 @@ def reconstruct(
     refraction: Annotated[bool, typer.Option(help="Refract view rays through the tank walls "
                                              "(Snell's law, the manifest's [tank]); "
                                              "--no-refraction assumes straight rays.")] = True,
-    double_scattering: Annotated[bool, typer.Option(
-        "--double-scattering", help="--model fit: add light scattered twice in the medium to "
-        "the forward model (dense media; slower).")] = False,
+    double_scattering: Annotated[bool | None, typer.Option(
+        "--double-scattering/--no-double-scattering", help="--model fit: add light scattered twice in "
+        "the medium to the forward model, or leave it out; default: where it is at least the noise "
+        "model's relative floor (3 %) of the halo, measured on each shot.")] = None,
     mirror: Annotated[bool, typer.Option(help="--model fit: where the incident and a reflected "
                                          "beam's trails cross in the object mask (mirror-like "
                                          "targets), take their crossing as the point; "
@@ -211,7 +214,8 @@ def reconstruct(
     settings = ReconstructSettings(model=model, refraction=refraction, mirror=mirror,  # type: ignore[arg-type]
                                    screen_depth=screen_depth,
                                    ratio=RatioSettings(falloff=falloff),  # type: ignore[arg-type]
-                                   fit=FitSettings(double_scattering=double_scattering))
+                                   fit=FitSettings(double_scattering="auto" if double_scattering is None
+                                                   else double_scattering))
     try:
         with _progress(quiet) as prog:
             task = prog.add_task("reconstruct", total=None)

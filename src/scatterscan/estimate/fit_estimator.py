@@ -172,7 +172,7 @@ def _fit_report(res: FitResult, names: list[str], hidden: list[bool], screens: l
                        spot_hidden=dict(zip(names, hidden, strict=True)) if hidden else {},
                        screens=screens, glossy=res.glossy, lobe=lobe, joint=res.joint,
                        t_grid=res.t_grid[::step].tolist(), chi2_grid=res.chi2_grid[::step].tolist(),
-                       other_beam=other)
+                       other_beam=other, double_fraction=res.double_fraction, double=res.double)
 
 
 def _disagreement(res: FitResult) -> float:

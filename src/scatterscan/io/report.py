@@ -221,6 +221,10 @@ class FitEstimate(_Model):
     t_grid: list[Real] = []
     chi2_grid: list[Real] = []
     other_beam: OtherBeamInfo | None = None
+    #: the light scattered twice over the single-scattered halo (``double_scattering =
+    #: "auto"``), and whether the fit modelled it
+    double_fraction: float | None = None
+    double: bool = False
     #: several beams: how much the joint fit widened this beam's sigma
     sigma_inflation: float | None = None
 

@@ -9,10 +9,12 @@ rays (box filter over the pixel footprint). The physics lives in
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import cv2
 import numpy as np
 
+from ..constants import REL_FLOOR
 from ..geometry.camera import HALO_SUBPIXELS, Camera, subpixel_offsets
 from ..geometry.primitives import Surfaces, box_intervals, first_hit, first_hits
 from ..geometry.refraction import attach_wall
@@ -47,10 +49,15 @@ class RenderSettings:
         the smooth cells in between (rough cells are integrated exactly); ``0``
         chooses 4 for pixels finer than 0.1 mm (full-size DSLR shots), 2 below 0.2 mm,
         else 1 (the default 1024 x 768 shots are integrated at every pixel).
-    double_scattering : bool
+    double_scattering : bool or "auto"
         Add the light scattered twice in the medium
         (:func:`scatterscan.physics.double.double_radiance`), integrated on every
-        ``double_stride``-th pixel and interpolated (:func:`_double_halo`).
+        ``double_stride``-th pixel and interpolated (:func:`_double_halo`). ``"auto"``:
+        where it is at least :data:`~scatterscan.constants.REL_FLOOR` of the single-scattered
+        halo on a probe grid of ``double_probe`` pixels across the image (the criterion
+        of the fit's ``double_scattering = "auto"``).
+    double_probe : int
+        Probe pixels across the image's width (and in proportion down its height).
     double_stride : int
         Grid step of the double-scattered halo, px.
     """
@@ -62,8 +69,9 @@ class RenderSettings:
     edge_tol: float = 0.05
     spot_radius_px: float = 6.0
     halo_stride: int = 0
-    double_scattering: bool = False
+    double_scattering: bool | Literal["auto"] = "auto"
     double_stride: int = 8
+    double_probe: int = 12
 
 
 @dataclass
@@ -224,7 +232,10 @@ def render_camera(scene: Scene, camera: Camera, geo: ShotGeometry, surfaces: Sur
             base = np.stack([sub % W, sub // W], axis=-1).astype(np.float64)
             h, _ = _halo((base[:, None, :] + off_h[None]).reshape(-1, 2))
             flat[sub] = h.reshape(sub.size, -1).mean(axis=1)
-    if settings.double_scattering:
+    if settings.double_scattering is True or (
+            settings.double_scattering == "auto"
+            and _double_share(scene, camera, geo, surfaces, medium, lobe,
+                              max(1, halo.shape[1] // max(settings.double_probe, 1)), halo) >= REL_FLOOR):
         halo += _double_halo(scene, camera, geo, surfaces, medium, lobe, settings.double_stride,
                              surf)
     return (halo + trail).astype(np.float32)
@@ -234,6 +245,21 @@ def _grid_lines(n: int, stride: int) -> np.ndarray:
     """``0, stride, 2 stride, ...`` and the last index ``n - 1``."""
     g = np.arange(0, n, max(1, stride))
     return g if g[-1] == n - 1 else np.append(g, n - 1)
+
+
+def _double_share(scene, camera, geo, surfaces, medium, lobe, stride, halo) -> float:
+    """The light scattered twice over the single-scattered ``halo`` on every ``stride``-th
+    pixel (their centre rays)."""
+    from ..physics.double import double_radiance
+
+    H, W = halo.shape
+    rows, cols = _grid_lines(H, stride), _grid_lines(W, stride)
+    vv, uu = np.meshgrid(rows.astype(float), cols.astype(float), indexing="ij")
+    o, d, sn, sf, _ = view_rays(camera, np.stack([uu.ravel(), vv.ravel()], -1), scene, surfaces)
+    val = double_radiance(o, d, sn, sf, geo.spot, geo.normal, geo.direction, geo.power_at_spot,
+                          lobe, medium, surfaces, scene.box)
+    single = float(np.sum(halo[vv.astype(int), uu.astype(int)]))
+    return float(np.sum(val)) / single if single > 0 else 0.0
 
 
 def _double_halo(scene, camera, geo, surfaces, medium, lobe, stride, surf) -> np.ndarray:

@@ -9,7 +9,7 @@ refinement of the point and the beam (:func:`refine_jointly`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -73,7 +73,11 @@ def fit_point(views: list[FitView], beam: Line3D, t_range: tuple[float, float], 
         glossy, glossy_prob = glossy_search(prob, beam, t0, t1, settings, res)
         if glossy.chi2 < res.chi2:
             res, prob = glossy, glossy_prob  # later evaluations are the glossy model's
-    if settings.double_scattering and np.linalg.norm(res.m) > 0:
+    fraction = None
+    if settings.double_scattering == "auto" and np.linalg.norm(res.m) > 0:
+        fraction = prob.double_fraction(res.point, res.m, (np.asarray(box[0], float), np.asarray(box[1], float)))
+    use_double = settings.double_scattering is True or (fraction is not None and fraction >= settings.rel_floor)
+    if use_double and np.linalg.norm(res.m) > 0:
         # y ~ (G1(t) + G2(t*)) m + c: the double-scattering basis, which varies slowly
         # with t, at the current point t* (clamped with its m), held fixed in a search
         # near t*; recomputed at the new point while the point moves
@@ -89,6 +93,7 @@ def fit_point(views: list[FitView], beam: Line3D, t_range: tuple[float, float], 
                 break
     if settings.joint_beam and trails is not None and len(trails) >= 2 and np.linalg.norm(res.m) > 0:
         res = refine_jointly(prob, res, trails, settings)
+    res = replace(res, double_fraction=fraction, double=bool(use_double and np.linalg.norm(res.m) > 0))
     return with_sigma_floor(res, [v.camera for v in views], beam.direction)
 
 

@@ -325,6 +325,26 @@ class FitProblem:
             out[sub] = G2
         return out
 
+    def double_fraction(self, P: NDArray, m: NDArray, box: tuple[NDArray, NDArray]) -> float:
+        """The light scattered twice over the single-scattered halo at ``P`` for the
+        intensity vector ``m``: the sums of both over a seeded subset of
+        ``settings.double_probe_pixels`` pixels per camera (their centre rays)."""
+        from ...physics.double import double_basis
+
+        rng = np.random.default_rng(self.settings.seed + 3)
+        sub = []
+        for ci in np.unique(self.cam):
+            idx = np.flatnonzero(self.cam == ci)
+            k = min(idx.size, max(self.settings.double_probe_pixels, 1))
+            sub.append(np.sort(rng.choice(idx, size=k, replace=False)))
+        sel = np.concatenate(sub)
+        G1 = halo_basis(self.o[sel], self.d[sel], self.sn[sel], self.sf[sel], P, self.medium, self.surfaces,
+                        clamp=m, n_nodes=self.settings.n_nodes)
+        G2 = double_basis(self.o[sel], self.d[sel], self.sn[sel], self.sf[sel], P, self.medium, self.surfaces,
+                          box, clamp=m)
+        single = float(np.sum(G1 @ m))
+        return float(np.sum(G2 @ m)) / single if single > 0 else 0.0
+
     def var(self, pred):
         p = np.maximum(pred, 0.0)
         return self.gain * (p + self.y_floor) + (self.settings.rel_floor * p) ** 2 + self.v0

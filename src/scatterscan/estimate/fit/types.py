@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ...constants import REL_FLOOR
 from ...geometry.camera import Camera
 
 __all__ = ["FitView", "FitSettings", "FitResult"]
@@ -47,7 +49,7 @@ class FitSettings:
     n_pixels: int = 3000
     radius_mm: float = 90.0
     n_nodes: int = 12
-    rel_floor: float = 0.03
+    rel_floor: float = REL_FLOOR
     huber: float = 3.0
     irls: int = 3
     #: at most this many passes of the clamp's active set (:meth:`FitProblem.evaluate_point`)
@@ -74,8 +76,14 @@ class FitSettings:
     #: scattering"): its basis is computed at the single-scattering fit's point on
     #: ``double_pixels`` pixels per camera (interpolated to the others), held fixed in a
     #: new search within ``double_halfwidth_mm``, recomputed at the new point up to
-    #: ``double_rounds`` times while the point moves more than ``fine_step_mm``
-    double_scattering: bool = False
+    #: ``double_rounds`` times while the point moves more than ``fine_step_mm``.
+    #: ``"auto"``: where the light scattered twice is at least ``rel_floor`` of the
+    #: single-scattered halo on the fit's pixels (:meth:`FitProblem.double_fraction`, at
+    #: the single-scattering fit's point): a missing term larger than the noise model's
+    #: own relative floor moves the point, a smaller one is within it
+    double_scattering: bool | Literal["auto"] = "auto"
+    #: pixels per camera on which ``"auto"`` measures the fraction
+    double_probe_pixels: int = 40
     #: refine the point off the beam, jointly with the beam (``docs/estimator-fit.md``,
     #: "Joint refinement"): the halo's chi-square (rescaled to a reduced chi-square of 1)
     #: plus each camera's trail-line term, minimised over the point in 3D from the fit's
@@ -122,6 +130,10 @@ class FitResult:
     #: the joint refinement: the point's distance from the beam (mm), its move from the
     #: fit's point on the beam (mm), the objective before and after; empty when not run
     joint: dict = field(default_factory=dict)
+    #: the light scattered twice over the single-scattered halo on the fit's pixels (at
+    #: the single-scattering point), where measured; and whether the fit modelled it
+    double_fraction: float | None = None
+    double: bool = False
 
     @property
     def reduced_chi2(self) -> float:
