@@ -235,18 +235,8 @@ class FitEstimator:
         one = _OneBeam([prepared[n][0] for n in names], target.beam.line, target.t_range,
                        None if screens is None else screens.surfaces,
                        [TrailLine(data.cameras[n], tr) for n, tr in trails.items()])
-        depth = None
         try:
-            if screens is not None and self.screen_depth is not None:
-                res, depth = fit_with_screen_depths(one.views, one.beam, one.t_range, data.medium,
-                                                    data.box, screens, info, self.fit, one.lines,
-                                                    self.screen_depth)
-                if depth is not None and depth.kept:
-                    one = replace(one, screens=screens.shifted(
-                        [depth.offsets_mm.get(n, 0.0) for n in names]))
-            else:
-                res = fit_point(one.views, one.beam, one.t_range, data.medium, data.box,
-                                surfaces=one.screens, settings=self.fit, trails=one.lines)
+            res, one, depth = self._fit(one, data, screens, info)
         except ValueError as e:
             raise ShotError("no_fit", str(e)) from None
         screen_info = _screen_info(info, depth)
@@ -258,6 +248,21 @@ class FitEstimator:
         if depth is not None:
             report = report.model_copy(update={"screen_chi2_hull": depth.chi2_hull})
         return Estimate(res.point, res.reduced_chi2, res.t_sigma, dis, report, reduced_chi2=res.reduced_chi2)
+
+    def _fit(self, one: _OneBeam, data: ShotData, screens: Screens | None, info: list[dict]
+             ) -> tuple[FitResult, _OneBeam, ScreenDepth | None]:
+        """One beam's fit, with the screens' depth fitted where they stand in for what hides
+        the spot (:attr:`screen_depth`); ``one`` with the screens the fit kept."""
+        if screens is None or self.screen_depth is None:
+            res = fit_point(one.views, one.beam, one.t_range, data.medium, data.box,
+                            surfaces=one.screens, settings=self.fit, trails=one.lines)
+            return res, one, None
+        res, depth = fit_with_screen_depths(one.views, one.beam, one.t_range, data.medium, data.box,
+                                            screens, info, self.fit, one.lines, self.screen_depth)
+        if depth is not None and depth.kept:
+            names = [v.camera.name for v in one.views]
+            one = replace(one, screens=screens.shifted([depth.offsets_mm.get(n, 0.0) for n in names]))
+        return res, one, depth
 
     # --------------------------------------------------------- several beams
     def joint_views(self, data: ShotData) -> tuple[list[FitView], Surfaces | None]:
