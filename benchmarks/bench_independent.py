@@ -94,6 +94,32 @@ def _render(toml: Path, scan: Path, variant: str, shots: int, spp: int, bracket:
     return None
 
 
+#: each model change of issue 22, switched off: scene -> (what, the reconstruct flag that
+#: switches it off); measured on the scene's Mitsuba and own renders against the default
+CHANGES = {
+    "plate-occluded": ("occluders' depth fitted (estimate/screen_depth.py)", "--no-screen-depth"),
+    "plate-8x": ("double scattering switched on by the scan", "--no-double-scattering"),
+}
+
+
+def run_changes(name: str, work: Path, resume: bool) -> dict:
+    """The scene's renders reconstructed with its model change switched off."""
+    out = {}
+    if name not in CHANGES:
+        return out
+    _, flag = CHANGES[name]
+    for variant in ("mitsuba", "own"):
+        scan, truth = work / f"{name}-{variant}", work / f"{name}-{variant}.truth.csv"
+        res = work / f"{name}-{variant}-res{flag}"
+        if not (scan / "scan.toml").exists():
+            continue
+        if not (resume and (res / "points.csv").exists()):
+            rc, secs, _ = _run(["reconstruct", str(scan), "-o", str(res), "--quiet", flag])
+            print(f"{name} {variant} {flag}: reconstructed in {secs:.0f} s (exit {rc})", flush=True)
+        out[variant] = _errors(res, truth) if (res / "points.csv").exists() else None
+    return out
+
+
 def run_scene(name: str, work: Path, shots: int, spp: int, resume: bool,
               variants=tuple(VARIANTS), report_only: bool = False) -> dict:
     _, bracket = bs.SCENES[name]
@@ -175,6 +201,21 @@ def main(argv=None) -> int:
             note = (note + "; " if note else "") + "Mitsuba statuses: " + ", ".join(statuses)
         lines.append(f"| {r['name']} | {_cell(r.get('mitsuba'))} | {_cell(r.get('mitsuba-no-trail-lit'))} | "
                      f"{_cell(r.get('own'))} | {'–' if secs is None else f'{secs:.0f}'} | {note} |")
+    lines += [
+        "",
+        "Each model change of issue 22 on the scenes it is for: the same renders reconstructed "
+        "with the change switched off, against the default (same cells).",
+        "",
+        "| scene | model change | Mitsuba, without → with | own simulator, without → with |",
+        "|---|---|---|---|",
+    ]
+    for r in rows:
+        if r["name"] not in CHANGES:
+            continue
+        off = run_changes(r["name"], args.work, args.resume or args.report_only)
+        what, flag = CHANGES[r["name"]]
+        cells = [f"{_cell(off.get(v))} → {_cell(r.get(v))}" for v in ("mitsuba", "own")]
+        lines.append(f"| {r['name']} | {what} (`{flag}` off) | {cells[0]} | {cells[1]} |")
     lines.append("")
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

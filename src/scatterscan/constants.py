@@ -34,6 +34,9 @@ N_WATER = 1.333
 #: model lacks that is smaller than this share of the halo is within it: light scattered
 #: twice is added to the fit and the simulator ("auto") where it is at least this share.
 REL_FLOOR = 0.03
+#: The model fit's pixels are those whose view rays pass within this distance of the beam
+#: segment that can hold the point, mm (``FitSettings.radius_mm``).
+HALO_RADIUS_MM = 90.0
 
 
 def paper_tank_box() -> tuple[NDArray[np.float64], NDArray[np.float64]]:

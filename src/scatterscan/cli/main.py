@@ -124,7 +124,7 @@ def simulate(
     double_scattering: Annotated[bool | None, typer.Option(
         "--double-scattering/--no-double-scattering", help="Also render light scattered twice in "
         "the medium (every 8th pixel, interpolated; slower), or leave it out; default: where it is "
-        "at least 3 % of the halo (a probe of 12 x 9 pixels), as the fit decides.")] = None,
+        "at least 3 % of the halo on the pixels the fit would use, as the fit decides.")] = None,
     force: Annotated[bool, typer.Option(help="Replace an existing output folder.")] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
     renderer: Annotated[str, typer.Option(help="'own' (our simulator) or 'mitsuba' (Mitsuba 3's "

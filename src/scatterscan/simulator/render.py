@@ -14,7 +14,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from ..constants import REL_FLOOR
+from ..constants import HALO_RADIUS_MM, REL_FLOOR
 from ..geometry.camera import HALO_SUBPIXELS, Camera, subpixel_offsets
 from ..geometry.primitives import Surfaces, box_intervals, first_hit, first_hits
 from ..geometry.refraction import attach_wall
@@ -54,8 +54,9 @@ class RenderSettings:
         (:func:`scatterscan.physics.double.double_radiance`), integrated on every
         ``double_stride``-th pixel and interpolated (:func:`_double_halo`). ``"auto"``:
         where it is at least :data:`~scatterscan.constants.REL_FLOOR` of the single-scattered
-        halo on a probe grid of ``double_probe`` pixels across the image (the criterion
-        of the fit's ``double_scattering = "auto"``).
+        halo on a probe grid of ``double_probe`` pixels across the image, those of the
+        medium near the spot (:func:`_double_share`; the criterion of the fit's
+        ``double_scattering = "auto"``).
     double_probe : int
         Probe pixels across the image's width (and in proportion down its height).
     double_stride : int
@@ -249,16 +250,23 @@ def _grid_lines(n: int, stride: int) -> np.ndarray:
 
 def _double_share(scene, camera, geo, surfaces, medium, lobe, stride, halo) -> float:
     """The light scattered twice over the single-scattered ``halo`` on every ``stride``-th
-    pixel (their centre rays)."""
+    pixel whose view ray meets no surface and passes within ``HALO_RADIUS_MM`` of the spot
+    (their centre rays): the fit's pixels (it leaves the object masks out)."""
     from ..physics.double import double_radiance
 
     H, W = halo.shape
     rows, cols = _grid_lines(H, stride), _grid_lines(W, stride)
     vv, uu = np.meshgrid(rows.astype(float), cols.astype(float), indexing="ij")
-    o, d, sn, sf, _ = view_rays(camera, np.stack([uu.ravel(), vv.ravel()], -1), scene, surfaces)
-    val = double_radiance(o, d, sn, sf, geo.spot, geo.normal, geo.direction, geo.power_at_spot,
-                          lobe, medium, surfaces, scene.box)
-    single = float(np.sum(halo[vv.astype(int), uu.astype(int)]))
+    o, d, sn, sf, pid = view_rays(camera, np.stack([uu.ravel(), vv.ravel()], -1), scene, surfaces)
+    # the rays' closest approach to the spot: within the fit's radius about it
+    s_c = np.clip(np.einsum("ij,ij->i", geo.spot[None, :] - o, d), sn, sf)
+    near = np.linalg.norm(o + s_c[:, None] * d - geo.spot[None, :], axis=1) <= HALO_RADIUS_MM
+    free = (np.asarray(pid) < 0) & near
+    if not free.any():
+        return 0.0
+    val = double_radiance(o[free], d[free], sn[free], sf[free], geo.spot, geo.normal, geo.direction,
+                          geo.power_at_spot, lobe, medium, surfaces, scene.box)
+    single = float(np.sum(halo[vv.astype(int).ravel()[free], uu.astype(int).ravel()[free]]))
     return float(np.sum(val)) / single if single > 0 else 0.0
 
 

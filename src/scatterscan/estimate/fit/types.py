@@ -8,7 +8,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from ...constants import REL_FLOOR
+from ...constants import HALO_RADIUS_MM, REL_FLOOR
 from ...geometry.camera import Camera
 
 __all__ = ["FitView", "FitSettings", "FitResult"]
@@ -47,7 +47,7 @@ class FitSettings:
     fine_step_mm: float = 0.25
     fine_halfwidth_mm: float = 3.0
     n_pixels: int = 3000
-    radius_mm: float = 90.0
+    radius_mm: float = HALO_RADIUS_MM
     n_nodes: int = 12
     rel_floor: float = REL_FLOOR
     huber: float = 3.0
