@@ -177,7 +177,7 @@ def main(argv=None) -> int:
                       variants, args.report_only) for n in args.scenes.split(",")]
     lines = [
         "# Independent benchmark set (Mitsuba renders, `python benchmarks/bench_independent.py"
-        f" --shots {args.shots} --spp {args.spp}`)",
+        f" --spp {args.spp}`; the first `--shots` shots of each scene, as counted in the cells)",
         "",
         "Each scene of `benchmarks/scenes` (see `benchmarks/independent_scenes.py`) rendered by "
         "the Mitsuba renderer (`simulate --renderer mitsuba`: Mitsuba 3's transport — multiple "
