@@ -186,7 +186,9 @@ def main(argv=None) -> int:
         "(as the held-out scans of issue 22 were rendered), and by our simulator on the same "
         "geometry, seed 0; reconstructed with today's default `scatterscan reconstruct`. "
         "Cells: shots ok, median / max 3D error in mm, 1σ coverage (share of points with error "
-        "<= `sigma_mm`). `–`: our simulator does not render the scene's material.",
+        "<= `sigma_mm`). `–`: not rendered (the variant was not asked for with `--variants`, or our "
+        "simulator does not render the scene's material). Render seconds: wall time of the "
+        "scene's Mitsuba render on this 2-core machine, shared with other jobs while it ran.",
         "",
         "| scene | Mitsuba (full transport) | Mitsuba without trail-lit bodies | own simulator | "
         "Mitsuba render s | note |",
