@@ -133,7 +133,11 @@ def run_scene(name: str, work: Path, shots: int, spp: int, resume: bool,
         truth = work / f"{name}-{variant}.truth.csv"
         timing = work / f"{name}-{variant}.render.json"
         if timing.exists():
-            row[f"{variant}_render_s"] = json.loads(timing.read_text())["seconds"]
+            saved = json.loads(timing.read_text())
+            row[f"{variant}_render_s"] = saved["seconds"]
+            if saved.get("refused"):
+                row[variant], row[f"{variant}_note"] = None, saved["refused"]
+                continue
         if report_only and not (res / "points.csv").exists():
             continue
         if not (resume and (scan / "scan.toml").exists()):
