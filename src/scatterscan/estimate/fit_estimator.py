@@ -257,12 +257,10 @@ class FitEstimator:
             res = fit_point(one.views, one.beam, one.t_range, data.medium, data.box,
                             surfaces=one.screens, settings=self.fit, trails=one.lines)
             return res, one, None
-        res, depth = fit_with_screen_depths(one.views, one.beam, one.t_range, data.medium, data.box,
-                                            screens, info, self.fit, one.lines, self.screen_depth)
-        if depth is not None and depth.kept:
-            names = [v.camera.name for v in one.views]
-            one = replace(one, screens=screens.shifted([depth.offsets_mm.get(n, 0.0) for n in names]))
-        return res, one, depth
+        res, surfaces, depth = fit_with_screen_depths(one.views, one.beam, one.t_range, data.medium,
+                                                      data.box, screens, info, self.fit, one.lines,
+                                                      self.screen_depth)
+        return res, replace(one, screens=surfaces), depth
 
     # --------------------------------------------------------- several beams
     def joint_views(self, data: ShotData) -> tuple[list[FitView], Surfaces | None]:

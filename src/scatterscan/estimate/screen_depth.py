@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..geometry.lines import Line3D
+from ..geometry.primitives import Surfaces
 from ..physics.medium import Medium
 from .fit import FitProblem, FitResult, FitSettings, FitView, TrailLine, fit_point
 from .screens import Screens
@@ -74,27 +75,28 @@ def fit_with_screen_depths(views: list[FitView], beam: Line3D, t_range: tuple[fl
                            medium: Medium, box, screens: Screens, info: list[dict],
                            settings: FitSettings, trails: list[TrailLine] | None,
                            depth: DepthSettings = DepthSettings()
-                           ) -> tuple[FitResult, ScreenDepth | None]:
+                           ) -> tuple[FitResult, Surfaces, ScreenDepth | None]:
     """:func:`~scatterscan.estimate.fit.fit_point` with the hidden cameras' planar faces
     moved in depth to where the halo's shadow puts them (see the module docstring).
 
     ``screens`` and ``info`` are :func:`~scatterscan.estimate.screens.screen_faces`' for
-    the cameras of ``views`` (in that order). Returns the fit kept and what the depth fit
-    did (None where no face is planar).
+    the cameras of ``views`` (in that order). Returns the fit kept, the blockers it was
+    made with, and what the depth fit did (None where no face is planar).
     """
     res = fit_point(views, beam, t_range, medium, box, surfaces=screens.surfaces, settings=settings,
                     trails=trails)
     faces = _planar_faces(screens, info)
     if not faces or not np.linalg.norm(res.m) > 0:
-        return res, None
+        return res, screens.surfaces, None
     offsets = _search(views, beam, t_range, medium, box, screens, faces, settings, depth, res)
     names = [v.camera.name for v in views]
-    moved = fit_point(views, beam, t_range, medium, box, surfaces=screens.shifted(offsets),
-                      settings=settings, trails=trails)
+    surfaces = screens.shifted(offsets)
+    moved = fit_point(views, beam, t_range, medium, box, surfaces=surfaces, settings=settings,
+                      trails=trails)
     kept = bool(moved.chi2 < res.chi2)
     report = ScreenDepth({names[i]: float(offsets[i]) for i in faces}, float(res.chi2),
                          float(moved.chi2), kept)
-    return (moved if kept else res), report
+    return (moved, surfaces, report) if kept else (res, screens.surfaces, report)
 
 
 def _search(views, beam, t_range, medium, box, screens: Screens, faces: list[int],

@@ -329,14 +329,10 @@ class Screens:
         X = self.surfaces.polys[self.owner == i, :3].reshape(-1, 3)
         cam = self.cameras[i]
         _, d = cam.rays(cam.project(X))
-        lo, hi = -np.inf, np.inf
-        for k in range(3):  # the box's slab per axis, along each vertex's ray
-            with np.errstate(divide="ignore", invalid="ignore"):
-                a = (np.asarray(box[0])[k] - X[:, k]) / d[:, k]
-                b = (np.asarray(box[1])[k] - X[:, k]) / d[:, k]
-            near, far = np.fmin(a, b), np.fmax(a, b)
-            lo = max(lo, float(np.nanmax(np.where(np.isfinite(near), near, -np.inf))))
-            hi = min(hi, float(np.nanmin(np.where(np.isfinite(far), far, np.inf))))
+        lo_b, hi_b = np.asarray(box[0], float), np.asarray(box[1], float)
+        # how far each vertex may move along its ray, and back along it, inside the box
+        lo = -float(np.min(box_intervals(X, -d, lo_b, hi_b)[1]))
+        hi = float(np.min(box_intervals(X, d, lo_b, hi_b)[1]))
         o, dp = cam.rays(cam.project(np.asarray(point, float)[None]))
         n = np.cross(X[1] - X[0], X[2] - X[0])
         denom = float(dp[0] @ n)

@@ -248,16 +248,22 @@ def _grid_lines(n: int, stride: int) -> np.ndarray:
     return g if g[-1] == n - 1 else np.append(g, n - 1)
 
 
+def _grid_rays(scene, camera, surfaces, shape: tuple[int, int], stride: int):
+    """The grid of every ``stride``-th pixel (and the last row / column): its rows, its
+    columns and the view rays of its pixels in row-major order (:func:`view_rays`)."""
+    rows, cols = _grid_lines(shape[0], stride), _grid_lines(shape[1], stride)
+    vv, uu = np.meshgrid(rows.astype(float), cols.astype(float), indexing="ij")
+    return rows, cols, view_rays(camera, np.stack([uu.ravel(), vv.ravel()], -1), scene, surfaces)
+
+
 def _double_share(scene, camera, geo, surfaces, medium, lobe, stride, halo) -> float:
     """The light scattered twice over the single-scattered ``halo`` on every ``stride``-th
     pixel whose view ray meets no surface and passes within ``HALO_RADIUS_MM`` of the spot
     (their centre rays): the fit's pixels (it leaves the object masks out)."""
     from ..physics.double import double_radiance
 
-    H, W = halo.shape
-    rows, cols = _grid_lines(H, stride), _grid_lines(W, stride)
-    vv, uu = np.meshgrid(rows.astype(float), cols.astype(float), indexing="ij")
-    o, d, sn, sf, pid = view_rays(camera, np.stack([uu.ravel(), vv.ravel()], -1), scene, surfaces)
+    rows, cols, (o, d, sn, sf, pid) = _grid_rays(scene, camera, surfaces, halo.shape, stride)
+    vv, uu = (a.ravel() for a in np.meshgrid(rows, cols, indexing="ij"))
     # the rays' closest approach to the spot: within the fit's radius about it
     s_c = np.clip(np.einsum("ij,ij->i", geo.spot[None, :] - o, d), sn, sf)
     near = np.linalg.norm(o + s_c[:, None] * d - geo.spot[None, :], axis=1) <= HALO_RADIUS_MM
@@ -266,7 +272,7 @@ def _double_share(scene, camera, geo, surfaces, medium, lobe, stride, halo) -> f
         return 0.0
     val = double_radiance(o[free], d[free], sn[free], sf[free], geo.spot, geo.normal, geo.direction,
                           geo.power_at_spot, lobe, medium, surfaces, scene.box)
-    single = float(np.sum(halo[vv.astype(int).ravel()[free], uu.astype(int).ravel()[free]]))
+    single = float(np.sum(halo[vv[free], uu[free]]))
     return float(np.sum(val)) / single if single > 0 else 0.0
 
 
@@ -278,9 +284,7 @@ def _double_halo(scene, camera, geo, surfaces, medium, lobe, stride, surf) -> np
     from ..physics.double import double_radiance
 
     H, W = surf.shape
-    rows, cols = _grid_lines(H, stride), _grid_lines(W, stride)
-    vv, uu = np.meshgrid(rows.astype(float), cols.astype(float), indexing="ij")
-    o, d, sn, sf, pid = view_rays(camera, np.stack([uu.ravel(), vv.ravel()], -1), scene, surfaces)
+    rows, cols, (o, d, sn, sf, pid) = _grid_rays(scene, camera, surfaces, surf.shape, stride)
     val = double_radiance(o, d, sn, sf, geo.spot, geo.normal, geo.direction, geo.power_at_spot,
                           lobe, medium, surfaces, scene.box).reshape(rows.size, cols.size)
     gpid = pid.reshape(rows.size, cols.size)
