@@ -121,26 +121,41 @@ def simulate(
     seed: Annotated[int, typer.Option(help="Noise seed.")] = 0,
     known_beam: Annotated[bool, typer.Option(help="Write each shot's beam as `laser` "
                                              "(several beams: `lasers`).")] = False,
-    double_scattering: Annotated[bool, typer.Option(
-        "--double-scattering", help="Also render light scattered twice in the medium "
-        "(every 8th pixel, interpolated; slower).")] = False,
+    double_scattering: Annotated[bool | None, typer.Option(
+        "--double-scattering/--no-double-scattering", help="Also render light scattered twice in "
+        "the medium (every 8th pixel, interpolated; slower), or leave it out; default: where it is "
+        "at least 3 % of the halo on the pixels the fit would use, as the fit decides.")] = None,
     force: Annotated[bool, typer.Option(help="Replace an existing output folder.")] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+    renderer: Annotated[str, typer.Option(help="'own' (our simulator) or 'mitsuba' (Mitsuba 3's "
+                                          "light transport, extra [validation]; "
+                                          "docs/mitsuba-renderer.md).")] = "own",
+    spp: Annotated[int, typer.Option(min=1, help="--renderer mitsuba: camera paths per pixel.")] = 64,
+    max_depth: Annotated[int, typer.Option(min=2, help="--renderer mitsuba: most interactions of "
+                                           "the laser light.")] = 8,
 ) -> None:
     """Render a scene into a scan folder OUTPUT/ and its truth OUTPUT.truth.csv."""
+    from ..simulator.mitsuba import MitsubaSettings, MitsubaUnavailable, TransportSettings
     from ..simulator.render import RenderSettings
     from ..simulator.scene import SceneError
-    from ..simulator.writer import simulate_scan
+    from ..simulator.writer import RENDERERS, simulate_scan
 
+    if renderer not in RENDERERS:
+        _fail(f"--renderer: must be one of {', '.join(RENDERERS)}, got {renderer!r}")
     res = _parse_resolution(resolution)
     try:
         sc = _load_scene(scene, res, shots)
+        mitsuba = MitsubaSettings(TransportSettings(spp=spp, max_depth=max_depth, seed=seed))
         with _progress(quiet) as prog:
             task = prog.add_task(f"simulate {sc.name}", total=len(sc.shots) * len(sc.cameras))
             r = simulate_scan(sc, output, noise=noise, bracket=bracket, seed=seed, force=force,
                               known_beam=known_beam,
-                              settings=RenderSettings(double_scattering=double_scattering),
-                              progress=lambda stage, d, t: prog.update(task, completed=d))
+                              settings=RenderSettings(double_scattering="auto" if double_scattering is None
+                                                      else double_scattering),
+                              progress=lambda stage, d, t: prog.update(task, completed=d),
+                              renderer=renderer, mitsuba=mitsuba)
+    except MitsubaUnavailable as e:
+        _fail(f"--renderer mitsuba: {e}")
     except SceneError as e:
         _fail(str(e))
     except ValueError as e:
@@ -180,6 +195,10 @@ def reconstruct(
                                          "beam's trails cross in the object mask (mirror-like "
                                          "targets), take their crossing as the point; "
                                          "--no-mirror always fits the halo.")] = True,
+    screen_depth: Annotated[bool, typer.Option(help="--model fit: where the masks' visual hull "
+                                               "stands in for what hides the spot, fit each "
+                                               "planar face's depth to its shadow on the halo; "
+                                               "--no-screen-depth keeps the hull's faces.")] = True,
 ) -> None:
     """Find the occluded reflecting point of every shot: OUTPUT/points.csv, .ply, report.json."""
     from ..estimate.fit.types import FitSettings
@@ -193,6 +212,7 @@ def reconstruct(
     if falloff not in FALLOFFS:
         _fail(f"--falloff: must be one of {', '.join(FALLOFFS)}, got {falloff!r}")
     settings = ReconstructSettings(model=model, refraction=refraction, mirror=mirror,  # type: ignore[arg-type]
+                                   screen_depth=screen_depth,
                                    ratio=RatioSettings(falloff=falloff),  # type: ignore[arg-type]
                                    fit=FitSettings(double_scattering="auto" if double_scattering is None
                                                    else double_scattering))

@@ -31,11 +31,21 @@ Compatible extensions (optional keys, not in the spec)
   per beam. ``[[shots]] lasers = [{origin, direction}, ...]``: the shot's N known
   beams (instead of ``laser``; ``beams`` may then be left out). See
   ``docs/scan-format-extensions.md``.
-* ``[[cameras]] response = "auto" | "linear" | "nonlinear"`` (default
+* ``[calibration] covariance = "calibration.toml"``: the file (in the scan folder) with
+  the covariance of the calibrated cameras and tank, written by
+  ``scatterscan calibrate cameras`` (:mod:`scatterscan.io.calibration`).
+* ``[[cameras]] response = "auto" | "linear" | "nonlinear" | "curve:FILE"`` (default
   ``"auto"``): how 8/16-bit files of that camera map to radiance. ``auto``:
   float and RAW files are linear, 16-bit files are linear, 8-bit files are
-  non-linear camera output (response calibrated from the bracket). See
-  :mod:`scatterscan.io.hdr`.
+  non-linear camera output (response recovered from the shot's bracket).
+  ``curve:FILE``: the camera's calibrated response curve, a CSV in the scan folder
+  (a path like the others: relative, inside the folder, must exist; its content is
+  checked on load), written by ``scatterscan calibrate response``. See
+  :mod:`scatterscan.io.hdr` and :mod:`scatterscan.io.response`.
+* ``[[cameras]] psf = {core_px, tail_fraction, tail_px, tail_power}``: the camera
+  lens's point-spread function (:mod:`scatterscan.physics.psf`), as measured by
+  ``scatterscan calibrate psf``; the reconstruction removes its tail from every image
+  of the camera. See ``docs/lens-psf.md``.
 """
 
 from __future__ import annotations
@@ -46,7 +56,7 @@ import posixpath
 import re
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path, PurePath
 from typing import Annotated, Any, Literal
 
@@ -66,14 +76,17 @@ from pydantic import (
 from ..fileutil import atomic_write_text
 from ..geometry.camera import Camera
 from ..geometry.refraction import attach_wall
+from .response import CURVE_PREFIX, ResponseCurve, ResponseError, read_response_curve
 
 __all__ = [
     "FORMAT",
+    "CalibrationRef",
     "CameraSpec",
     "Exposure",
     "Laser",
     "Manifest",
     "Medium",
+    "PSFSpec",
     "Scan",
     "ScanError",
     "Shot",
@@ -125,6 +138,19 @@ def _check_relpath(v: str) -> str:
     return v
 
 
+RESPONSE_MODES = ("auto", "linear", "nonlinear")
+
+
+def _check_response(v: str) -> str:
+    if v in RESPONSE_MODES:
+        return v
+    if not v.startswith(CURVE_PREFIX):
+        raise ValueError(f"must be 'auto', 'linear', 'nonlinear' or 'curve:FILE' (a response curve "
+                         f"CSV in the scan folder), got {v!r}")
+    _check_relpath(v[len(CURVE_PREFIX):])
+    return v
+
+
 def _check_vec3(v: tuple[float, ...]) -> tuple[float, ...]:
     if len(v) != 3:
         raise ValueError(f"must have 3 entries, got {len(v)}")
@@ -142,6 +168,7 @@ Name = Annotated[str, Field(strict=True), AfterValidator(_check_name)]
 RelPath = Annotated[str, Field(strict=True), AfterValidator(_check_relpath)]
 Vec3 = Annotated[tuple[Float, ...], AfterValidator(_check_vec3)]
 Matrix3 = Annotated[tuple[tuple[Float, ...], ...], AfterValidator(_check_3x3)]
+ResponseKey = Annotated[str, Field(strict=True), AfterValidator(_check_response)]
 
 
 class _Model(BaseModel):
@@ -173,6 +200,20 @@ class Tank(_Model):
         return self
 
 
+class PSFSpec(_Model):
+    """``[[cameras]] psf``: the lens's point-spread function (px), every key required.
+
+    The ranges are those of :class:`scatterscan.physics.psf.PSF`: a core of
+    ``core_px >= 0``, a tail that holds less light than the core (its removal converges)
+    and falls fast enough to hold a finite amount (``tail_power > 1``).
+    """
+
+    core_px: Annotated[Float, Field(ge=0)]
+    tail_fraction: Annotated[Float, Field(ge=0, lt=0.5)]
+    tail_px: Annotated[Float, Field(gt=0)]
+    tail_power: Annotated[Float, Field(gt=1)]
+
+
 class CameraSpec(_Model):
     """One ``[[cameras]]`` entry."""
 
@@ -188,7 +229,8 @@ class CameraSpec(_Model):
     background: RelPath | None = None
     foreground: RelPath | None = None
     mask: RelPath | None = None
-    response: Literal["auto", "linear", "nonlinear"] = "auto"
+    response: ResponseKey = "auto"
+    psf: PSFSpec | None = None
 
     @field_validator("K")
     @classmethod
@@ -218,6 +260,11 @@ class CameraSpec(_Model):
         if len(d) not in (4, 5):
             raise ValueError(f"must have 4 or 5 entries (k1 k2 p1 p2 [k3]), got {len(d)}")
         return d
+
+    @property
+    def response_file(self) -> str | None:
+        """The relative path of the camera's response curve (``response = "curve:FILE"``), or None."""
+        return self.response[len(CURVE_PREFIX):] if self.response.startswith(CURVE_PREFIX) else None
 
     def to_camera(self) -> Camera:
         """The :class:`~scatterscan.geometry.camera.Camera` of this entry."""
@@ -301,6 +348,12 @@ class Shot(_Model):
         return list(dict.fromkeys(e.camera for e in self.exposures or ()))
 
 
+class CalibrationRef(_Model):
+    """``[calibration]`` (extension): where the calibration's covariance is."""
+
+    covariance: RelPath
+
+
 class Manifest(_Model):
     """The whole ``scan.toml``."""
 
@@ -308,6 +361,7 @@ class Manifest(_Model):
     name: Annotated[str, Field(strict=True)] | None = None
     medium: Medium | None = None
     tank: Tank | None = None
+    calibration: CalibrationRef | None = None
     cameras: Annotated[list[CameraSpec], Field(min_length=1)]
     shots: list[Shot] = Field(default_factory=list)
 
@@ -343,11 +397,15 @@ class Manifest(_Model):
     def file_keys(self) -> list[tuple[tuple[str | int, ...], str, bool]]:
         """All manifest paths as ``(key path, relative path, must exist)``."""
         out: list[tuple[tuple[str | int, ...], str, bool]] = []
+        if self.calibration is not None:
+            out.append((("calibration", "covariance"), self.calibration.covariance, True))
         for i, cam in enumerate(self.cameras):
             for key in ("background", "foreground", "mask"):
                 rel = getattr(cam, key)
                 if rel is not None:
                     out.append((("cameras", i, key), rel, True))
+            if cam.response_file is not None:
+                out.append((("cameras", i, "response"), cam.response_file, True))
         for i, shot in enumerate(self.shots):
             for cam, rel in (shot.images or {}).items():
                 out.append((("shots", i, "images", cam), rel, False))
@@ -369,11 +427,15 @@ class Scan:
         The validated ``scan.toml``.
     manifest_path : Path
         The manifest file as it was given.
+    responses : mapping
+        ``camera -> ResponseCurve`` of the cameras with ``response = "curve:FILE"``, read
+        and checked by :func:`load_scan` (a Scan made otherwise reads them on demand).
     """
 
     root: Path
     manifest: Manifest
     manifest_path: Path
+    responses: Mapping[str, ResponseCurve] = field(default_factory=dict)
 
     @property
     def name(self) -> str | None:
@@ -389,6 +451,12 @@ class Scan:
     def tank(self) -> Tank | None:
         """The ``[tank]`` section, if any."""
         return self.manifest.tank
+
+    @property
+    def calibration_path(self) -> Path | None:
+        """The calibration covariance file (``[calibration] covariance``), if any."""
+        ref = self.manifest.calibration
+        return None if ref is None else self.path(ref.covariance)
 
     @property
     def camera_names(self) -> list[str]:
@@ -430,6 +498,23 @@ class Scan:
         """Absolute path of a camera's mask/background/foreground file, or None."""
         rel = getattr(self.camera_spec(name), kind)
         return None if rel is None else self.path(rel)
+
+    def camera_response(self, name: str) -> Literal["auto", "linear", "nonlinear"] | ResponseCurve:
+        """What :func:`scatterscan.io.hdr.merge_files` takes as the camera's ``response``:
+        the manifest's mode, or the curve read from its ``curve:FILE``.
+
+        Raises
+        ------
+        ScanError
+            The curve file is no longer readable or valid (it was when the scan loaded).
+        """
+        spec = self.camera_spec(name)
+        if spec.response_file is None:
+            return spec.response  # type: ignore[return-value]
+        if name in self.responses:
+            return self.responses[name]
+        i = self.camera_names.index(name)
+        return _read_curve(self.manifest_path, ("cameras", i, "response"), self.path(spec.response_file))
 
     def shot(self, shot_id: str) -> Shot:
         """The manifest entry of shot ``shot_id`` (KeyError if unknown)."""
@@ -566,6 +651,7 @@ def load_scan(path: str | os.PathLike[str]) -> Scan:
         raise ScanError(f"{manifest_path}: cannot read: {e.strerror or e}") from None
     manifest = validate_manifest(data, manifest_path)
     root = manifest_path.parent.resolve()
+    responses: dict[str, ResponseCurve] = {}
     for loc, rel, must_exist in manifest.file_keys():
         target = (root / posixpath.normpath(rel)).resolve()
         if not target.is_relative_to(root):
@@ -575,7 +661,17 @@ def load_scan(path: str | os.PathLike[str]) -> Scan:
             )
         if must_exist and not target.is_file():
             raise ScanError(f"{manifest_path}: {_format_loc(loc)}: file not found: {rel}")
-    return Scan(root=root, manifest=manifest, manifest_path=manifest_path)
+        if loc[-1] == "response":
+            responses[manifest.cameras[int(loc[1])].name] = _read_curve(manifest_path, loc, target)
+    return Scan(root=root, manifest=manifest, manifest_path=manifest_path, responses=responses)
+
+
+def _read_curve(manifest_path: Path, loc: tuple[str | int, ...], path: Path) -> ResponseCurve:
+    """A camera's response curve file, its problems as a :class:`ScanError` naming the key."""
+    try:
+        return read_response_curve(path)
+    except ResponseError as e:
+        raise ScanError(f"{manifest_path}: {_format_loc(loc)}: {e}") from None
 
 
 # --------------------------------------------------------------------- writing

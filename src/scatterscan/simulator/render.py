@@ -9,10 +9,12 @@ rays (box filter over the pixel footprint). The physics lives in
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import cv2
 import numpy as np
 
+from ..constants import HALO_RADIUS_MM, REL_FLOOR
 from ..geometry.camera import HALO_SUBPIXELS, Camera, subpixel_offsets
 from ..geometry.primitives import Surfaces, box_intervals, first_hit, first_hits
 from ..geometry.refraction import attach_wall
@@ -22,7 +24,7 @@ from ..physics.trail import BeamSegment, spot_irradiance, trail_radiance
 from .scene import Body, LaserShot, Scene, SceneError, pack_surfaces, surface_normal
 
 __all__ = ["ShotGeometry", "RenderSettings", "trace_shot", "render_camera", "view_rays",
-           "room_light", "object_masks", "check_scene"]
+           "room_light", "object_masks", "check_materials", "check_scene"]
 
 
 @dataclass(frozen=True)
@@ -47,10 +49,16 @@ class RenderSettings:
         the smooth cells in between (rough cells are integrated exactly); ``0``
         chooses 4 for pixels finer than 0.1 mm (full-size DSLR shots), 2 below 0.2 mm,
         else 1 (the default 1024 x 768 shots are integrated at every pixel).
-    double_scattering : bool
+    double_scattering : bool or "auto"
         Add the light scattered twice in the medium
         (:func:`scatterscan.physics.double.double_radiance`), integrated on every
-        ``double_stride``-th pixel and interpolated (:func:`_double_halo`).
+        ``double_stride``-th pixel and interpolated (:func:`_double_halo`). ``"auto"``:
+        where it is at least :data:`~scatterscan.constants.REL_FLOOR` of the single-scattered
+        halo on a probe grid of ``double_probe`` pixels across the image, those of the
+        medium near the spot (:func:`_double_share`; the criterion of the fit's
+        ``double_scattering = "auto"``).
+    double_probe : int
+        Probe pixels across the image's width (and in proportion down its height).
     double_stride : int
         Grid step of the double-scattered halo, px.
     """
@@ -62,8 +70,9 @@ class RenderSettings:
     edge_tol: float = 0.05
     spot_radius_px: float = 6.0
     halo_stride: int = 0
-    double_scattering: bool = False
+    double_scattering: bool | Literal["auto"] = "auto"
     double_stride: int = 8
+    double_probe: int = 12
 
 
 @dataclass
@@ -224,7 +233,10 @@ def render_camera(scene: Scene, camera: Camera, geo: ShotGeometry, surfaces: Sur
             base = np.stack([sub % W, sub // W], axis=-1).astype(np.float64)
             h, _ = _halo((base[:, None, :] + off_h[None]).reshape(-1, 2))
             flat[sub] = h.reshape(sub.size, -1).mean(axis=1)
-    if settings.double_scattering:
+    if settings.double_scattering is True or (
+            settings.double_scattering == "auto"
+            and _double_share(scene, camera, geo, surfaces, medium, lobe,
+                              max(1, halo.shape[1] // max(settings.double_probe, 1)), halo) >= REL_FLOOR):
         halo += _double_halo(scene, camera, geo, surfaces, medium, lobe, settings.double_stride,
                              surf)
     return (halo + trail).astype(np.float32)
@@ -236,6 +248,34 @@ def _grid_lines(n: int, stride: int) -> np.ndarray:
     return g if g[-1] == n - 1 else np.append(g, n - 1)
 
 
+def _grid_rays(scene, camera, surfaces, shape: tuple[int, int], stride: int):
+    """The grid of every ``stride``-th pixel (and the last row / column): its rows, its
+    columns and the view rays of its pixels in row-major order (:func:`view_rays`)."""
+    rows, cols = _grid_lines(shape[0], stride), _grid_lines(shape[1], stride)
+    vv, uu = np.meshgrid(rows.astype(float), cols.astype(float), indexing="ij")
+    return rows, cols, view_rays(camera, np.stack([uu.ravel(), vv.ravel()], -1), scene, surfaces)
+
+
+def _double_share(scene, camera, geo, surfaces, medium, lobe, stride, halo) -> float:
+    """The light scattered twice over the single-scattered ``halo`` on every ``stride``-th
+    pixel whose view ray meets no surface and passes within ``HALO_RADIUS_MM`` of the spot
+    (their centre rays): the fit's pixels (it leaves the object masks out)."""
+    from ..physics.double import double_radiance
+
+    rows, cols, (o, d, sn, sf, pid) = _grid_rays(scene, camera, surfaces, halo.shape, stride)
+    vv, uu = (a.ravel() for a in np.meshgrid(rows, cols, indexing="ij"))
+    # the rays' closest approach to the spot: within the fit's radius about it
+    s_c = np.clip(np.einsum("ij,ij->i", geo.spot[None, :] - o, d), sn, sf)
+    near = np.linalg.norm(o + s_c[:, None] * d - geo.spot[None, :], axis=1) <= HALO_RADIUS_MM
+    free = (np.asarray(pid) < 0) & near
+    if not free.any():
+        return 0.0
+    val = double_radiance(o[free], d[free], sn[free], sf[free], geo.spot, geo.normal, geo.direction,
+                          geo.power_at_spot, lobe, medium, surfaces, scene.box)
+    single = float(np.sum(halo[vv[free], uu[free]]))
+    return float(np.sum(val)) / single if single > 0 else 0.0
+
+
 def _double_halo(scene, camera, geo, surfaces, medium, lobe, stride, surf) -> np.ndarray:
     """The double-scattered halo ``(H, W)``: exact on a grid of every ``stride``-th pixel
     (and the last row / column), bilinear in between over the cell's corners that see the
@@ -244,9 +284,7 @@ def _double_halo(scene, camera, geo, surfaces, medium, lobe, stride, surf) -> np
     from ..physics.double import double_radiance
 
     H, W = surf.shape
-    rows, cols = _grid_lines(H, stride), _grid_lines(W, stride)
-    vv, uu = np.meshgrid(rows.astype(float), cols.astype(float), indexing="ij")
-    o, d, sn, sf, pid = view_rays(camera, np.stack([uu.ravel(), vv.ravel()], -1), scene, surfaces)
+    rows, cols, (o, d, sn, sf, pid) = _grid_rays(scene, camera, surfaces, surf.shape, stride)
     val = double_radiance(o, d, sn, sf, geo.spot, geo.normal, geo.direction, geo.power_at_spot,
                           lobe, medium, surfaces, scene.box).reshape(rows.size, cols.size)
     gpid = pid.reshape(rows.size, cols.size)
@@ -503,8 +541,30 @@ def room_light(scene: Scene, camera: Camera, surfaces: Surfaces, prim_body: list
     return img.astype(np.float32)
 
 
-def check_scene(scene: Scene) -> tuple[Surfaces, list[int], Medium, list[Camera]]:
-    """Validate the geometry of a scene (cameras see the tank, beams hit targets)."""
+def check_materials(scene: Scene) -> None:
+    """Refuse the materials that this renderer does not render (the microfacet models).
+
+    Raises
+    ------
+    SceneError
+        Naming the first body whose ``material.model`` is a microfacet model.
+    """
+    for i, body in enumerate(scene.bodies):
+        if body.material.microfacet:
+            raise SceneError(f"bodies[{i}] ({body.name!r}).material.model: {body.material.model!r} "
+                             "is rendered only by the Mitsuba renderer (--renderer mitsuba); "
+                             "ours renders model 'blinn-phong'")
+
+
+def check_scene(scene: Scene, own_materials: bool = True
+                ) -> tuple[Surfaces, list[int], Medium, list[Camera]]:
+    """Validate the geometry of a scene (cameras see the tank, beams hit targets).
+
+    ``own_materials``: also refuse materials that our renderer does not render
+    (:func:`check_materials`); the Mitsuba renderer checks its own.
+    """
+    if own_materials:
+        check_materials(scene)
     medium = scene.medium.medium()
     surfaces, prim_body = pack_surfaces(scene)
     cams = []

@@ -8,6 +8,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from ...constants import HALO_RADIUS_MM, REL_FLOOR
 from ...geometry.camera import Camera
 from .consistency import RegionCheck
 
@@ -47,9 +48,9 @@ class FitSettings:
     fine_step_mm: float = 0.25
     fine_halfwidth_mm: float = 3.0
     n_pixels: int = 3000
-    radius_mm: float = 90.0
+    radius_mm: float = HALO_RADIUS_MM
     n_nodes: int = 12
-    rel_floor: float = 0.03
+    rel_floor: float = REL_FLOOR
     huber: float = 3.0
     irls: int = 3
     #: at most this many passes of the clamp's active set (:meth:`FitProblem.evaluate_point`)
