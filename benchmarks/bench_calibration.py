@@ -53,9 +53,9 @@ sys.path.insert(0, str(HERE.parent / "tests" / "calibrate"))
 import rig_workflow as wf  # noqa: E402
 
 from scatterscan.calibrate.manifest_edit import update_cameras  # noqa: E402
-from scatterscan.calibrate.params import rotation_vector  # noqa: E402
 from scatterscan.calibrate.synthetic import BoardPlan  # noqa: E402
 from scatterscan.calibrate.wall import TankWalls  # noqa: E402
+from scatterscan.geometry.camera_params import rotation_vector  # noqa: E402
 from scatterscan.io.calibration import scan_calibration  # noqa: E402
 from scatterscan.io.scan import CameraSpec, load_scan  # noqa: E402
 

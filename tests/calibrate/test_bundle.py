@@ -20,10 +20,10 @@ from scatterscan.calibrate.bundle import (
     check_pinned,
 )
 from scatterscan.calibrate.errors import CalibrationError
-from scatterscan.calibrate.params import apply_camera_change, camera_parameter_names, rotation_vector
 from scatterscan.calibrate.synthetic import BoardPlan, plan_boards, rotation_from_euler
 from scatterscan.calibrate.wall import TankFace, TankWalls
 from scatterscan.geometry.camera import Camera
+from scatterscan.geometry.camera_params import apply_camera_change, camera_parameter_names, rotation_vector
 from scatterscan.io.scan import CameraSpec
 from scatterscan.simulator.scenes import rig_cameras
 

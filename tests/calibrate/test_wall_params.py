@@ -9,10 +9,10 @@ from hypothesis import strategies as st
 
 from scatterscan.calibrate.errors import CalibrationError
 from scatterscan.calibrate.orthographic import affine_through_wall, affine_to_camera, fit_affine
-from scatterscan.calibrate.params import apply_camera_change, camera_parameter_names, rodrigues, rotation_vector
 from scatterscan.calibrate.synthetic import rotation_from_euler
 from scatterscan.calibrate.wall import TankFace, TankWalls, wall_problems
 from scatterscan.geometry.camera import Camera
+from scatterscan.geometry.camera_params import apply_camera_change, camera_parameter_names, rodrigues, rotation_vector
 from scatterscan.geometry.refraction import FlatWall
 from scatterscan.io.scan import CameraSpec
 from scatterscan.simulator.scenes import rig_cameras

@@ -3,6 +3,8 @@ walls' normals (refraction), simulated and reconstructed (issue 5, items 1 and 2
 
 from __future__ import annotations
 
+import csv
+
 import numpy as np
 import pytest
 
@@ -45,14 +47,19 @@ def perspective(tmp_path_factory):
 def test_oblique_cameras_need_refraction(oblique):
     d, sim = oblique
     reconstruct_scan(d / "scan", d / "out")
-    reconstruct_scan(d / "scan", d / "out-straight",
-                     settings=ReconstructSettings(refraction=False))
+    straight = reconstruct_scan(d / "scan", d / "out-straight",
+                                settings=ReconstructSettings(refraction=False))
     s = evaluate(d / "out" / "points.csv", sim.truth_csv).summary
-    s0 = evaluate(d / "out-straight" / "points.csv", sim.truth_csv).summary
     assert s.n_ok == s.n == 1
     assert s.max_3d_mm < 0.5
-    # straight rays through walls met at 20 deg miss by centimetres
-    assert s0.median_3d_mm > 10.0
+    # straight rays through walls met at 20 deg miss by centimetres, and the images say the
+    # model is wrong: the point is suspect, kept in the report
+    beam = straight.report.shots[0].beams[0]
+    assert [r.status for r in straight.rows] == ["suspect"]
+    with open(sim.truth_csv) as f:
+        truth = next(csv.DictReader(f))
+    miss = np.linalg.norm(np.subtract(beam.point_rejected, [float(truth[k]) for k in "xyz"]))
+    assert miss > 10.0
 
 
 def test_perspective_cameras(perspective):

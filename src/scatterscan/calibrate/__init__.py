@@ -4,7 +4,7 @@
 * :mod:`~scatterscan.calibrate.rig`: a rig's cameras from board images, through the tank wall
   of ``[tank]`` (orthographic and pinhole), by the joint refractive fit of
   :mod:`~scatterscan.calibrate.bundle`; :mod:`~scatterscan.calibrate.wall` (the tank's faces)
-  and :mod:`~scatterscan.calibrate.params` (the named parameters of the covariance).
+  and :mod:`~scatterscan.geometry.camera_params` (the named parameters of the covariance).
 * :mod:`~scatterscan.calibrate.cameras`: pinhole intrinsics + distortion (OpenCV) without a
   wall, a world frame from a board on the tank floor, rigs of several cameras.
 * :mod:`~scatterscan.calibrate.orthographic`: affine / orthographic cameras for long-lens rigs,

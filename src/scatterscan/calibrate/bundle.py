@@ -6,7 +6,7 @@ with the camera's tank wall attached (Snell's law at both faces,
 use), and the squared pixel residuals of all cameras are minimised together
 (:func:`scipy.optimize.least_squares`, trust region) over
 
-* each camera's free intrinsics and its world pose (:mod:`scatterscan.calibrate.params`);
+* each camera's free intrinsics and its world pose (:mod:`scatterscan.geometry.camera_params`);
 * the world pose of every board image whose pose is not known (an image of the same
   name in several cameras is one pose of the board, seen at once);
 * optionally the tank: the offset of each face a camera looks through, the walls'
@@ -18,7 +18,7 @@ rows (a board's parameters only move its own corners, a camera's only its own
 images), so a rig of two cameras and twenty boards costs about 30 residual
 evaluations per step. At the solution the problem is linearised again about the
 final values, so the covariance ``s^2 (J^T J)^-1`` (``s^2``: sum of squares over the
-degrees of freedom) is in the parameters that :mod:`~scatterscan.calibrate.params`
+degrees of freedom) is in the parameters that :mod:`~scatterscan.geometry.camera_params`
 defines as changes of the written values; the board poses are marginalised out.
 
 A parameter the boards cannot pin down (a wall all boards see at one depth, or the
@@ -37,9 +37,9 @@ from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
 from ..geometry.camera import Camera
+from ..geometry.camera_params import apply_camera_change, camera_parameter_names, rodrigues
 from .board import BoardDetection
 from .errors import CalibrationError
-from .params import apply_camera_change, camera_parameter_names, rodrigues
 from .wall import AXES, TankFace, TankWalls
 
 __all__ = ["BoardView", "BundleResult", "BundleSettings", "RigStart", "TankFreedom", "WallLimits",
@@ -143,7 +143,7 @@ class RigStart:
     cameras : dict
         ``name -> Camera`` in the world frame (any ``wall`` is replaced by the tank's).
     free_intrinsics : dict
-        ``name -> intrinsic names`` to fit (:data:`~scatterscan.calibrate.params.INTRINSICS`);
+        ``name -> intrinsic names`` to fit (:data:`~scatterscan.geometry.camera_params.INTRINSICS`);
         missing: all of the model's.
     tank : TankWalls or None
         The tank (None: straight rays).

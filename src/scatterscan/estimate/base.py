@@ -125,9 +125,10 @@ class Estimate:
     reason : str, optional
     reduced_chi2 : float, optional
         The model fit's reduced chi-square (a status of ``poor_fit`` above a threshold).
-    tau_mm, agreement_p : float, optional
-        The model fit's regions: the spread of their minima beyond their noise, and the
-        p-value of their agreement (a status of ``suspect`` below a threshold).
+    tau_mm, agreement_p, pixel_mm : float, optional
+        The model fit's regions: the spread of their minima beyond their noise, the
+        p-value of their agreement, and one pixel of the beam's image in mm (a status of
+        ``suspect``: :func:`scatterscan.estimate.uncertainty.suspect`).
     """
 
     point: NDArray[np.float64] | None
@@ -138,10 +139,12 @@ class Estimate:
     status: str = "ok"
     reason: str | None = None
     reduced_chi2: float | None = None
-    #: the model fit's regions: their between-region spread (mm) and the p-value of their
-    #: agreement (:mod:`scatterscan.estimate.fit.consistency`); None where not measured
+    #: the model fit's regions: their between-region spread (mm), the p-value of their
+    #: agreement and the beam's mm per pixel (:mod:`scatterscan.estimate.fit.consistency`);
+    #: None where not measured
     tau_mm: float | None = None
     agreement_p: float | None = None
+    pixel_mm: float | None = None
 
     @classmethod
     def failed(cls, error: ShotError) -> Estimate:

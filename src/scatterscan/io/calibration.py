@@ -3,7 +3,7 @@
 ``scatterscan calibrate cameras --scan SCAN`` writes ``SCAN/calibration.toml`` and points
 ``scan.toml`` at it (``[calibration] covariance = "calibration.toml"``). The file holds
 the covariance of the fitted camera and tank parameters (named as in
-:mod:`scatterscan.calibrate.params`; every other parameter was held fixed), the RMS
+:mod:`scatterscan.geometry.camera_params`; every other parameter was held fixed), the RMS
 reprojection error per image, and a copy of the cameras and ``[tank]`` it belongs to,
 so that a reader can tell when ``scan.toml`` was changed afterwards
 (:meth:`CalibrationRecord.matches`). Layout (``docs/scan-format-extensions.md``)::

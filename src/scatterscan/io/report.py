@@ -205,19 +205,24 @@ class RegionInfo(_Model):
     dof: int
     p_value: Real
     tau_mm: Real
+    #: one pixel of the beam's image at the point, mm along the beam
+    pixel_mm: Real | None = None
     labels: list[str]
     t_mm: list[Real]
     sigma_mm: list[Real]
 
 
 class SigmaInfo(_Model):
-    """The point's 1-sigma parts (mm) and its 3 x 3 covariance (mm^2)."""
+    """The point's 1-sigma parts (mm) and its 3 x 3 covariance (mm^2): ``total_mm`` is
+    along the beam, ``hypot(stat_mm, model_mm)`` (``points.csv``'s ``sigma_mm``); ``beam_mm``
+    is across it, the RMS of the beam's part of ``covariance``; ``calibration_mm`` the RMS of
+    the calibration's part (None: the scan has no calibration covariance)."""
 
     total_mm: float | None
     stat_mm: float | None
     model_mm: float | None
     beam_mm: float | None
-    calibration_mm: float | None
+    calibration_mm: float | None = None
     covariance: list[list[Real]]
 
 

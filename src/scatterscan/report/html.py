@@ -432,6 +432,23 @@ def _multibeam_section(s: ShotReport, scan, masks, point_rows, truth_rows, figs:
     return "\n".join(h)
 
 
+def _sigma_info(b: BeamReport) -> list[str]:
+    """The point's 1σ and its parts, and whether its image's regions agree about it."""
+    out = []
+    sig = b.sigma
+    if sig is not None:
+        parts = [f"statistical {_f(sig.stat_mm)}", f"model {_f(sig.model_mm)}"]
+        if sig.calibration_mm is not None:
+            parts.append(f"calibration {_f(sig.calibration_mm)} (RMS)")
+        out.append(f"σ along the beam: {_f(sig.total_mm)} mm ({', '.join(parts)}); "
+                   f"across it, the beam&#x27;s: {_f(sig.beam_mm)} mm")
+    rg = getattr(b.estimate, "regions", None)
+    if rg is not None:
+        out.append(f"regions&#x27; agreement: Q {_f(rg.q, 1)} on {rg.dof} degrees of freedom, p = {rg.p_value:.1e}, "
+                   f"spread {_f(rg.tau_mm)} mm (a pixel: {_f(rg.pixel_mm)} mm)")
+    return out
+
+
 def _shot_info(s: ShotReport, b: BeamReport, xyz, rejected: bool, tr) -> list[str]:
     """The one-line facts of a one-beam shot: point, truth, error, chi-square, times."""
     est = b.estimate
@@ -446,6 +463,7 @@ def _shot_info(s: ShotReport, b: BeamReport, xyz, rejected: bool, tr) -> list[st
         info.append(f"reduced χ²: {_f(est.reduced_chi2)}")
     if est is not None and est.disagreement_mm is not None:
         info.append(f"camera disagreement: {_f(est.disagreement_mm)} mm")
+    info += _sigma_info(b)
     if s.timings_s:
         info.append("time: " + ", ".join(f"{escape(k)} {_f(v, 2)} s" for k, v in s.timings_s.items()))
     return info

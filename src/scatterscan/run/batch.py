@@ -55,8 +55,9 @@ log = logging.getLogger(__name__)
 #: Name of the per-shot journal in a results folder.
 JOURNAL_NAME = "journal.jsonl"
 JOURNAL_FORMAT = "scatterscan-journal/2"
-#: ``points.csv``'s extra columns (``beam`` too when the scan has shots of several beams).
-EXTRA_COLUMNS = ["disagreement_mm", "sigma_mm", "sigma_stat_mm", "sigma_model_mm", "sigma_beam_mm", "sigma_cal_mm"]
+#: ``points.csv``'s extra columns (``sigma_cal_mm`` too when the scan carries a calibration
+#: covariance, and ``beam``, last, when it has shots of several beams).
+EXTRA_COLUMNS = ["disagreement_mm", "sigma_mm", "sigma_stat_mm", "sigma_model_mm", "sigma_beam_mm"]
 #: Shots in flight per worker thread (a new one is sent when one comes back).
 SLOTS_PER_THREAD = 2.0
 #: Seconds to wait for a ``--scheduler`` to answer.
@@ -98,7 +99,8 @@ class ScanResult:
     @property
     def extra_columns(self) -> list[str]:
         """``points.csv``'s extra columns."""
-        return EXTRA_COLUMNS + (["beam"] if any("beam" in r.extra for r in self.rows) else [])
+        cal = ["sigma_cal_mm"] if any("sigma_cal_mm" in r.extra for r in self.rows) else []
+        return EXTRA_COLUMNS + cal + (["beam"] if any("beam" in r.extra for r in self.rows) else [])
 
     def write(self, out_dir: str | os.PathLike[str]) -> dict[str, Path]:
         """Write ``points.csv``, ``points.ply`` and ``report.json`` into ``out_dir`` (created)."""

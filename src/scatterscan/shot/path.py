@@ -15,6 +15,7 @@ that is ambiguous, by the model (``docs/estimator-fit.md``, "Several beams").
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -32,7 +33,8 @@ from ..estimate.fit_estimator import FitEstimator
 from ..estimate.mirror import MirrorEstimator, MirrorPoint, mirror_point
 from ..estimate.paper_estimator import PaperEstimator
 from ..estimate.screen_depth import DepthSettings
-from ..estimate.uncertainty import SUSPECT, SUSPECT_P, PointUncertainty, combine, isotropic
+from ..estimate.uncertainty import SUSPECT, PointUncertainty, calibration_covariance, combine, isotropic, suspect
+from ..io.calibration import CalibrationRecord, scan_calibration
 from ..io.report import BeamReport, MatchingInfo, MediumFromTrail, ShotReport, SigmaInfo
 from ..io.results import PointRow
 from ..io.scan import Scan, Shot
@@ -123,7 +125,7 @@ def _reconstruct(scan: Scan, shot: Shot, shot_id: str, masks: ObjectMasks, setti
         data, estimator = _several_beams(data, shot, settings, timer, report)
     with timer("estimate"):
         estimates = estimator.estimate(data)
-    return _result(data, estimates, settings, report)
+    return _result(data, estimates, settings, report, scan_calibration(scan))
 
 
 def _failed_rows(shot_id: str, n_beams: int, status: str) -> list[PointRow]:
@@ -289,7 +291,7 @@ def _beam_entry(k: int, tg: BeamTarget) -> BeamReport:
 
 # ------------------------------------------------------------------- points
 def _result(data: ShotData, estimates: ShotEstimates, settings: ReconstructSettings,
-            report: ShotReport) -> ShotResult:
+            report: ShotReport, calibration: CalibrationRecord | None = None) -> ShotResult:
     """The rows and the report of the estimates, each with its uncertainty and status
     (:func:`_judged`)."""
     multi = len(data.targets) > 1
@@ -298,40 +300,47 @@ def _result(data: ShotData, estimates: ShotEstimates, settings: ReconstructSetti
     for k, est in enumerate(estimates.beams):
         entry = report.beams[k]
         entry.estimate = est.report
-        unc = _uncertainty(data, data.targets[k], est)
+        unc = _uncertainty(data, data.targets[k], est, calibration)
         if unc is not None:
             entry.sigma = SigmaInfo(total_mm=unc.sigma_mm, stat_mm=unc.stat_mm, model_mm=unc.model_mm,
                                     beam_mm=unc.beam_mm, calibration_mm=unc.calibration_mm,
                                     covariance=unc.covariance.tolist())
         est = _judged(est, settings.max_reduced_chi2, entry)
-        if not multi and est.status != "ok":
-            raise ShotError(est.status, est.reason or est.status)
         rows.append(_row(data, est, unc, k + 1 if multi else None))
     n_ok = sum(r.ok for r in rows)
     report.status = "ok" if n_ok == len(rows) else ("partial" if n_ok else rows[0].status)
+    if not multi and not n_ok:
+        report.reason = report.beams[0].reason
     return ShotResult(rows, report)
 
 
-def _uncertainty(data: ShotData, target: BeamTarget, est: Estimate) -> PointUncertainty | None:
-    """The point's uncertainty in parts: the estimator's width, the regions' spread and,
-    on a two-view beam, where the beam passes the point (:mod:`scatterscan.estimate.uncertainty`)."""
-    if est.point is None:
-        return None
+def _uncertainty(data: ShotData, target: BeamTarget, est: Estimate, calibration: CalibrationRecord | None
+                 ) -> PointUncertainty | None:
+    """The point's uncertainty in parts: the estimator's width, the regions' spread, on a
+    two-view beam where the beam passes the point, and the calibration's part where the
+    scan has its covariance (:mod:`scatterscan.estimate.uncertainty`)."""
+    if est.point is None or not math.isfinite(est.sigma_mm):
+        return None  # no point, or an estimator without a width (the paper's score)
     if target.beam is None:  # a mirror's crossing: its own width in 3D, no beam
         return isotropic(est.sigma_mm)
     beam_cov = lateral_covariance(target.beam, data.cameras, est.point)
-    return combine(target.beam.line.direction, est.sigma_mm, est.tau_mm or 0.0, beam_cov)
+    cal = None
+    if calibration is not None:
+        cams = list(data.image_cameras.values())
+        cal = calibration_covariance(cams, calibration.parameters, calibration.covariance, est.point)
+    return combine(target.beam.line.direction, est.sigma_mm, est.tau_mm or 0.0, beam_cov, cal)
 
 
 def _judged(est: Estimate, limit: float, entry: BeamReport) -> Estimate:
     """``est`` with its status: ``poor_fit`` where the model fit's reduced chi-square
     exceeds ``limit``, ``suspect`` where its image's regions disagree about the point
-    (:data:`~scatterscan.estimate.uncertainty.SUSPECT_P`); the point of either goes to
+    (:func:`~scatterscan.estimate.uncertainty.suspect`); the point of either goes to
     ``entry.point_rejected``."""
     if est.status == "ok" and est.reduced_chi2 is not None and not est.reduced_chi2 <= limit:
         est = _flagged(est, "poor_fit", POOR_FIT.format(chi2=est.reduced_chi2, limit=limit), entry)
-    elif est.status == "ok" and est.agreement_p is not None and est.agreement_p < SUSPECT_P:
-        est = _flagged(est, "suspect", SUSPECT.format(p=est.agreement_p), entry)
+    elif est.status == "ok" and suspect(est.agreement_p, est.tau_mm, est.pixel_mm):
+        est = _flagged(est, "suspect", SUSPECT.format(p=est.agreement_p, tau=est.tau_mm, pixel=est.pixel_mm),
+                       entry)
     entry.status, entry.reason = est.status, est.reason
     return est
 
@@ -344,6 +353,9 @@ def _flagged(est: Estimate, status: str, reason: str, entry: BeamReport) -> Esti
 def _row(data: ShotData, est: Estimate, unc: PointUncertainty | None, beam: int | None) -> PointRow:
     extra: dict = {} if beam is None else {"beam": beam}
     if est.status != "ok" or est.point is None:
+        # a flagged point keeps its uncertainty's columns (its coordinates are in the report)
+        if unc is not None:
+            extra.update({"sigma_mm": unc.sigma_mm, **unc.columns()})
         return PointRow(data.shot, est.status, extra=extra)
     point = est.point
     uv = {n: tuple(float(x) for x in cam.project(point)) for n, cam in data.cameras.items()}

@@ -4,7 +4,7 @@ The fit's loss is a sum over pixels, so it splits into regions: each camera's pi
 rings of distance from the spot (how far a pixel's view ray passes from the point) and on
 either side of the beam's image. Each region's loss along the beam has its own minimum
 ``t_r`` with its own statistical width ``sigma_r`` (the curvature of its share of the loss,
-the noise model rescaled as for the whole). Where the model explains the images, the
+the noise model rescaled by the region's own chi-square per pixel). Where the model explains the images, the
 regions' minima scatter about the fit's point within their widths: the heterogeneity
 ``Q = sum_r (t_r - t)^2 / sigma_r^2`` follows a chi-square of ``R - 1`` degrees of freedom.
 Light the model lacks (light scattered twice, reflected by other surfaces, a lens's glare,
@@ -50,6 +50,9 @@ class RegionCheck:
         ``P(chi2(dof) >= q)``: small where the regions disagree beyond their noise.
     tau_mm : float
         Between-region standard deviation of the minima (0 where ``q <= dof``).
+    pixel_mm : float
+        One pixel of the beam's image at the point, in mm along the beam (the cameras
+        combined, as the width's floor): the scale the images resolve.
     """
 
     t_mm: list[float]
@@ -59,6 +62,7 @@ class RegionCheck:
     dof: int
     p_value: float
     tau_mm: float
+    pixel_mm: float = 0.0
 
 
 def region_labels(o: NDArray, d: NDArray, cam: NDArray, point: NDArray, beam_dir: NDArray
@@ -89,8 +93,9 @@ def _name(label: int, names: list[str]) -> str:
     return f"{names[c]}:{edges[ring]:g}-{edges[ring + 1]:g}mm:{'+-'[side]}"
 
 
-def region_check(ts: NDArray, losses: NDArray, scale: float, names: list[str],
-                 max_offset_mm: float, floor_mm: dict[str, float] | None = None) -> RegionCheck | None:
+def region_check(ts: NDArray, losses: NDArray, scale: float | NDArray, names: list[str],
+                 max_offset_mm: float, floor_mm: dict[str, float] | None = None, pixel_mm: float = 0.0
+                 ) -> RegionCheck | None:
     """The regions' agreement from their losses on the fine lattice.
 
     Parameters
@@ -99,9 +104,10 @@ def region_check(ts: NDArray, losses: NDArray, scale: float, names: list[str],
         The evaluated beam parameters (mm), at least 3.
     losses : (K, R) ndarray
         Each region's loss there.
-    scale : float
-        The fit's reduced chi-square (its noise model is rescaled by it, as for the
-        point's width).
+    scale : float or (R,) ndarray
+        The noise model's scale (its chi-square per pixel), for all regions or for each:
+        each region's width is rescaled by it, as the point's width is by the fit's
+        reduced chi-square.
     names : list of str
         The cameras, in the order of the region labels.
     max_offset_mm : float
@@ -113,6 +119,8 @@ def region_check(ts: NDArray, losses: NDArray, scale: float, names: list[str],
         along the beam), added in quadrature to each of its regions' widths: model errors
         on the scale of a pixel are in every region and no number of photons averages
         them away.
+    pixel_mm : float, optional
+        :attr:`RegionCheck.pixel_mm`, passed through.
 
     Returns
     -------
@@ -122,6 +130,7 @@ def region_check(ts: NDArray, losses: NDArray, scale: float, names: list[str],
     ts = np.asarray(ts, float)
     if ts.size < 3:
         return None
+    scales = np.broadcast_to(np.asarray(scale, float), (losses.shape[1],))
     centre = float(np.median(ts))
     x = ts - centre
     t_r, s_r, lab = [], [], []
@@ -138,7 +147,7 @@ def region_check(ts: NDArray, losses: NDArray, scale: float, names: list[str],
         label = _name(r, names)
         floor = 0.0 if floor_mm is None else floor_mm.get(label.split(":")[0], 0.0)
         t_r.append(centre + vertex)
-        s_r.append(float(np.hypot(np.sqrt(max(scale, 1e-12) / a), floor)))
+        s_r.append(float(np.hypot(np.sqrt(max(float(scales[r]), 1e-12) / a), floor)))
         lab.append(label)
     if len(t_r) < 2:
         return None
@@ -149,4 +158,4 @@ def region_check(ts: NDArray, losses: NDArray, scale: float, names: list[str],
     dof = len(t_r) - 1
     tau2 = max(0.0, (q - dof) / (w.sum() - (w @ w) / w.sum()))
     return RegionCheck([float(v) for v in t], s_r, lab, q, dof, float(stats.chi2.sf(q, dof)),
-                       float(np.sqrt(tau2)))
+                       float(np.sqrt(tau2)), float(pixel_mm))

@@ -191,7 +191,12 @@ def search(prob, beam, t0, t1, settings, walk_past: bool = False) -> FitResult:
     t_sigma = (SIGMA_CALIBRATION * float(np.sqrt(max(chi_best, 0.0) / max(dof, 1) / curvature))
                if np.isfinite(curvature) else float("nan"))
     floors = {v.name: sigma_floor_mm([v], beam.at(t_best), beam.direction) for v in prob.cameras}
-    regions = region_check(fine, np.array([by_region[float(t)] for t in fine]), max(chi_best, 0.0) / max(dof, 1),
-                           prob.names, settings.fine_halfwidth_mm, floors)
+    # each region's noise scale from its own residuals at the lattice's best point: the
+    # noise model may be off by different factors near the spot and far from it
+    n_r = np.bincount(labels, minlength=n_regions)
+    scale_r = by_region[float(fine[jb])] / np.maximum(n_r, 1)
+    pixel_mm = sigma_floor_mm(prob.cameras, beam.at(t_best), beam.direction) / SIGMA_FLOOR_PX
+    regions = region_check(fine, np.array([by_region[float(t)] for t in fine]), scale_r,
+                           prob.names, settings.fine_halfwidth_mm, floors, pixel_mm)
     return FitResult(t_best, beam.at(t_best), m_best, normal, chi_best, dof, all_t[order],
                      all_chi[order], per_cam, prob.n_pixels, prob.gains, t_sigma=t_sigma, regions=regions)

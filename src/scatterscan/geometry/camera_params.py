@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..geometry.camera import Camera
+from .camera import Camera
 
 __all__ = ["INTRINSICS", "POSE", "apply_camera_change", "camera_parameter_names", "rodrigues", "rotation_vector"]
 
