@@ -40,12 +40,13 @@ def edge_on(tmp_path_factory):
     return scan, masks, truth
 
 
-def _error(edge_on, fit):
+def _error(edge_on, fit, status="ok"):
     scan, masks, truth = edge_on
     res = reconstruct_shot(scan, SHOT, masks, ReconstructSettings(fit=fit))
     [row], rep = res.rows, res.report
-    assert row.status == "ok"
-    return float(np.linalg.norm(np.asarray(row.xyz) - truth)), rep
+    assert row.status == status
+    xyz = row.xyz if status == "ok" else rep.beams[0].point_rejected
+    return float(np.linalg.norm(np.asarray(xyz) - truth)), rep
 
 
 def test_edge_on_spot_is_found_once_the_clamp_settles(edge_on):
@@ -53,9 +54,11 @@ def test_edge_on_spot_is_found_once_the_clamp_settles(edge_on):
     assert err < 0.03
     # both views' own minima agree (they were 1 mm apart)
     assert rep.estimate.disagreement_mm <= 0.25
-    # as it was: at most 4 passes, settled at 1 - cos < 1e-3 (2.6 deg)
-    loose, _ = _error(edge_on, FitSettings(clamp_tol=1e-3, clamp_passes=4))
+    # as it was: at most 4 passes, settled at 1 - cos < 1e-3 (2.6 deg): the point misses,
+    # and the image's regions say so (status suspect, the point kept in the report)
+    loose, rep = _error(edge_on, FitSettings(clamp_tol=1e-3, clamp_passes=4), status="suspect")
     assert loose > 0.3
+    assert rep.beams[0].estimate.regions.tau_mm > rep.beams[0].estimate.regions.pixel_mm
 
 
 def test_the_settled_clamp_reaches_the_true_normal_from_the_reversed_beam(edge_on, monkeypatch):
