@@ -115,3 +115,6 @@ def test_fitted_depth_puts_the_faces_on_the_sheets_and_the_point_on_the_plate(tm
     assert offsets["front"] == pytest.approx(-5.0, abs=1.5)
     assert offsets["side"] == pytest.approx(-20.0, abs=1.5)
     assert est.screen_chi2_hull > 2 * est.chi2
+    # the depths trade off against the point: its width is the marginal one, wider
+    assert est.screen_sigma_inflation > 1.0
+    assert err <= 4 * float(row.extra["sigma_mm"])

@@ -257,7 +257,8 @@ class FitEstimator:
         dis = _disagreement(res)
         report = _fit_report(res, names, hidden, screen_info, other, dis)
         if depth is not None:
-            report = report.model_copy(update={"screen_chi2_hull": depth.chi2_hull})
+            report = report.model_copy(update={"screen_chi2_hull": depth.chi2_hull,
+                                               "screen_sigma_inflation": depth.sigma_inflation})
         return _estimate(res, dis, report)
 
     def _fit(self, one: _OneBeam, data: ShotData, screens: Screens | None, info: list[dict]

@@ -11,12 +11,15 @@ parameter, its offset along that camera's rays (the outline in the image, and so
 hidden spot, stay), fitted with the point: Nelder-Mead over ``(t, offsets)`` on a seeded
 subset of the fit's pixels, each offset within the tank and in front of the spot; then
 the full fit (:func:`~scatterscan.estimate.fit.fit_point`) with the faces moved, kept
-where its chi-square is lower than the hull's.
+where its chi-square is lower than the hull's. The faces' depths trade off against the
+point, so the kept fit's width along the beam (the faces held fixed) is widened to the
+marginal one, ``sqrt(H_tt (H^-1)_tt)`` of the subset's loss in ``(t, offsets)`` by central
+differences, as the glossy lobe's is (:attr:`ScreenDepth.sigma_inflation`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -63,6 +66,9 @@ class ScreenDepth:
     chi2_hull: float
     chi2: float
     kept: bool
+    #: the kept fit's width along the beam over the width with the faces held fixed (1:
+    #: not widened, the hull's faces kept or the loss's Hessian not positive)
+    sigma_inflation: float = 1.0
 
 
 def _planar_faces(screens: Screens, info: list[dict]) -> list[int]:
@@ -88,50 +94,94 @@ def fit_with_screen_depths(views: list[FitView], beam: Line3D, t_range: tuple[fl
     faces = _planar_faces(screens, info)
     if not faces or not np.linalg.norm(res.m) > 0:
         return res, screens.surfaces, None
-    offsets = _search(views, beam, t_range, medium, box, screens, faces, settings, depth, res)
+    search = _Search(views, beam, t_range, medium, box, screens, faces, settings, depth, res)
+    offsets = search.run()
     names = [v.camera.name for v in views]
     surfaces = screens.shifted(offsets)
     moved = fit_point(views, beam, t_range, medium, box, surfaces=surfaces, settings=settings,
                       trails=trails)
     kept = bool(moved.chi2 < res.chi2)
+    inflation = search.inflation(moved.t, offsets[faces]) if kept else 1.0
     report = ScreenDepth({names[i]: float(offsets[i]) for i in faces}, float(res.chi2),
-                         float(moved.chi2), kept)
-    return (moved, surfaces, report) if kept else (res, screens.surfaces, report)
+                         float(moved.chi2), kept, inflation)
+    if not kept:
+        return res, screens.surfaces, report
+    return replace(moved, t_sigma=moved.t_sigma * inflation), surfaces, report
 
 
-def _search(views, beam, t_range, medium, box, screens: Screens, faces: list[int],
-            settings: FitSettings, depth: DepthSettings, res: FitResult) -> NDArray:
-    """Nelder-Mead over ``(t, offsets of faces)`` from the hull's fit; the offsets found
-    (zero for the cameras without a planar face)."""
-    from scipy.optimize import minimize
+#: central-difference steps of the marginal width: the point's (mm, the fit's fine step
+#: times this) and each face's offset (mm)
+_HESS_T_STEPS = 2.0
+_HESS_OFFSET_MM = 1.0
 
-    seg = beam.at(np.asarray(t_range, float))
-    prob = FitProblem(views, beam, seg, medium, (np.asarray(box[0]), np.asarray(box[1])),
-                      screens.surfaces, settings).subset(depth.pixels)
-    bounds = [(float(t_range[0]), float(t_range[1]))]
-    bounds += [screens.depth_range(i, res.point, box, depth.margin_mm) for i in faces]
-    m_start = [np.asarray(res.m, float)]
 
-    def offsets_of(x: NDArray) -> NDArray:
-        out = np.zeros(len(screens.cameras))
-        out[faces] = x[1:]
+class _Search:
+    """The subset's loss over ``(t, offsets of faces)``: its Nelder-Mead minimum from the
+    hull's fit, and the marginal width's inflation there."""
+
+    def __init__(self, views, beam, t_range, medium, box, screens: Screens, faces: list[int],
+                 settings: FitSettings, depth: DepthSettings, res: FitResult) -> None:
+        seg = beam.at(np.asarray(t_range, float))
+        self.prob = FitProblem(views, beam, seg, medium, (np.asarray(box[0]), np.asarray(box[1])),
+                               screens.surfaces, settings).subset(depth.pixels)
+        self.screens, self.faces, self.settings, self.depth = screens, faces, settings, depth
+        self.t_range, self.res = t_range, res
+        self.bounds = [(float(t_range[0]), float(t_range[1]))]
+        self.bounds += [screens.depth_range(i, res.point, box, depth.margin_mm) for i in faces]
+        self.m_start = np.asarray(res.m, float)
+
+    def offsets_of(self, x: NDArray) -> NDArray:
+        out = np.zeros(len(self.screens.cameras))
+        out[self.faces] = x[1:]
         return out
 
-    def loss(x: NDArray) -> float:
-        chi, m = prob.with_surfaces(screens.shifted(offsets_of(x))).evaluate(float(x[0]), m_start[0])[:2]
+    def loss(self, x: NDArray) -> float:
+        prob = self.prob.with_surfaces(self.screens.shifted(self.offsets_of(x)))
+        chi, m = prob.evaluate(float(x[0]), self.m_start)[:2]
         if np.linalg.norm(m) > 0:
-            m_start[0] = np.asarray(m, float)
+            self.m_start = np.asarray(m, float)
         return float(chi)
 
-    x0 = np.concatenate([[res.t], np.zeros(len(faces))])
-    simplex = [x0]
-    for k in range(x0.size):
-        x = x0.copy()
-        step = settings.coarse_step_mm if k == 0 else depth.start_step_mm
-        lo, hi = bounds[k]
-        x[k] = x[k] + step if x[k] + step <= hi else x[k] - step
-        simplex.append(x)
-    out = minimize(loss, x0, method="Nelder-Mead", bounds=bounds,
-                   options={"initial_simplex": np.array(simplex), "maxfev": depth.evaluations,
-                            "xatol": 0.1 * settings.fine_step_mm, "fatol": 0.1})
-    return offsets_of(out.x)
+    def run(self) -> NDArray:
+        """The offsets found (zero for the cameras without a planar face)."""
+        from scipy.optimize import minimize
+
+        x0 = np.concatenate([[self.res.t], np.zeros(len(self.faces))])
+        simplex = [x0]
+        for k in range(x0.size):
+            x = x0.copy()
+            step = self.settings.coarse_step_mm if k == 0 else self.depth.start_step_mm
+            lo, hi = self.bounds[k]
+            x[k] = x[k] + step if x[k] + step <= hi else x[k] - step
+            simplex.append(x)
+        out = minimize(self.loss, x0, method="Nelder-Mead", bounds=self.bounds,
+                       options={"initial_simplex": np.array(simplex), "maxfev": self.depth.evaluations,
+                                "xatol": 0.1 * self.settings.fine_step_mm, "fatol": 0.1})
+        return self.offsets_of(out.x)
+
+    def inflation(self, t: float, offsets: NDArray) -> float:
+        """``sqrt(H_tt (H^-1)_tt)`` of the loss at ``(t, offsets)`` (>= 1; 1 where the
+        Hessian is not positive definite)."""
+        x0 = np.concatenate([[t], np.asarray(offsets, float)])
+        h = np.array([_HESS_T_STEPS * self.settings.fine_step_mm] + [_HESS_OFFSET_MM] * len(offsets))
+        H = _hessian(self.loss, x0, h)
+        try:
+            if np.any(np.linalg.eigvalsh(H) <= 0):
+                return 1.0
+            return float(max(1.0, np.sqrt(H[0, 0] * np.linalg.inv(H)[0, 0])))
+        except np.linalg.LinAlgError:
+            return 1.0
+
+
+def _hessian(f, x0: NDArray, h: NDArray) -> NDArray:
+    """The Hessian of ``f`` at ``x0`` by central differences of steps ``h``."""
+    n = x0.size
+    f0 = f(x0)
+    H = np.zeros((n, n))
+    e = np.diag(h)
+    for i in range(n):
+        H[i, i] = (f(x0 + e[i]) - 2.0 * f0 + f(x0 - e[i])) / h[i] ** 2
+        for j in range(i):
+            H[i, j] = H[j, i] = (f(x0 + e[i] + e[j]) - f(x0 + e[i] - e[j]) - f(x0 - e[i] + e[j])
+                                 + f(x0 - e[i] - e[j])) / (4.0 * h[i] * h[j])
+    return H

@@ -245,6 +245,8 @@ class FitEstimate(_Model):
     screens: list[ScreenInfo] = []
     #: the chi-square with the visual hull's faces, where their depth was fitted
     screen_chi2_hull: float | None = None
+    #: the screens' depth fit: the point's width over the width with the faces held fixed
+    screen_sigma_inflation: float | None = None
     glossy: bool = False
     lobe: LobeInfo | None = None
     joint: dict[str, Real] = {}
