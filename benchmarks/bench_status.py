@@ -22,8 +22,8 @@ model term) and the total (``sigma_mm``). It prints, per set, the statuses, the 
 error, the median σ, the 1σ coverage of each (the share of points whose error along the
 beam is at most σ) and, among the ``ok`` points, the largest error along the beam in
 units of σ and how many are more than 4σ off; and across the beam, the median error
-and the median ``sigma_beam_mm``. Nothing here is fitted: ``SUSPECT_P`` and ``MODEL_FACTOR``
-are set from statistics alone (``docs/estimator-fit.md``).
+and the median ``sigma_beam_mm``. Nothing here is fitted: ``SUSPECT_P`` is a significance and the model term a
+random-effects standard error (``docs/estimator-fit.md``).
 """
 
 from __future__ import annotations

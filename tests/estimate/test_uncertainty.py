@@ -6,7 +6,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from scatterscan.estimate.uncertainty import (
-    MODEL_FACTOR,
     SUSPECT_P,
     calibration_covariance,
     combine,
@@ -19,7 +18,7 @@ def test_parts_add_along_the_beam_and_the_beam_across_it():
     b = np.array([0.0, 3.0, 4.0])  # not unit: combine normalises it
     beam = np.diag([0.02**2, 0.0, 0.0])  # across the beam (x)
     u = combine(b, 0.03, 0.04, beam)
-    assert u.stat_mm == 0.03 and u.model_mm == pytest.approx(0.04 * MODEL_FACTOR)
+    assert u.stat_mm == 0.03 and u.model_mm == 0.04
     assert u.sigma_mm == pytest.approx(0.05)  # hypot(0.03, 0.04): the beam's part lies across
     assert u.beam_mm == pytest.approx(0.02)
     d = b / 5.0

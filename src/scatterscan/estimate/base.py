@@ -125,10 +125,11 @@ class Estimate:
     reason : str, optional
     reduced_chi2 : float, optional
         The model fit's reduced chi-square (a status of ``poor_fit`` above a threshold).
-    tau_mm, agreement_p, pixel_mm : float, optional
+    tau_mm, agreement_p, pixel_mm, model_mm : float, optional
         The model fit's regions: the spread of their minima beyond their noise, the
-        p-value of their agreement, and one pixel of the beam's image in mm (a status of
-        ``suspect``: :func:`scatterscan.estimate.uncertainty.suspect`).
+        p-value of their agreement, one pixel of the beam's image in mm (a status of
+        ``suspect``: :func:`scatterscan.estimate.uncertainty.suspect`), and what their
+        spread adds to the point's uncertainty (its model term).
     """
 
     point: NDArray[np.float64] | None
@@ -145,6 +146,7 @@ class Estimate:
     tau_mm: float | None = None
     agreement_p: float | None = None
     pixel_mm: float | None = None
+    model_mm: float | None = None
 
     @classmethod
     def failed(cls, error: ShotError) -> Estimate:

@@ -167,8 +167,8 @@ def _fit_report(res: FitResult, names: list[str], hidden: list[bool], screens: l
     lobe = None if res.lobe is None else LobeInfo(**res.lobe)
     rc = res.regions
     regions = None if rc is None else RegionInfo(q=rc.q, dof=rc.dof, p_value=rc.p_value, tau_mm=rc.tau_mm,
-                                                pixel_mm=rc.pixel_mm, labels=rc.labels, t_mm=rc.t_mm,
-                                                sigma_mm=rc.sigma_mm)
+                                                pixel_mm=rc.pixel_mm, model_mm=rc.model_mm, labels=rc.labels,
+                                                t_mm=rc.t_mm, sigma_mm=rc.sigma_mm)
     return FitEstimate(t_mm=res.t, reduced_chi2=res.reduced_chi2, chi2=res.chi2, dof=res.dof,
                        normal=res.normal.tolist(), m=res.m.tolist(), per_camera_t_mm=res.per_camera_t,
                        disagreement_mm=disagreement, sigma_mm=res.t_sigma, n_pixels=res.n_pixels,
@@ -183,7 +183,7 @@ def _estimate(res: FitResult, disagreement: float, report: FitEstimate) -> Estim
     rc = res.regions
     return Estimate(res.point, res.reduced_chi2, res.t_sigma, disagreement, report, reduced_chi2=res.reduced_chi2,
                     tau_mm=None if rc is None else rc.tau_mm, agreement_p=None if rc is None else rc.p_value,
-                    pixel_mm=None if rc is None else rc.pixel_mm)
+                    pixel_mm=None if rc is None else rc.pixel_mm, model_mm=None if rc is None else rc.model_mm)
 
 
 def _disagreement(res: FitResult) -> float:

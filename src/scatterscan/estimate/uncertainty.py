@@ -7,7 +7,8 @@ A point estimated on a beam moves for three reasons that the shot itself measure
   (``Estimate.sigma_mm`` as the estimator gives it, with its calibration factor and floor);
 * **model**: light the model lacks or gets wrong moves the point further; the images say
   how much through the spread of their regions' minima beyond their noise
-  (:mod:`scatterscan.estimate.fit.consistency`, ``tau``), scaled by :data:`MODEL_FACTOR`;
+  (:mod:`scatterscan.estimate.fit.consistency`): what it adds to the pooled minimum's
+  standard error (random effects over fixed effects, ``RegionCheck.model_mm``);
 * **beam**: where the beam passes the point, from the trails' line fits
   (:func:`scatterscan.beam.line.lateral_covariance`), across the beam;
 * **calibration**: where the scan carries the covariance of its cameras' and tank's
@@ -31,12 +32,8 @@ from numpy.typing import ArrayLike, NDArray
 from ..geometry.camera import Camera
 from ..geometry.camera_params import apply_camera_change
 
-__all__ = ["MODEL_FACTOR", "SUSPECT", "SUSPECT_P", "PointUncertainty", "calibration_covariance", "combine",
+__all__ = ["SUSPECT", "SUSPECT_P", "PointUncertainty", "calibration_covariance", "combine",
            "isotropic", "suspect"]
-
-#: Factor on the regions' between-region spread ``tau`` that makes it the point's model
-#: error: 1, the spread itself (not fitted to any scan).
-MODEL_FACTOR = 1.0
 
 #: The regions' disagreement is significant below this p-value: regions that the model
 #: explains scatter as far as they do in fewer than 0.1 % of shots (``Q`` against a
@@ -112,7 +109,7 @@ class PointUncertainty:
                 "cov_yy": float(c[1, 1]), "cov_yz": float(c[1, 2]), "cov_zz": float(c[2, 2])}
 
 
-def combine(direction: NDArray, stat_mm: float, tau_mm: float = 0.0,
+def combine(direction: NDArray, stat_mm: float, model_mm: float = 0.0,
             beam_cov: NDArray | None = None, calibration_cov: NDArray | None = None) -> PointUncertainty:
     """The parts of a point's uncertainty and their covariance (module docstring).
 
@@ -121,7 +118,7 @@ def combine(direction: NDArray, stat_mm: float, tau_mm: float = 0.0,
     """
     b = np.asarray(direction, float)
     b = b / np.linalg.norm(b)
-    model = MODEL_FACTOR * float(tau_mm) if np.isfinite(tau_mm) else 0.0
+    model = float(model_mm) if np.isfinite(model_mm) else 0.0
     beam = np.zeros((3, 3)) if beam_cov is None else np.asarray(beam_cov, float)
     along = stat_mm**2 + model**2
     cov = along * np.outer(b, b) + beam

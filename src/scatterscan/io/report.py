@@ -207,6 +207,8 @@ class RegionInfo(_Model):
     tau_mm: Real
     #: one pixel of the beam's image at the point, mm along the beam
     pixel_mm: Real | None = None
+    #: the point's model term: the random-effects standard error beyond the fixed-effect one
+    model_mm: Real | None = None
     labels: list[str]
     t_mm: list[Real]
     sigma_mm: list[Real]

@@ -328,7 +328,7 @@ def _uncertainty(data: ShotData, target: BeamTarget, est: Estimate, calibration:
     if calibration is not None:
         cams = list(data.image_cameras.values())
         cal = calibration_covariance(cams, calibration.parameters, calibration.covariance, est.point)
-    return combine(target.beam.line.direction, est.sigma_mm, est.tau_mm or 0.0, beam_cov, cal)
+    return combine(target.beam.line.direction, est.sigma_mm, est.model_mm or 0.0, beam_cov, cal)
 
 
 def _judged(est: Estimate, limit: float, entry: BeamReport) -> Estimate:

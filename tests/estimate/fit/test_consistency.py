@@ -44,6 +44,10 @@ def test_agreeing_regions_have_no_spread_and_disagreeing_ones_do():
     # DerSimonian-Laird with equal weights w: tau^2 = (Q - dof) / (W - W/R) = var(t) - 1/w
     t = np.array([0.5, -0.5, 0.4, -0.4])
     assert apart.tau_mm == pytest.approx(np.sqrt(np.sum((t - t.mean()) ** 2) / 3 - 1 / 100.0))
+    # the model term: the random-effects standard error of the pooled minimum beyond the
+    # fixed-effect one, sqrt(1 / (R / (1/w + tau^2)) - 1 / (R w)) with R = 4, w = 100
+    assert apart.model_mm == pytest.approx(np.sqrt((0.01 + apart.tau_mm**2) / 4 - 0.01 / 4))
+    assert agree.model_mm == 0.0
 
 
 def test_flat_concave_and_far_regions_are_left_out():

@@ -12,8 +12,9 @@ a wrong BRDF) reaches the regions unequally, moves their minima apart and raises
 
 :func:`region_check` gives ``Q``, its p-value and ``tau``, the between-region standard
 deviation of the minima (DerSimonian-Laird): the spread of the point that the images
-themselves show beyond photon noise, which the point's uncertainty takes as its model
-term (``docs/uncertainty.md``).
+themselves show beyond photon noise. What it adds to the uncertainty of the pooled
+minimum, the random-effects standard error beyond the fixed-effect one, is the point's
+model term (``docs/estimator-fit.md``).
 """
 
 from __future__ import annotations
@@ -53,6 +54,10 @@ class RegionCheck:
     pixel_mm : float
         One pixel of the beam's image at the point, in mm along the beam (the cameras
         combined, as the width's floor): the scale the images resolve.
+    model_mm : float
+        What the regions' spread adds to the uncertainty of their pooled minimum: the
+        random-effects standard error less the fixed-effect one in quadrature,
+        ``sqrt(1 / sum 1/(sigma_r^2 + tau^2) - 1 / sum 1/sigma_r^2)``.
     """
 
     t_mm: list[float]
@@ -63,6 +68,7 @@ class RegionCheck:
     p_value: float
     tau_mm: float
     pixel_mm: float = 0.0
+    model_mm: float = 0.0
 
 
 def region_labels(o: NDArray, d: NDArray, cam: NDArray, point: NDArray, beam_dir: NDArray
@@ -157,5 +163,7 @@ def region_check(ts: NDArray, losses: NDArray, scale: float | NDArray, names: li
     q = float(w @ (t - mean) ** 2)
     dof = len(t_r) - 1
     tau2 = max(0.0, (q - dof) / (w.sum() - (w @ w) / w.sum()))
+    random = 1.0 / np.sum(1.0 / (np.asarray(s_r) ** 2 + tau2))
+    model = float(np.sqrt(max(random - 1.0 / w.sum(), 0.0)))
     return RegionCheck([float(v) for v in t], s_r, lab, q, dof, float(stats.chi2.sf(q, dof)),
-                       float(np.sqrt(tau2)), float(pixel_mm))
+                       float(np.sqrt(tau2)), float(pixel_mm), model)
