@@ -56,7 +56,7 @@ def glare_pair(work: Path, shots: int) -> list[Path]:
     out = []
     for name, lens in (("clean", None), ("glare", GLARE)):
         scan, res = work / f"plate-{name}-own", work / f"plate-{name}-own-res"
-        if not (res / "report.json").exists():
+        if not (scan / "scan.toml").exists():
             data = BUILTIN_SCENES["white-plate"](256, 192, shots)
             for cam in data["cameras"]:
                 if lens:
@@ -64,7 +64,8 @@ def glare_pair(work: Path, shots: int) -> list[Path]:
             toml = work / f"plate-{name}.toml"
             work.mkdir(parents=True, exist_ok=True)
             toml.write_text(tomli_w.dumps(data))
-            _cli("simulate", str(toml), "-o", str(scan), "--seed", "0")
+            _cli("simulate", str(toml), "-o", str(scan), "--seed", "0", "--force")
+        if not (res / "report.json").exists():
             _cli("reconstruct", str(scan), "-o", str(res), "--quiet")
         out.append(res)
     return out

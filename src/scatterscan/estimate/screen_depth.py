@@ -28,6 +28,7 @@ from ..geometry.lines import Line3D
 from ..geometry.primitives import Surfaces
 from ..physics.medium import Medium
 from .fit import FitProblem, FitResult, FitSettings, FitView, TrailLine, fit_point
+from .fit.consistency import widened
 from .screens import Screens
 
 __all__ = ["DepthSettings", "ScreenDepth", "fit_with_screen_depths"]
@@ -106,7 +107,8 @@ def fit_with_screen_depths(views: list[FitView], beam: Line3D, t_range: tuple[fl
                          float(moved.chi2), kept, inflation)
     if not kept:
         return res, screens.surfaces, report
-    return replace(moved, t_sigma=moved.t_sigma * inflation), surfaces, report
+    return (replace(moved, t_sigma=moved.t_sigma * inflation, regions=widened(moved.regions, inflation)),
+            surfaces, report)
 
 
 #: central-difference steps of the marginal width: the point's (mm, the fit's fine step

@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
-from scatterscan.estimate.fit.consistency import RING_EDGES_MM, region_check, region_labels
+from scatterscan.estimate.fit.consistency import RING_EDGES_MM, region_check, region_labels, widened
 
 
 def _curves(ts, vertices, curvatures):
@@ -84,3 +84,15 @@ def test_the_weighted_mean_of_region_minima_is_the_total_minimum(vertices, c):
     a, b, _ = np.polyfit(ts, total, 2)
     w = 1.0 / np.asarray(check.sigma_mm) ** 2
     assert float(w @ np.asarray(check.t_mm) / w.sum()) == pytest.approx(-b / (2 * a), abs=1e-9)
+
+
+def test_widened_regions_scale_q_and_keep_their_minima():
+    ts = np.arange(-1.0, 1.01, 0.25)
+    check = region_check(ts, _curves(ts, [0.5, -0.5, 0.4, -0.4], [100.0] * 4), 1.0, ["a"], 3.0, pixel_mm=0.3)
+    wide = widened(check, 2.0)
+    assert wide.t_mm == check.t_mm and np.allclose(wide.sigma_mm, 2 * np.asarray(check.sigma_mm))
+    assert wide.q == pytest.approx(check.q / 4) and wide.pixel_mm == 0.3
+    assert wide.p_value > check.p_value and wide.tau_mm <= check.tau_mm
+    for factor in (1.0, 0.5, float("nan")):
+        assert widened(check, factor) is check
+    assert widened(None, 2.0) is None

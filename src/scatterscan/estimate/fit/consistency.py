@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
-__all__ = ["RING_EDGES_MM", "RegionCheck", "region_check", "region_labels"]
+__all__ = ["RING_EDGES_MM", "RegionCheck", "region_check", "region_labels", "widened"]
 
 #: Ring edges (mm): a pixel's ring is how far its view ray passes from the point. The
 #: rings are spaced by a factor 3, from the spot's neighbourhood, where the halo's 1/d^2
@@ -157,6 +157,11 @@ def region_check(ts: NDArray, losses: NDArray, scale: float | NDArray, names: li
         lab.append(label)
     if len(t_r) < 2:
         return None
+    return _agreement([float(v) for v in t_r], s_r, lab, float(pixel_mm))
+
+
+def _agreement(t_r: list[float], s_r: list[float], labels: list[str], pixel_mm: float) -> RegionCheck:
+    """The test, the spread and the model term of regions' minima ``t_r`` of widths ``s_r``."""
     t = np.asarray(t_r)
     w = 1.0 / np.asarray(s_r) ** 2
     mean = float(w @ t / w.sum())
@@ -165,5 +170,16 @@ def region_check(ts: NDArray, losses: NDArray, scale: float | NDArray, names: li
     tau2 = max(0.0, (q - dof) / (w.sum() - (w @ w) / w.sum()))
     random = 1.0 / np.sum(1.0 / (np.asarray(s_r) ** 2 + tau2))
     model = float(np.sqrt(max(random - 1.0 / w.sum(), 0.0)))
-    return RegionCheck([float(v) for v in t], s_r, lab, q, dof, float(stats.chi2.sf(q, dof)),
-                       float(np.sqrt(tau2)), float(pixel_mm), model)
+    return RegionCheck(list(t_r), list(s_r), labels, q, dof, float(stats.chi2.sf(q, dof)), float(np.sqrt(tau2)),
+                       pixel_mm, model)
+
+
+def widened(check: RegionCheck | None, factor: float) -> RegionCheck | None:
+    """``check`` with every region's width times ``factor``: where the point's width is
+    widened from the one with other parameters held (a glossy lobe, the screens' depth,
+    the other beams) to the marginal one, each region's is by the same factor, as its
+    minimum moves with those parameters too. A factor that is not finite or below 1
+    leaves it."""
+    if check is None or not np.isfinite(factor) or factor <= 1.0:
+        return check
+    return _agreement(check.t_mm, [s * float(factor) for s in check.sigma_mm], check.labels, check.pixel_mm)
