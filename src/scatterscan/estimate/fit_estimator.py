@@ -28,7 +28,7 @@ from ..errors import ShotError
 from ..geometry.camera import Camera
 from ..geometry.lines import Line3D
 from ..geometry.primitives import Surfaces, box_intervals
-from ..io.report import FitEstimate, JointFitInfo, LobeInfo, OtherBeamInfo, ScreenInfo
+from ..io.report import FitEstimate, JointFitInfo, LobeInfo, OtherBeamInfo, RegionInfo, ScreenInfo
 from ..threads import per_camera_or_raise
 from .base import Estimate, JointStart, ShotData, ShotEstimates
 from .fit.multi import fit_points, rank_assignments
@@ -165,6 +165,10 @@ def _fit_report(res: FitResult, names: list[str], hidden: list[bool], screens: l
                 other: OtherBeamInfo | None, disagreement: float) -> FitEstimate:
     step = max(1, res.t_grid.size // CURVE_POINTS)
     lobe = None if res.lobe is None else LobeInfo(**res.lobe)
+    rc = res.regions
+    regions = None if rc is None else RegionInfo(q=rc.q, dof=rc.dof, p_value=rc.p_value, tau_mm=rc.tau_mm,
+                                                pixel_mm=rc.pixel_mm, model_mm=rc.model_mm, labels=rc.labels,
+                                                t_mm=rc.t_mm, sigma_mm=rc.sigma_mm)
     return FitEstimate(t_mm=res.t, reduced_chi2=res.reduced_chi2, chi2=res.chi2, dof=res.dof,
                        normal=res.normal.tolist(), m=res.m.tolist(), per_camera_t_mm=res.per_camera_t,
                        disagreement_mm=disagreement, sigma_mm=res.t_sigma, n_pixels=res.n_pixels,
@@ -172,7 +176,14 @@ def _fit_report(res: FitResult, names: list[str], hidden: list[bool], screens: l
                        spot_hidden=dict(zip(names, hidden, strict=True)) if hidden else {},
                        screens=screens, glossy=res.glossy, lobe=lobe, joint=res.joint,
                        t_grid=res.t_grid[::step].tolist(), chi2_grid=res.chi2_grid[::step].tolist(),
-                       other_beam=other, double_fraction=res.double_fraction, double=res.double)
+                       other_beam=other, regions=regions, double_fraction=res.double_fraction, double=res.double)
+
+
+def _estimate(res: FitResult, disagreement: float, report: FitEstimate) -> Estimate:
+    rc = res.regions
+    return Estimate(res.point, res.reduced_chi2, res.t_sigma, disagreement, report, reduced_chi2=res.reduced_chi2,
+                    tau_mm=None if rc is None else rc.tau_mm, agreement_p=None if rc is None else rc.p_value,
+                    pixel_mm=None if rc is None else rc.pixel_mm, model_mm=None if rc is None else rc.model_mm)
 
 
 def _disagreement(res: FitResult) -> float:
@@ -246,8 +257,9 @@ class FitEstimator:
         dis = _disagreement(res)
         report = _fit_report(res, names, hidden, screen_info, other, dis)
         if depth is not None:
-            report = report.model_copy(update={"screen_chi2_hull": depth.chi2_hull})
-        return Estimate(res.point, res.reduced_chi2, res.t_sigma, dis, report, reduced_chi2=res.reduced_chi2)
+            report = report.model_copy(update={"screen_chi2_hull": depth.chi2_hull,
+                                               "screen_sigma_inflation": depth.sigma_inflation})
+        return _estimate(res, dis, report)
 
     def _fit(self, one: _OneBeam, data: ShotData, screens: Screens | None, info: list[dict]
              ) -> tuple[FitResult, _OneBeam, ScreenDepth | None]:
@@ -317,5 +329,5 @@ class FitEstimator:
         for k, res, f in zip(live, results, inflation, strict=True):
             dis = _disagreement(res)
             rep = _fit_report(res, names, [], [], None, dis).model_copy(update={"sigma_inflation": f})
-            out[k] = Estimate(res.point, res.reduced_chi2, res.t_sigma, dis, rep, reduced_chi2=res.reduced_chi2)
+            out[k] = _estimate(res, dis, rep)
         return ShotEstimates(out, JointFitInfo(**info))

@@ -37,6 +37,8 @@ __all__ = [
     "OtherBeamInfo",
     "ScreenInfo",
     "FitEstimate",
+    "RegionInfo",
+    "SigmaInfo",
     "PaperCamera",
     "PaperEstimate",
     "MirrorEstimate",
@@ -196,6 +198,36 @@ class ScreenInfo(_Model):
     depth_offset_mm: float | None = None
 
 
+class RegionInfo(_Model):
+    """Whether the image's regions agree about the point (the fit's test of its model)."""
+
+    q: Real
+    dof: int
+    p_value: Real
+    tau_mm: Real
+    #: one pixel of the beam's image at the point, mm along the beam
+    pixel_mm: Real | None = None
+    #: the point's model term: the random-effects standard error beyond the fixed-effect one
+    model_mm: Real | None = None
+    labels: list[str]
+    t_mm: list[Real]
+    sigma_mm: list[Real]
+
+
+class SigmaInfo(_Model):
+    """The point's 1-sigma parts (mm) and its 3 x 3 covariance (mm^2): ``total_mm`` is
+    along the beam, ``hypot(stat_mm, model_mm)`` (``points.csv``'s ``sigma_mm``); ``beam_mm``
+    is across it, the RMS of the beam's part of ``covariance``; ``calibration_mm`` the RMS of
+    the calibration's part (None: the scan has no calibration covariance)."""
+
+    total_mm: float | None
+    stat_mm: float | None
+    model_mm: float | None
+    beam_mm: float | None
+    calibration_mm: float | None = None
+    covariance: list[list[Real]]
+
+
 class FitEstimate(_Model):
     """The model fit's estimate (``--model fit``)."""
 
@@ -215,12 +247,15 @@ class FitEstimate(_Model):
     screens: list[ScreenInfo] = []
     #: the chi-square with the visual hull's faces, where their depth was fitted
     screen_chi2_hull: float | None = None
+    #: the screens' depth fit: the point's width over the width with the faces held fixed
+    screen_sigma_inflation: float | None = None
     glossy: bool = False
     lobe: LobeInfo | None = None
     joint: dict[str, Real] = {}
     t_grid: list[Real] = []
     chi2_grid: list[Real] = []
     other_beam: OtherBeamInfo | None = None
+    regions: RegionInfo | None = None
     #: the light scattered twice over the single-scattered halo (``double_scattering =
     #: "auto"``), and whether the fit modelled it
     double_fraction: float | None = None
@@ -280,7 +315,9 @@ class BeamReport(_Model):
     line_error: str | None = None
     candidates_t_mm: list[Real] | None = None
     estimate: Estimate | None = None
-    #: a ``poor_fit`` point, kept here (not in ``points.csv``)
+    #: the point's uncertainty, in parts
+    sigma: SigmaInfo | None = None
+    #: a ``poor_fit`` or ``suspect`` point, kept here (not in ``points.csv``)
     point_rejected: list[Real] | None = None
 
 

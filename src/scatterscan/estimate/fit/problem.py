@@ -72,6 +72,8 @@ class FitProblem:
         self.beam = beam
         O, D, SN, SF, Y, CAM, A, SUB = [], [], [], [], [], [], [], []
         self.names = []
+        #: the cameras of the fit (those with pixels), in the order of :attr:`names`
+        self.cameras = []
         self.n_pixels = {}
         self.gains = {}
         # each camera's candidate pixels in threads, the draws in the cameras' order
@@ -125,6 +127,7 @@ class FitProblem:
             CAM.append(np.full(y.size, ci))
             A.append(gain)
             self.names.append(v.camera.name)
+            self.cameras.append(v.camera)
             self.n_pixels[v.camera.name] = int(y.size)
             self.gains[v.camera.name] = float(np.median(gain))
         if not O:
@@ -239,6 +242,8 @@ class FitProblem:
             setattr(base, k, cat[k][first])
         base.cam = cam[first]
         base.names = names
+        by_name = {c.name: c for p in probs for c in p.cameras}
+        base.cameras = [by_name[n] for n in names]
         cams = np.arange(len(names))
         base.onehot = (base.cam[:, None] == cams[None, :]).astype(np.float64)
         base.n_pixels = {n: int(np.sum(base.cam == i)) for i, n in enumerate(names)}

@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 
 from ...constants import HALO_RADIUS_MM, REL_FLOOR
 from ...geometry.camera import Camera
+from .consistency import RegionCheck
 
 __all__ = ["FitView", "FitSettings", "FitResult"]
 
@@ -130,6 +131,8 @@ class FitResult:
     #: the joint refinement: the point's distance from the beam (mm), its move from the
     #: fit's point on the beam (mm), the objective before and after; empty when not run
     joint: dict = field(default_factory=dict)
+    #: whether the image's regions agree about the point (:mod:`~scatterscan.estimate.fit.consistency`)
+    regions: RegionCheck | None = None
     #: the light scattered twice over the single-scattered halo on the fit's pixels (at
     #: the single-scattering point), where measured; and whether the fit modelled it
     double_fraction: float | None = None
