@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 
-from ..geometry.lines import Line3D, closest_points
+from ..geometry.lines import Line3D, closest_point_to_lines, closest_points
 from ..geometry.primitives import box_intervals
 from .csvfile import number, read_csv
 from .errors import CalibrationError
@@ -217,16 +217,6 @@ def _rotation_between(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray
     return np.eye(3) + vx + vx @ vx * (1.0 / (1.0 + c))
 
 
-def _closest_to_lines(points: NDArray[np.float64], dirs: NDArray[np.float64]) -> NDArray[np.float64]:
-    A = np.zeros((3, 3))
-    b = np.zeros(3)
-    for p, d in zip(points, dirs, strict=True):
-        M = np.eye(3) - np.outer(d, d)
-        A += M
-        b += M @ p
-    return np.linalg.lstsq(A, b, rcond=None)[0]
-
-
 def fit_galvo(angles: ArrayLike, beams: Sequence[Line3D] | Sequence[tuple[ArrayLike, ArrayLike]], *,
               span_mm: float = 300.0, initial: GalvoModel | None = None,
               mirror_distance_mm: float = 10.0) -> GalvoFit:
@@ -292,7 +282,7 @@ def _starts(th: NDArray[np.float64], P: NDArray[np.float64], D: NDArray[np.float
     """Starting models: the beam at the reference (most central) shot along local +z, the local x
     axis along the measured change of direction with theta1 (either sign), both signs of each scale;
     and, should that change be unmeasurable, local x turned about the beam in 45 degree steps."""
-    T0 = _closest_to_lines(P, D)
+    T0 = closest_point_to_lines(P, D)
     mean = th.mean(axis=0)
     ref = int(np.argmin(np.linalg.norm(th - mean, axis=-1)))
     z = D[ref]

@@ -1,7 +1,7 @@
 """The point's uncertainty: what moves it, in parts, and their 3 x 3 covariance.
 
 A point estimated on a beam moves for three reasons that the shot itself measures
-(``docs/uncertainty.md``):
+(``docs/estimator-fit.md``, "The model term and the parts"):
 
 * **statistical**: photon noise, the width of the fit's loss along the beam
   (``Estimate.sigma_mm`` as the estimator gives it, with its calibration factor and floor);
@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..geometry.camera import Camera
 from ..geometry.camera_params import apply_camera_change
+from ..geometry.lines import closest_point_to_lines
 
 __all__ = ["SUSPECT", "SUSPECT_P", "PointUncertainty", "calibration_covariance", "combine",
            "isotropic", "suspect"]
@@ -138,14 +139,8 @@ def isotropic(sigma_mm: float) -> PointUncertainty:
 
 def _triangulated(cameras: Sequence[Camera], uv: Sequence[NDArray]) -> NDArray[np.float64]:
     """The point nearest (least squares) to the cameras' rays through ``uv``."""
-    A = np.zeros((3, 3))
-    rhs = np.zeros(3)
-    for cam, p in zip(cameras, uv, strict=True):
-        o, d = cam.rays(np.asarray(p, float).reshape(1, 2))
-        M = np.eye(3) - np.outer(d[0], d[0])
-        A += M
-        rhs += M @ o[0]
-    return np.linalg.solve(A, rhs)
+    rays = [cam.rays(np.asarray(p, float).reshape(1, 2)) for cam, p in zip(cameras, uv, strict=True)]
+    return closest_point_to_lines([o[0] for o, _ in rays], [d[0] for _, d in rays])
 
 
 def _changed(cam: Camera, name: str, value: float) -> Camera:

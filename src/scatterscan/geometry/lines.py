@@ -10,7 +10,8 @@ from numpy.typing import ArrayLike, NDArray
 from .camera import Camera
 
 __all__ = ["Line3D", "Plane", "backproject_line", "intersect_planes", "closest_points",
-           "closest_point_on_line", "ray_line_closest", "ray_line_distance", "fit_line_to_rays"]
+           "closest_point_on_line", "closest_point_to_lines", "ray_line_closest", "ray_line_distance",
+           "fit_line_to_rays"]
 
 
 @dataclass(frozen=True)
@@ -210,3 +211,15 @@ def fit_line_to_rays(origins: ArrayLike, dirs: ArrayLike, weights: ArrayLike,
     foot = line.at(line.param(p0))
     rms = float(np.sqrt(np.mean(sol.fun**2))) if sol.fun.size else 0.0
     return Line3D(foot, line.direction), rms
+
+
+def closest_point_to_lines(points: ArrayLike, dirs: ArrayLike) -> NDArray[np.float64]:
+    """The point nearest (least squares) to the lines ``points[i] + s dirs[i]`` (unit
+    ``dirs``): the solution of ``sum (I - d d^T) X = sum (I - d d^T) p``."""
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    for p, d in zip(np.asarray(points, float), np.asarray(dirs, float), strict=True):
+        M = np.eye(3) - np.outer(d, d)
+        A += M
+        b += M @ p
+    return np.linalg.lstsq(A, b, rcond=None)[0]
