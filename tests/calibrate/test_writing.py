@@ -81,6 +81,31 @@ def test_update_rig_writes_cameras_tank_and_covariance(oblique_rig, tmp_path):
     assert scan_calibration(load_scan(scan)) is None
 
 
+def test_scan_calibration_reads_the_file_once_per_version(oblique_rig, tmp_path, monkeypatch):
+    """Every shot asks for the scan's calibration: the file is parsed once, and again only
+    after it changed (a rewrite of another size)."""
+    from scatterscan.io import calibration
+
+    scan = tmp_path / "scan"
+    scan.mkdir()
+    (scan / "scan.toml").write_text(BASE)
+    update_rig(scan, [c.camera for c in oblique_rig.cameras.values()], oblique_rig.tank.to_dict(),
+               oblique_rig.record())
+    reads = []
+    real = calibration.read_calibration
+    monkeypatch.setattr(calibration, "read_calibration", lambda p: reads.append(p) or real(p))
+    s = load_scan(scan)
+    first = [scan_calibration(s) for _ in range(3)]
+    assert len(reads) == 1 and all(r is first[0] for r in first) and first[0] is not None
+    cal = scan / "calibration.toml"
+    cal.write_text(cal.read_text() + "\n# a comment\n")
+    again = scan_calibration(s)
+    assert len(reads) == 2 and again is not first[0] and again.parameters == first[0].parameters
+    cal.unlink()
+    with pytest.raises(ScanError, match="calibration.toml: cannot read the calibration"):
+        scan_calibration(s)
+
+
 def test_update_rig_refuses_a_mismatched_pair(oblique_boards, oblique_rig, tmp_path):
     scan = tmp_path / "scan"
     scan.mkdir()

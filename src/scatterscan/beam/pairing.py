@@ -14,6 +14,7 @@ decides (the ``rank`` callable, :func:`scatterscan.estimate.fit.rank_assignments
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable
 from dataclasses import replace
 
@@ -26,10 +27,18 @@ from ..geometry.lines import Line3D, backproject_line, intersect_planes, ray_lin
 from ..io.report import MatchingInfo
 from .line import Beam, beam_from_trails
 
-__all__ = ["MATCH_PX", "known_match", "match_two_views", "pair_trails", "span_overlap"]
+__all__ = ["MATCH_PX", "MAX_ASSIGNMENTS", "MAX_RANKED", "known_match", "match_two_views", "pair_trails", "span_overlap"]
 
 #: A known beam's image must lie within this many px (plus the trail's width) of its trail.
 MATCH_PX = 10.0
+
+#: Unknown beams: at most this many one-to-one assignments of the trails are enumerated
+#: (8 beams: 8!); more are refused (each would be scored in turn)
+MAX_ASSIGNMENTS = 40320
+
+#: at most this many assignments that tie on the geometry go to the model's ranking (5
+#: beams: 5!; the 24 of 4 beams take about 3 minutes at 512 x 384, ``benchmarks/multibeam.md``)
+MAX_RANKED = 120
 
 #: ``rank(lines, ranges, assignments) -> (best, losses, fit)``: picks among assignments.
 Ranker = Callable[[list[Line3D], list[tuple[float, float]], list[list[int]]], tuple[int, list[float], dict]]
@@ -133,13 +142,23 @@ def match_two_views(cams: dict[str, Camera], found: dict[str, list[Trail2D]], n_
     """
     a, b = list(found)[:2]
     A, B = found[a], found[b]
+    k = min(n_beams, len(A), len(B))
+    count = math.comb(len(A), k) * math.perm(len(B), k)
+    if count > MAX_ASSIGNMENTS:
+        raise ShotError("unsupported", f"shot {shot_id}: {k} unknown beams give {count:.3g} ways to pair "
+                        f"the trails of {a} and {b} (at most {MAX_ASSIGNMENTS} are tried); give the "
+                        "shot's `lasers`")
     pairs: dict[tuple[int, int], tuple[Beam, tuple[float, float]]] = {}
     for i, j in itertools.product(range(len(A)), range(len(B))):
         beam = _pair_beam(cams, a, b, A[i], B[j], shot_id, gap_tol)
         rng = None if beam is None else range_of(beam)
         if rng is not None:
             pairs[(i, j)] = (beam, rng)  # type: ignore[assignment]
-    options = _best_assignments(pairs, min(n_beams, len(A), len(B)), len(A), len(B))
+    options = _best_assignments(pairs, k, len(A), len(B))
+    if len(options) > MAX_RANKED:
+        raise ShotError("unsupported", f"shot {shot_id}: {len(options)} ways to pair the trails of {a} "
+                        f"and {b} fit the geometry alike (at most {MAX_RANKED} are ranked by the "
+                        "model); give the shot's `lasers`")
     if len(options) > 1:
         keys = sorted({p for o in options for p in o})
         idx = [[keys.index(p) for p in o] for o in options]

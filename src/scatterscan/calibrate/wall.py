@@ -16,48 +16,16 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..geometry.camera import Camera
+from ..geometry.camera_params import AXES, TankFace
 from ..geometry.refraction import FlatWall, attach_wall
 
 __all__ = ["AXES", "TankFace", "TankWalls", "wall_problems"]
-
-#: Names of the world axes, as in the parameter names (``tank.max_z``).
-AXES = ("x", "y", "z")
-
-
-@dataclass(frozen=True)
-class TankFace:
-    """One inner face of the tank box.
-
-    Parameters
-    ----------
-    side : {"min", "max"}
-        Which of ``[tank] min`` / ``max`` holds its coordinate.
-    axis : int
-        The world axis it is normal to (0, 1, 2).
-    """
-
-    side: Literal["min", "max"]
-    axis: int
-
-    @property
-    def name(self) -> str:
-        """``"max_z"``, ``"min_x"``, ...: the face's parameter name after ``tank.``."""
-        return f"{self.side}_{AXES[self.axis]}"
-
-    @classmethod
-    def of_wall(cls, wall: FlatWall) -> TankFace:
-        """The face of an axis-aligned wall (its normal points into the medium)."""
-        axis = int(np.argmax(np.abs(wall.normal)))
-        if abs(abs(float(wall.normal[axis])) - 1.0) > 1e-12:
-            raise ValueError(f"wall normal {wall.normal.tolist()} is not along a world axis")
-        return cls("min" if wall.normal[axis] > 0 else "max", axis)
-
 
 @dataclass(frozen=True)
 class TankWalls:

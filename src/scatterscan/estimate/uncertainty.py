@@ -24,13 +24,13 @@ covariance ``C`` of all parts, which goes to ``points.ply``.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..geometry.camera import Camera
-from ..geometry.camera_params import apply_camera_change
+from ..geometry.camera_params import apply_camera_change, apply_tank_change
 from ..geometry.lines import closest_point_to_lines
 
 __all__ = ["SUSPECT", "SUSPECT_P", "PointUncertainty", "calibration_covariance", "combine",
@@ -145,22 +145,10 @@ def _triangulated(cameras: Sequence[Camera], uv: Sequence[NDArray]) -> NDArray[n
 
 def _changed(cam: Camera, name: str, value: float) -> Camera:
     """``cam`` with one calibration parameter changed: its own (``fx``, ``rx``, ...) or the
-    tank's (``tank.<face>``, ``tank.wall_thickness``, ``tank.n_wall``, ``tank.n_medium``),
-    which moves its wall only where it looks through that face or refracts at all."""
-    if not name.startswith("tank."):
-        return apply_camera_change(cam, [name], [value])
-    key, wall = name[len("tank."):], cam.wall
-    if wall is None:
-        return cam
-    if key in ("wall_thickness", "n_wall", "n_medium"):
-        field = "thickness" if key == "wall_thickness" else key
-        return cam.with_wall(replace(wall, **{field: getattr(wall, field) + value}))
-    axis = int(np.argmax(np.abs(wall.normal)))
-    side = "min" if wall.normal[axis] > 0 else "max"
-    if key != f"{side}_{'xyz'[axis]}":
-        return cam
-    # a min face is ``normal . X = min``, a max face ``-X = -max``: the offset moves with it
-    return cam.with_wall(replace(wall, inner=wall.inner + (value if side == "min" else -value)))
+    tank's (``tank.<name>``, :func:`~scatterscan.geometry.camera_params.apply_tank_change`)."""
+    if name.startswith("tank."):
+        return apply_tank_change(cam, name[len("tank."):], value)
+    return apply_camera_change(cam, [name], [value])
 
 
 def calibration_covariance(cameras: Sequence[Camera], parameters: Sequence[str], covariance: ArrayLike,

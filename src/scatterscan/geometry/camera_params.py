@@ -18,15 +18,18 @@ The tank's are ``tank.<side>_<axis>`` (a face's coordinate, e.g. ``tank.max_z``)
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
+from typing import Literal
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .camera import Camera
+from .refraction import FlatWall
 
-__all__ = ["INTRINSICS", "POSE", "apply_camera_change", "camera_parameter_names", "rodrigues", "rotation_vector"]
+__all__ = ["AXES", "INTRINSICS", "POSE", "TankFace", "apply_camera_change", "apply_tank_change",
+           "camera_parameter_names", "rodrigues", "rotation_vector"]
 
 #: The intrinsic parameters of each model, in order.
 INTRINSICS = {"pinhole": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"),
@@ -109,3 +112,56 @@ def apply_camera_change(camera: Camera, names: Sequence[str], delta: ArrayLike) 
             raise ValueError(f"unknown camera parameter {name!r}")
     R = camera.R @ rodrigues(w) if np.any(w) else camera.R
     return replace(camera, K=K, dist=dist, R=R, t=camera.t + dt)
+
+
+#: Names of the world axes, as in the parameter names (``tank.max_z``).
+AXES = ("x", "y", "z")
+
+
+@dataclass(frozen=True)
+class TankFace:
+    """One inner face of the tank box.
+
+    Parameters
+    ----------
+    side : {"min", "max"}
+        Which of ``[tank] min`` / ``max`` holds its coordinate.
+    axis : int
+        The world axis it is normal to (0, 1, 2).
+    """
+
+    side: Literal["min", "max"]
+    axis: int
+
+    @property
+    def name(self) -> str:
+        """``"max_z"``, ``"min_x"``, ...: the face's parameter name after ``tank.``."""
+        return f"{self.side}_{AXES[self.axis]}"
+
+    @classmethod
+    def of_wall(cls, wall: FlatWall) -> TankFace:
+        """The face of an axis-aligned wall (its normal points into the medium)."""
+        axis = int(np.argmax(np.abs(wall.normal)))
+        if abs(abs(float(wall.normal[axis])) - 1.0) > 1e-12:
+            raise ValueError(f"wall normal {wall.normal.tolist()} is not along a world axis")
+        return cls("min" if wall.normal[axis] > 0 else "max", axis)
+
+
+def apply_tank_change(cam: Camera, key: str, value: float) -> Camera:
+    """``cam`` with one of the tank's parameters (``key``: a face's ``max_z``, ...,
+    ``wall_thickness``, ``n_wall``, ``n_medium``) changed by ``value``. Its wall moves
+    only where it refracts at all and, for a face, where it looks through that face."""
+    wall = cam.wall
+    if wall is None:
+        return cam
+    if key in ("wall_thickness", "n_wall", "n_medium"):
+        field = "thickness" if key == "wall_thickness" else key
+        return cam.with_wall(replace(wall, **{field: getattr(wall, field) + value}))
+    try:
+        face = TankFace.of_wall(wall)
+    except ValueError:  # a wall off the world's axes is no face of [tank]
+        return cam
+    if key != face.name:
+        return cam
+    # a min face is ``normal . X = min``, a max face ``-X = -max``: the offset moves with it
+    return cam.with_wall(replace(wall, inner=wall.inner + (value if face.side == "min" else -value)))

@@ -22,6 +22,7 @@ so that a reader can tell when ``scan.toml`` was changed afterwards
 
 from __future__ import annotations
 
+import functools
 import os
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -177,9 +178,23 @@ def scan_calibration(scan: Scan) -> CalibrationRecord | None:
     ------
     ScanError
         The file is missing or does not follow the layout.
+
+    The file is read once per version (its modification time and size), not once per shot.
     """
     path = scan.calibration_path
     if path is None:
         return None
-    rec = read_calibration(path)
+    try:
+        st = os.stat(path)
+    except OSError:
+        rec = read_calibration(path)  # raises the ScanError that names the file
+    else:
+        rec = _read_once(os.fspath(path), st.st_mtime_ns, st.st_size)
     return rec if rec.matches(scan.manifest.cameras, scan.tank) else None
+
+
+@functools.lru_cache(maxsize=8)
+def _read_once(path: str, mtime_ns: int, size: int) -> CalibrationRecord:
+    """:func:`read_calibration`, once per version of the file (its time and size): every
+    shot of a scan asks for it (:func:`scan_calibration`)."""
+    return read_calibration(path)
