@@ -138,6 +138,11 @@ def main() -> int:
     ap.add_argument("--only", nargs="*", help="only these cases")
     ap.add_argument("--tolerance-mm", type=float, default=1e-6)
     a = ap.parse_args()
+    known = {name for name, _, _ in CASES} | {"mitsuba-plate", "mitsuba-plate-paper"}
+    unknown = sorted(set(a.only or ()) - known)
+    if unknown:  # a name that matches no case would compare nothing and say "identical"
+        ap.error(f"--only: no case named {', '.join(unknown)} (cases: {', '.join(sorted(known))}; "
+                 "give names separated by spaces)")
     versions = {p: metadata.version(p) for p in PACKAGES}
     with tempfile.TemporaryDirectory() as tmp:
         work = a.work or Path(tmp)

@@ -19,7 +19,7 @@ differences, as the glossy lobe's is (:attr:`ScreenDepth.sigma_inflation`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,7 +28,7 @@ from ..geometry.lines import Line3D
 from ..geometry.primitives import Surfaces
 from ..physics.medium import Medium
 from .fit import FitProblem, FitResult, FitSettings, FitView, TrailLine, fit_point
-from .fit.consistency import widened
+from .fit.curvature import marginal_widening
 from .screens import Screens
 
 __all__ = ["DepthSettings", "ScreenDepth", "fit_with_screen_depths"]
@@ -107,8 +107,7 @@ def fit_with_screen_depths(views: list[FitView], beam: Line3D, t_range: tuple[fl
                          float(moved.chi2), kept, inflation)
     if not kept:
         return res, screens.surfaces, report
-    return (replace(moved, t_sigma=moved.t_sigma * inflation, regions=widened(moved.regions, inflation)),
-            surfaces, report)
+    return moved.widened(inflation), surfaces, report
 
 
 #: central-difference steps of the marginal width: the point's (mm, the fit's fine step
@@ -168,11 +167,10 @@ class _Search:
         h = np.array([_HESS_T_STEPS * self.settings.fine_step_mm] + [_HESS_OFFSET_MM] * len(offsets))
         H = _hessian(self.loss, x0, h)
         try:
-            if np.any(np.linalg.eigvalsh(H) <= 0):
-                return 1.0
-            return float(max(1.0, np.sqrt(H[0, 0] * np.linalg.inv(H)[0, 0])))
+            widening = marginal_widening(H)
         except np.linalg.LinAlgError:
             return 1.0
+        return 1.0 if widening is None else float(max(1.0, widening[0]))
 
 
 def _hessian(f, x0: NDArray, h: NDArray) -> NDArray:

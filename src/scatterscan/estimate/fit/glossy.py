@@ -53,7 +53,6 @@ from numpy.typing import NDArray
 from scipy.optimize import minimize
 
 from ...geometry.lines import Line3D
-from .consistency import widened
 from .curvature import central_expansion, marginal_widening
 from .problem import FitProblem
 from .search import search
@@ -178,8 +177,7 @@ def glossy_search(prob: FitProblem, beam: Line3D, t0: float, t1: float, settings
     lobe = {"normal": [float(x) for x in n], "exponent": float(e), "amplitude": amp,
             "beam": "reflected" if reflected else "incident",
             "sigma_inflation": inflation}
-    return replace(res, normal=n, glossy=True, lobe=lobe, regions=widened(res.regions, inflation),
-                   t_sigma=res.t_sigma * inflation if np.isfinite(inflation) else res.t_sigma), prob
+    return replace(res, normal=n, glossy=True, lobe=lobe).widened(inflation), prob
 
 
 #: Finite-difference steps of :func:`lobe_inflation` for the normal (radians in its

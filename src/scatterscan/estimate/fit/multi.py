@@ -46,7 +46,6 @@ from numpy.typing import NDArray
 from ...geometry.lines import Line3D
 from ...geometry.primitives import Surfaces, empty_surfaces
 from ...physics.medium import Medium
-from .consistency import widened
 from .curvature import central_expansion, marginal_widening
 from .problem import FitProblem
 from .search import search, with_sigma_floor
@@ -126,8 +125,7 @@ def fit_points(views: list[FitView], beams: list[Line3D], t_ranges: list[tuple[f
     if rounds > 0 and len(results) == len(beams):
         # each t_sigma is the width with the other beams held: widen it to the marginal one
         inflation = joint_inflation(prob, beams, results, settings.fine_step_mm)
-        results = [replace(r, t_sigma=r.t_sigma * f, regions=widened(r.regions, f))
-                   for r, f in zip(results, inflation, strict=True)]
+        results = [r.widened(f) for r, f in zip(results, inflation, strict=True)]
         info["sigma_inflation"] = inflation
     if len(results) == len(beams):  # and the floor of the widths (search.SIGMA_FLOOR_PX)
         cams = [v.camera for v in views]

@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 
 from ...constants import HALO_RADIUS_MM, REL_FLOOR
 from ...geometry.camera import Camera
-from .consistency import RegionCheck
+from .consistency import RegionCheck, widened
 
 __all__ = ["FitView", "FitSettings", "FitResult"]
 
@@ -141,3 +141,11 @@ class FitResult:
     @property
     def reduced_chi2(self) -> float:
         return self.chi2 / max(self.dof, 1)
+
+    def widened(self, factor: float) -> FitResult:
+        """This result with ``t_sigma`` times ``factor`` (where it is finite) and the
+        regions' widths with it (:func:`~scatterscan.estimate.fit.consistency.widened`):
+        the width with other parameters held (a glossy lobe, the screens' depth, the other
+        beams) widened to the marginal one."""
+        return replace(self, t_sigma=self.t_sigma * factor if np.isfinite(factor) else self.t_sigma,
+                       regions=widened(self.regions, factor))
