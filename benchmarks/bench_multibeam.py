@@ -15,7 +15,11 @@ matched with the joint model). Prints a Markdown table and writes
 ``benchmarks/multibeam.md`` (only when every scene runs in full: ``--beams`` and
 ``--shots``, a subset or the first N shots of each scene, print the table only). The
 "1σ coverage" column is the share of ok points whose 1-sigma interval along the beam
-holds the true point (``evaluate``'s ``sigma_coverage``).
+holds the true point (``evaluate``'s ``sigma_coverage``). "Smallest lead" is, over the
+shots matched by the model, the least lead of the chosen pairing over its closest fitted
+rival in noise units (``report.json`` ``matching.lead``; a pairing needs
+``beam.pairing.MATCH_EVIDENCE`` = 10), and "in doubt" the points that a close rival made
+``suspect`` (``matching.doubted``).
 """
 
 from __future__ import annotations
@@ -66,16 +70,21 @@ def main() -> None:
 
             d2 = " / ".join(fmt(v) for v in s.median_2d_px.values()) or "–"
             how = "–" if beams == 1 else ("joint" if joint else "independent")
-            matched = sum(1 for sh in rep.shots if sh.matching is not None and sh.matching.by == "model fit")
+            by_model = [sh.matching for sh in rep.shots if sh.matching is not None and sh.matching.by == "model fit"]
+            matched = len(by_model)
+            leads = [m.lead for m in by_model if m.lead is not None]
+            lead = f"{min(leads):.0f}" if leads else "–"
+            doubted = sum(len(m.doubted) for m in by_model)
             cover = ("–" if not s.sigma_n else
                      f"{100 * s.sigma_coverage:.0f} % of {s.sigma_n}")
             rows.append(f"| {beams} | {len(rep.shots)} | {how} | {s.n_ok}/{s.n} "
                         f"| {fmt(s.median_3d_mm)} | {fmt(s.max_3d_mm)} | {d2} "
-                        f"| {cover} | {matched} | {wall / max(len(rep.shots), 1):.0f} |")
+                        f"| {cover} | {matched} | {lead} | {doubted} | {wall / max(len(rep.shots), 1):.0f} |")
             print(rows[-1], flush=True)
     head = ("| beams per shot | shots | fit | ok points | median 3D (mm) | max 3D (mm) "
-            "| median 2D (px, per camera) | 1σ coverage | shots matched by the model | s/shot |\n"
-            "|---|---|---|---|---|---|---|---|---|---|")
+            "| median 2D (px, per camera) | 1σ coverage | shots matched by the model | smallest lead "
+            "| in doubt | s/shot |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|")
     table = f"Resolution {w}x{h}, beams unknown (two views).\n\n" + head + "\n" + "\n".join(rows)
     if wanted == {1, 2, 4} and args.shots is None:
         (HERE / "multibeam.md").write_text(table + "\n")

@@ -168,6 +168,10 @@ def test_two_unknown_beams_joint_fit(two_beams, monkeypatch):
     assert ev.max_3d_mm < 1.0
     rep = res.report.shots[0]
     assert rep.matching.by == "model fit" and rep.matching.assignments == 2
+    # both pairings got the quick joint fit; the true one leads clearly, nothing in doubt
+    from scatterscan.beam.pairing import MATCH_EVIDENCE
+    assert rep.matching.fitted == [1, 2] and rep.matching.lead > MATCH_EVIDENCE
+    assert rep.matching.doubted == {} and [b.status for b in rep.beams] == ["ok", "ok"]
     # the joint fit started from the matching's quick joint fit and converged
     jf = rep.joint_fit
     assert jf.start == "the matching's quick joint fit"
@@ -215,6 +219,42 @@ def test_screen_ranks_the_assignments_end_to_end(two_beams, monkeypatch):
     assert ev.n_ok == ev.n == 2
     assert ev.max_3d_mm < 1.0
     assert res.report.shots[0].matching.by == "model fit"
+    # only the screen's first got the joint fit: no rival to measure its lead against
+    assert res.report.shots[0].matching.fitted == [1 + int(np.argmin(losses))]
+    assert res.report.shots[0].matching.lead is None
+
+
+@pytest.mark.slow
+def test_a_pairing_in_doubt_makes_its_points_suspect(two_beams, monkeypatch):
+    """The same shot with the lead the choice needs raised above the lead it has: both
+    beams' trails are paired differently by the rival, so both points are ``suspect``,
+    with the reason, their sigma and their point in the report."""
+    from scatterscan.beam import pairing
+
+    d, sim = two_beams
+    monkeypatch.setattr(pairing, "MATCH_EVIDENCE", 1e12)
+    settings = ReconstructSettings(fit=FitSettings(n_pixels=1500))
+    res = reconstruct_scan(d / "unknown", d / "out-doubt", settings=settings)
+    rep = res.report.shots[0]
+    assert sorted(rep.matching.doubted) == [0, 1]
+    assert [r.status for r in res.rows] == ["suspect", "suspect"]
+    for k, b in enumerate(rep.beams):
+        assert b.status == "suspect" and b.reason == rep.matching.doubted[k]
+        assert b.reason.startswith("the trails' pairing is in doubt: pairing ")
+        assert b.reason.endswith("give the shot's `lasers`")
+        assert b.point_rejected is not None and b.sigma is not None
+    # the rejected points are the ones the joint fit found (the true pairing won)
+    truth = {r.key: np.array(r.xyz) for r in read_truth_csv(sim.truth_csv).rows}
+    assert max(np.linalg.norm(np.array(rep.beams[k].point_rejected) - truth[f"m01:{k + 1}"]) for k in range(2)) < 1.0
+    rows = read_points_csv(d / "out-doubt" / "points.csv").rows
+    assert [r.status for r in rows] == ["suspect", "suspect"]
+    # the HTML report gives the lead and each flagged beam's reason
+    from scatterscan.report.html import write_report
+
+    page = write_report(d / "out-doubt", truth=sim.truth_csv).html.read_text(encoding="utf-8")
+    assert f"its lead over the closest rival: {rep.matching.lead:.1f} noise units (it needs 1e+12)" in page
+    for k in range(2):
+        assert f"beam {k + 1}: the trails&#x27; pairing is in doubt: pairing " in page
 
 
 def test_known_beams_pick_their_trails(two_beams):

@@ -9,6 +9,11 @@ parts of that line and the line has candidate points inside every object mask. T
 cannot tell which trail is which by geometry alone (every pair of view planes meets in
 *some* line), so when more than one assignment has the most consistent pairs, the model
 decides (the ``rank`` callable, :func:`scatterscan.estimate.fit.rank_assignments`).
+
+The model's choice is only as good as its lead: where another assignment that the model
+fitted the same way explains the images nearly as well (:func:`doubted_pairs`), the
+beams whose trails it pairs differently are in doubt (their points get status
+``suspect``; ``docs/estimator-fit.md``, "A pairing in doubt").
 """
 
 from __future__ import annotations
@@ -16,7 +21,8 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -27,7 +33,8 @@ from ..geometry.lines import Line3D, backproject_line, intersect_planes, ray_lin
 from ..io.report import MatchingInfo
 from .line import Beam, beam_from_trails
 
-__all__ = ["MATCH_PX", "MAX_ASSIGNMENTS", "MAX_RANKED", "known_match", "match_two_views", "pair_trails", "span_overlap"]
+__all__ = ["MATCH_DOUBT", "MATCH_EVIDENCE", "MATCH_PX", "MAX_ASSIGNMENTS", "MAX_RANKED", "Ranking",
+           "doubted_pairs", "known_match", "match_two_views", "pair_trails", "span_overlap"]
 
 #: A known beam's image must lie within this many px (plus the trail's width) of its trail.
 MATCH_PX = 10.0
@@ -40,8 +47,69 @@ MAX_ASSIGNMENTS = 40320
 #: beams: 5!; the 24 of 4 beams take about 3 minutes at 512 x 384, ``benchmarks/multibeam.md``)
 MAX_RANKED = 120
 
-#: ``rank(lines, ranges, assignments) -> (best, losses, fit)``: picks among assignments.
-Ranker = Callable[[list[Line3D], list[tuple[float, float]], list[list[int]]], tuple[int, list[float], dict]]
+#: The model's choice of an assignment holds when its loss is below every other fitted
+#: assignment's by at least this much, in units of the noise (Delta chi^2; the fit's
+#: reduced chi-square where it is above 1): a likelihood ratio of e^5 ~ 150, "very
+#: strong" evidence between two models with as many parameters (Kass & Raftery 1995)
+MATCH_EVIDENCE = 10.0
+
+#: The reason of a point whose beam's trails are paired in doubt.
+MATCH_DOUBT = ("the trails' pairing is in doubt: pairing {other} of the {n} that the model fitted pairs this "
+               "beam's trails differently and explains the images nearly as well (its loss is {lead:.1f} noise "
+               "units above the chosen one's, under {need:g}); give the shot's `lasers`")
+
+
+@dataclass(frozen=True)
+class Ranking:
+    """The model's ranking of the assignments of trails to beams.
+
+    Attributes
+    ----------
+    best : int
+        The chosen assignment.
+    losses : list of float
+        Each assignment's loss.
+    fitted : list of int
+        The assignments whose losses come from the same joint fit on the same pixels (the
+        only ones that compare with each other; ``best`` is one of them).
+    dof : int
+        That fit's degrees of freedom (its pixels less its parameters).
+    """
+
+    best: int
+    losses: list[float]
+    fitted: list[int]
+    dof: int
+
+    def lead(self, k: int) -> float:
+        """How much assignment ``k``'s loss is above the chosen one's, in units of the
+        noise: the loss difference over the larger of 1 and the chosen fit's reduced
+        chi-square (where the model misses light, its residuals are wider than the noise
+        model's and so is every difference)."""
+        best = self.losses[self.best]
+        return (self.losses[k] - best) / max(1.0, best / max(self.dof, 1))
+
+
+#: ``rank(lines, ranges, assignments) -> (ranking, start)``: picks among assignments (the
+#: second item is passed through: the joint fit's start, or None).
+Ranker = Callable[[list[Line3D], list[tuple[float, float]], list[list[int]]], tuple[Ranking, Any]]
+
+
+def doubted_pairs(options: list[list[tuple[int, int]]], ranking: Ranking) -> dict[tuple[int, int], tuple[int, float]]:
+    """The pairs of the chosen assignment that a close rival pairs differently.
+
+    A rival is another fitted assignment whose :meth:`Ranking.lead` is under
+    :data:`MATCH_EVIDENCE`; each pair of the chosen assignment that a rival lacks maps to
+    the closest such rival and its lead. Pairs that every rival shares are not in doubt."""
+    chosen = options[ranking.best]
+    rivals = sorted((ranking.lead(k), k) for k in ranking.fitted
+                    if k != ranking.best and ranking.lead(k) < MATCH_EVIDENCE)
+    out: dict[tuple[int, int], tuple[int, float]] = {}
+    for lead, k in rivals:
+        for p in chosen:
+            if p not in options[k] and p not in out:
+                out[p] = (k, float(lead))
+    return out
 
 
 def _span(line: Line3D, cam: Camera, tr: Trail2D) -> tuple[float, float]:
@@ -126,7 +194,7 @@ def _pair_beam(cams: dict[str, Camera], a: str, b: str, ta: Trail2D, tb: Trail2D
 def match_two_views(cams: dict[str, Camera], found: dict[str, list[Trail2D]], n_beams: int,
                     shot_id: str, gap_tol: float,
                     range_of: Callable[[Beam], tuple[float, float] | None], rank: Ranker
-                    ) -> tuple[list[tuple[Beam, tuple[float, float]]], MatchingInfo, dict | None]:
+                    ) -> tuple[list[tuple[Beam, tuple[float, float]]], MatchingInfo, Any]:
     """One-to-one assignment of the first two cameras' trails (see the module docstring).
 
     ``range_of(beam)`` gives a candidate line's t range (None: no candidate point);
@@ -137,8 +205,10 @@ def match_two_views(cams: dict[str, Camera], found: dict[str, list[Trail2D]], n_
     matched : list of (Beam, range)
         The matched beams, in the order of the first camera's trails.
     info : MatchingInfo
-    fit : dict or None
-        The ranking's quick joint fit of the winner (None when the geometry decided).
+        How they were matched; with the model's ranking, its lead over the closest rival
+        and the matched beams in doubt (each with its reason, :func:`doubted_pairs`).
+    start
+        What the ranking passed through for the joint fit (None when the geometry decided).
     """
     a, b = list(found)[:2]
     A, B = found[a], found[b]
@@ -162,14 +232,27 @@ def match_two_views(cams: dict[str, Camera], found: dict[str, list[Trail2D]], n_
     if len(options) > 1:
         keys = sorted({p for o in options for p in o})
         idx = [[keys.index(p) for p in o] for o in options]
-        best, losses, fit = rank([pairs[p][0].line for p in keys], [pairs[p][1] for p in keys], idx)
-        chosen = options[best]
-        info = MatchingInfo(by="model fit", cameras=[a, b], assignments=len(options), losses=losses)
+        ranking, start = rank([pairs[p][0].line for p in keys], [pairs[p][1] for p in keys], idx)
+        chosen = options[ranking.best]
+        info = _model_info(options, ranking, [a, b])
     else:
         chosen = options[0] if options else []
-        fit = None
+        start = None
         info = MatchingInfo(by="geometry", cameras=[a, b])
-    return [pairs[p] for p in chosen], info, fit
+    return [pairs[p] for p in chosen], info, start
+
+
+def _model_info(options: list[list[tuple[int, int]]], ranking: Ranking, cameras: list[str]) -> MatchingInfo:
+    """The report of a matching by the model: the losses, the chosen one's lead over its
+    closest fitted rival and the matched beams in doubt (indices in the chosen order)."""
+    leads = [ranking.lead(k) for k in ranking.fitted if k != ranking.best]
+    doubt = doubted_pairs(options, ranking)
+    reasons = {n: MATCH_DOUBT.format(other=doubt[p][0] + 1, n=len(ranking.fitted), lead=doubt[p][1],
+                                     need=MATCH_EVIDENCE)
+               for n, p in enumerate(options[ranking.best]) if p in doubt}
+    return MatchingInfo(by="model fit", cameras=cameras, assignments=len(options), losses=ranking.losses,
+                        chosen=ranking.best + 1, fitted=[k + 1 for k in ranking.fitted],
+                        lead=min(leads) if leads else None, doubted=reasons)
 
 
 def _best_assignments(pairs: dict, k: int, n_a: int, n_b: int) -> list[list[tuple[int, int]]]:

@@ -51,11 +51,14 @@ class BeamTarget:
 
     ``beam`` is None where no trail of this beam was found; ``t_range`` is None where the
     line has no candidate point (``error`` says why). A mirror's crossing needs neither.
+    ``doubt`` is why its trails' pairing is in doubt (several unknown beams matched by
+    the model, :func:`scatterscan.beam.pairing.doubted_pairs`), None where it is not.
     """
 
     beam: Beam | None
     t_range: tuple[float, float] | None
     error: ShotError | None = None
+    doubt: str | None = None
 
 
 @dataclass(frozen=True)

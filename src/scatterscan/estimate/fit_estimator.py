@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from ..beam.pairing import Ranker
+from ..beam.pairing import Ranker, Ranking
 from ..detect.trail import Trail2D, dilate
 from ..detect.trails import band_half_width_px, or_band
 from ..errors import ShotError
@@ -299,7 +299,7 @@ class FitEstimator:
                                                  screens, self.fit)
             start = None if fit["results"] is None else JointStart(fit["results"], fit["move_mm"],
                                                                    fit["independent_t_mm"])
-            return best, losses, start
+            return Ranking(best, [float(x) for x in losses], fit["fitted"], fit["dof"]), start
 
         return rank
 

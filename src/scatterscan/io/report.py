@@ -341,6 +341,15 @@ class MatchingInfo(_Model):
     cameras: list[str] = []
     assignments: int | None = None
     losses: list[Real] | None = None
+    #: by the model: the chosen assignment and those fitted alike (1-based, as ``losses``)
+    chosen: int | None = None
+    fitted: list[int] | None = None
+    #: by the model: the chosen one's loss below its closest fitted rival's, in noise units
+    #: (``beam.pairing.Ranking.lead``; None: no rival was fitted)
+    lead: Real | None = None
+    #: by the model: the beams (0-based, in the matched order) whose pairing a close rival
+    #: contests, with the reason their points are ``suspect``
+    doubted: dict[int, str] = {}
 
 
 class ShotReport(_Model):

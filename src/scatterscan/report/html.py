@@ -55,6 +55,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from ..beam.pairing import MATCH_EVIDENCE
 from ..constants import paper_tank_box
 from ..fileutil import atomic_write_bytes, atomic_write_text
 from ..io.report import BeamReport, ScanReport, ShotReport, TrailInfo, read_report
@@ -398,6 +399,8 @@ def _multibeam_section(s: ShotReport, scan, masks, point_rows, truth_rows, figs:
     how = s.matching
     if how is not None:
         text = how.by if how.assignments is None else f"{how.by} (best of {how.assignments} pairings)"
+        if how.lead is not None:
+            text += f"; its lead over the closest rival: {how.lead:.1f} noise units (it needs {MATCH_EVIDENCE:g})"
         h.append(f"<p>trails matched by: {escape(text)}</p>")
     h.append("<table><thead><tr><th>beam</th><th class='l'>status</th><th>x</th><th>y</th>"
              "<th>z</th><th>3D error (mm)</th><th>reduced χ²</th><th>σ (mm)</th></tr></thead><tbody>")
@@ -416,6 +419,8 @@ def _multibeam_section(s: ShotReport, scan, masks, point_rows, truth_rows, figs:
                  + "".join(f"<td>{c}</td>" for c in cells)
                  + f"<td>{_f(err)}</td><td>{_f(chi2)}</td><td>{_f(sigma)}</td></tr>")
     h.append("</tbody></table>")
+    h += [f"<p class='fail'>beam {b.beam}: {escape(b.reason)}</p>" for b in s.beams
+          if b.status != "ok" and b.reason]
     images, notes = _shot_images(scan, sid)
     for n in notes:
         h.append(f"<p class='note'>image not shown: {escape(n)}</p>")

@@ -275,7 +275,7 @@ def _matched_targets(data: ShotData, shot: Shot, settings: ReconstructSettings, 
     matched, info, start = match_two_views(
         data.cameras, data.trails.found, shot.n_beams, data.shot, settings.beam_gap_tol,
         lambda beam: _range_or_none(data, beam, settings), estimator.ranker(data))
-    targets = [BeamTarget(beam, rng) for beam, rng in matched]
+    targets = [BeamTarget(beam, rng, doubt=info.doubted.get(n)) for n, (beam, rng) in enumerate(matched)]
     targets += [_target(data, None, settings)] * (shot.n_beams - len(matched))
     return targets, info, start
 
@@ -305,7 +305,7 @@ def _result(data: ShotData, estimates: ShotEstimates, settings: ReconstructSetti
             entry.sigma = SigmaInfo(total_mm=unc.sigma_mm, stat_mm=unc.stat_mm, model_mm=unc.model_mm,
                                     beam_mm=unc.beam_mm, calibration_mm=unc.calibration_mm,
                                     covariance=unc.covariance.tolist())
-        est = _judged(est, settings.max_reduced_chi2, entry)
+        est = _judged(est, settings.max_reduced_chi2, entry, data.targets[k].doubt)
         rows.append(_row(data, est, unc, k + 1 if multi else None))
     n_ok = sum(r.ok for r in rows)
     report.status = "ok" if n_ok == len(rows) else ("partial" if n_ok else rows[0].status)
@@ -331,16 +331,18 @@ def _uncertainty(data: ShotData, target: BeamTarget, est: Estimate, calibration:
     return combine(target.beam.line.direction, est.sigma_mm, est.model_mm or 0.0, beam_cov, cal)
 
 
-def _judged(est: Estimate, limit: float, entry: BeamReport) -> Estimate:
+def _judged(est: Estimate, limit: float, entry: BeamReport, doubt: str | None = None) -> Estimate:
     """``est`` with its status: ``poor_fit`` where the model fit's reduced chi-square
     exceeds ``limit``, ``suspect`` where its image's regions disagree about the point
-    (:func:`~scatterscan.estimate.uncertainty.suspect`); the point of either goes to
-    ``entry.point_rejected``."""
+    (:func:`~scatterscan.estimate.uncertainty.suspect`) or where its beam's trails are
+    paired in ``doubt`` (the reason); the point of either goes to ``entry.point_rejected``."""
     if est.status == "ok" and est.reduced_chi2 is not None and not est.reduced_chi2 <= limit:
         est = _flagged(est, "poor_fit", POOR_FIT.format(chi2=est.reduced_chi2, limit=limit), entry)
     elif est.status == "ok" and suspect(est.agreement_p, est.tau_mm, est.pixel_mm):
         est = _flagged(est, "suspect", SUSPECT.format(p=est.agreement_p, tau=est.tau_mm, pixel=est.pixel_mm),
                        entry)
+    elif est.status == "ok" and doubt is not None:
+        est = _flagged(est, "suspect", doubt, entry)
     entry.status, entry.reason = est.status, est.reason
     return est
 

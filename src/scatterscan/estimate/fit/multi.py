@@ -331,7 +331,9 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
         ran, i.e. for a single assignment), ``move_mm`` (how far it may be from a finer
         fit's points, :func:`fit_points`'s ``start_move_mm``: its last round's largest
         move, at least its coarse step) and ``independent_t_mm`` (each line's fit alone,
-        as :func:`fit_points` reports it).
+        as :func:`fit_points` reports it), ``fitted`` (the assignments that got a quick joint fit,
+        whose losses compare with each other) and ``dof`` (those fits' pixels less their
+        parameters).
     """
     settings = FitSettings() if settings is None else settings
     prob = _ranking_problem(views, lines, t_ranges, medium, box, surfaces, settings)
@@ -374,7 +376,12 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
         losses[k] = _fit_loss(prob, fits[k][0])
     ranked = [losses[k] if k in top else float("inf") for k in range(len(assignments))]
     best = int(np.argmin(ranked))
-    return best, losses, _winner_start(fits.get(best), quick.coarse_step_mm)
+    start = _winner_start(fits.get(best), quick.coarse_step_mm)
+    # the quick joint fits' losses compare (the same pixels, fits alike); their degrees
+    # of freedom: the pixels less each line's point, intensity vector and the offsets
+    start["fitted"] = sorted(int(k) for k in top)
+    start["dof"] = int(prob.y.size - 4 * len(assignments[best]) - prob.onehot.shape[1])
+    return best, losses, start
 
 
 def _ranking_problem(views: list[FitView], lines: list[Line3D], t_ranges: list[tuple[float, float]],
