@@ -3,7 +3,7 @@
 Usage::
 
     python benchmarks/bench_multibeam.py [--work DIR] [--resolution 512x384] [--beams 1,2,4]
-                                         [--shots N]
+                                         [--shots N] [--mitsuba]
 
 Simulates (seed 0, default noise) the white plate's 12 points lit one at a time
 (``white-plate``), two at a time (``white-plate-2beams``, 6 shots) and four at a time
@@ -12,14 +12,18 @@ views: trails matched across the cameras), and reconstructs each with the joint 
 the superposed halos and, for comparison (two beams), with independent fits (each
 beam's model lacking the other beams' halos, ``joint_rounds=0``; the trails are still
 matched with the joint model). Prints a Markdown table and writes
-``benchmarks/multibeam.md`` (only when every scene runs in full: ``--beams`` and
-``--shots``, a subset or the first N shots of each scene, print the table only). The
+``benchmarks/multibeam.md`` (only when every scene runs in full, ``--mitsuba`` included:
+``--beams`` and ``--shots``, a subset or the first N shots of each scene, print the table
+only). The
 "1σ coverage" column is the share of ok points whose 1-sigma interval along the beam
 holds the true point (``evaluate``'s ``sigma_coverage``). "Smallest lead" is, over the
 shots matched by the model, the least lead of the chosen pairing over its closest fitted
 rival in noise units (``report.json`` ``matching.lead``; a pairing needs
 ``beam.pairing.MATCH_EVIDENCE`` = 10), and "in doubt" the points that a close rival made
-``suspect`` (``matching.doubted``).
+``suspect`` (``matching.doubted``). ``--mitsuba`` (extra ``[validation]``) adds the
+four-beam scene rendered by Mitsuba 3 (``--renderer mitsuba``'s defaults: 64 paths per
+pixel, depth 8, seed 0; it took 23 minutes at 512 x 384 on the 2 cores, shared with another
+run), reconstructed the same way: images that our own physics did not make.
 """
 
 from __future__ import annotations
@@ -43,22 +47,28 @@ def main() -> None:
     ap.add_argument("--resolution", default="512x384")
     ap.add_argument("--beams", default="1,2,4", help="which scenes: beams per shot")
     ap.add_argument("--shots", type=int, default=None, help="the first N shots of each scene")
+    ap.add_argument("--mitsuba", action="store_true", help="also the 4-beam scene rendered by Mitsuba 3")
     args = ap.parse_args()
     wanted = {int(b) for b in args.beams.split(",")}
     w, h = (int(x) for x in args.resolution.lower().split("x"))
     args.work.mkdir(parents=True, exist_ok=True)
     rows = []
-    for name, beams in (("white-plate", 1), ("white-plate-2beams", 2), ("white-plate-4beams", 4)):
+    scenes = [("white-plate", 1, "own"), ("white-plate-2beams", 2, "own"), ("white-plate-4beams", 4, "own")]
+    if args.mitsuba:
+        scenes.append(("white-plate-4beams", 4, "mitsuba"))
+    for name, beams, renderer in scenes:
         if beams not in wanted:
             continue
-        scan = args.work / (name if args.shots is None else f"{name}-{args.shots}")
+        folder = name if renderer == "own" else f"{renderer}-{name}"
+        scan = args.work / (folder if args.shots is None else f"{folder}-{args.shots}")
         if not scan.exists():
             t = time.perf_counter()
-            simulate_scan(builtin_scene(name, w, h, shots=args.shots), scan, seed=0)
-            print(f"simulated {name} in {time.perf_counter() - t:.0f} s", flush=True)
+            simulate_scan(builtin_scene(name, w, h, shots=args.shots), scan, seed=0, renderer=renderer,
+                          mitsuba=_mitsuba_settings() if renderer == "mitsuba" else None)
+            print(f"simulated {folder} in {time.perf_counter() - t:.0f} s", flush=True)
         truth = scan.parent / f"{scan.name}.truth.csv"
         for joint in ((True,) if beams != 2 else (True, False)):
-            out = args.work / f"out-{name}-{'joint' if joint else 'independent'}"
+            out = args.work / f"out-{folder}-{'joint' if joint else 'independent'}"
             t = time.perf_counter()
             res = reconstruct_scan(scan, out, settings=ReconstructSettings(joint_rounds=8 if joint else 0))
             wall = time.perf_counter() - t
@@ -70,6 +80,7 @@ def main() -> None:
 
             d2 = " / ".join(fmt(v) for v in s.median_2d_px.values()) or "–"
             how = "–" if beams == 1 else ("joint" if joint else "independent")
+            how += "" if renderer == "own" else f" ({renderer} render)"
             by_model = [sh.matching for sh in rep.shots if sh.matching is not None and sh.matching.by == "model fit"]
             matched = len(by_model)
             leads = [m.lead for m in by_model if m.lead is not None]
@@ -86,9 +97,16 @@ def main() -> None:
             "| in doubt | s/shot |\n"
             "|---|---|---|---|---|---|---|---|---|---|---|---|")
     table = f"Resolution {w}x{h}, beams unknown (two views).\n\n" + head + "\n" + "\n".join(rows)
-    if wanted == {1, 2, 4} and args.shots is None:
+    if wanted == {1, 2, 4} and args.shots is None and args.mitsuba:
         (HERE / "multibeam.md").write_text(table + "\n")
     print(table)
+
+
+def _mitsuba_settings():
+    """``scatterscan simulate --renderer mitsuba``'s defaults."""
+    from scatterscan.simulator.mitsuba import MitsubaSettings, TransportSettings
+
+    return MitsubaSettings(TransportSettings(spp=64, max_depth=8, seed=0))
 
 
 if __name__ == "__main__":
