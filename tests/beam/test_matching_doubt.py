@@ -89,7 +89,7 @@ def test_the_matching_reports_its_lead_and_the_beams_in_doubt(monkeypatch, losse
                                                    lambda beam: (0.0, 1.0), rank)
     assert seen == [[[0, 3], [1, 2]]] and start == "start" and len(matched) == 2
     assert (info.by, info.assignments, info.chosen, info.fitted) == ("model fit", 2, 1, [1, 2])
-    assert info.lead == lead
+    assert info.lead == lead and info.lead_needed == MATCH_EVIDENCE
     assert sorted(info.doubted) == doubted
     for n in doubted:
         assert info.doubted[n] == (

@@ -252,7 +252,7 @@ def _model_info(options: list[list[tuple[int, int]]], ranking: Ranking, cameras:
                for n, p in enumerate(options[ranking.best]) if p in doubt}
     return MatchingInfo(by="model fit", cameras=cameras, assignments=len(options), losses=ranking.losses,
                         chosen=ranking.best + 1, fitted=[k + 1 for k in ranking.fitted],
-                        lead=min(leads) if leads else None, doubted=reasons)
+                        lead=min(leads) if leads else None, lead_needed=MATCH_EVIDENCE, doubted=reasons)
 
 
 def _best_assignments(pairs: dict, k: int, n_a: int, n_b: int) -> list[list[tuple[int, int]]]:

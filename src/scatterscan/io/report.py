@@ -347,6 +347,8 @@ class MatchingInfo(_Model):
     #: by the model: the chosen one's loss below its closest fitted rival's, in noise units
     #: (``beam.pairing.Ranking.lead``; None: no rival was fitted)
     lead: Real | None = None
+    #: by the model: the lead the choice needed (``beam.pairing.MATCH_EVIDENCE`` of the run)
+    lead_needed: Real | None = None
     #: by the model: the beams (0-based, in the matched order) whose pairing a close rival
     #: contests, with the reason their points are ``suspect``
     doubted: dict[int, str] = {}

@@ -55,7 +55,6 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ..beam.pairing import MATCH_EVIDENCE
 from ..constants import paper_tank_box
 from ..fileutil import atomic_write_bytes, atomic_write_text
 from ..io.report import BeamReport, ScanReport, ShotReport, TrailInfo, read_report
@@ -400,7 +399,8 @@ def _multibeam_section(s: ShotReport, scan, masks, point_rows, truth_rows, figs:
     if how is not None:
         text = how.by if how.assignments is None else f"{how.by} (best of {how.assignments} pairings)"
         if how.lead is not None:
-            text += f"; its lead over the closest rival: {how.lead:.1f} noise units (it needs {MATCH_EVIDENCE:g})"
+            text += f"; its lead over the closest rival: {how.lead:.1f} noise units"
+            text += f" (it needs {how.lead_needed:g})" if how.lead_needed is not None else ""
         h.append(f"<p>trails matched by: {escape(text)}</p>")
     h.append("<table><thead><tr><th>beam</th><th class='l'>status</th><th>x</th><th>y</th>"
              "<th>z</th><th>3D error (mm)</th><th>reduced χ²</th><th>σ (mm)</th></tr></thead><tbody>")
