@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from ..beam.pairing import Ranker, Ranking
+from ..beam.pairing import Ranker
 from ..detect.trail import Trail2D, dilate
 from ..detect.trails import band_half_width_px, or_band
 from ..errors import ShotError
@@ -295,11 +295,11 @@ class FitEstimator:
         views, screens = self.joint_views(data)
 
         def rank(lines, ranges, assignments):
-            best, losses, fit = rank_assignments(views, lines, ranges, assignments, data.medium, data.box,
-                                                 screens, self.fit)
+            ranking, fit = rank_assignments(views, lines, ranges, assignments, data.medium, data.box,
+                                            screens, self.fit)
             start = None if fit["results"] is None else JointStart(fit["results"], fit["move_mm"],
                                                                    fit["independent_t_mm"])
-            return Ranking(best, [float(x) for x in losses], fit["fitted"], fit["dof"]), start
+            return ranking, start
 
         return rank
 

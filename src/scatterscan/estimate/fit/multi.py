@@ -43,6 +43,7 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
+from ...beam.pairing import Ranking
 from ...geometry.lines import Line3D
 from ...geometry.primitives import Surfaces, empty_surfaces
 from ...physics.medium import Medium
@@ -302,7 +303,7 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
                      medium: Medium, box: tuple[NDArray, NDArray],
                      surfaces: Surfaces | None = None,
                      settings: FitSettings | None = None, joint_top: int = 3,
-                     screen_pixels: int = 400) -> tuple[int, list[float], dict]:
+                     screen_pixels: int = 400) -> tuple[Ranking, dict]:
     """Which set of candidate beams explains the images best (matching trails by the model).
 
     Every candidate line (a pair of trails of two cameras) is fitted alone (a coarser
@@ -321,19 +322,18 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
 
     Returns
     -------
-    best : int
-        Index of the assignment with the lowest loss.
-    losses : list of float
-        Loss of each assignment (after its joint fit for the ``joint_top`` best).
+    ranking : Ranking
+        ``best``, the index of the assignment with the lowest loss; ``losses``, each
+        assignment's loss (after its joint fit for the ``joint_top`` best); ``fitted``,
+        the assignments that got the quick joint fit (their losses compare with each
+        other) and ``dof``, those fits' pixels less their parameters.
     fit : dict
         The winner's quick joint fit, a start for :func:`fit_points`: ``results`` (one
         FitResult per line of the assignment, in its order; None when no quick joint fit
         ran, i.e. for a single assignment), ``move_mm`` (how far it may be from a finer
         fit's points, :func:`fit_points`'s ``start_move_mm``: its last round's largest
         move, at least its coarse step) and ``independent_t_mm`` (each line's fit alone,
-        as :func:`fit_points` reports it), ``fitted`` (the assignments that got a quick joint fit,
-        whose losses compare with each other) and ``dof`` (those fits' pixels less their
-        parameters).
+        as :func:`fit_points` reports it).
     """
     settings = FitSettings() if settings is None else settings
     prob = _ranking_problem(views, lines, t_ranges, medium, box, surfaces, settings)
@@ -376,12 +376,11 @@ def rank_assignments(views: list[FitView], lines: list[Line3D],
         losses[k] = _fit_loss(prob, fits[k][0])
     ranked = [losses[k] if k in top else float("inf") for k in range(len(assignments))]
     best = int(np.argmin(ranked))
-    start = _winner_start(fits.get(best), quick.coarse_step_mm)
     # the quick joint fits' losses compare (the same pixels, fits alike); their degrees
     # of freedom: the pixels less each line's point, intensity vector and the offsets
-    start["fitted"] = sorted(int(k) for k in top)
-    start["dof"] = int(prob.y.size - 4 * len(assignments[best]) - prob.onehot.shape[1])
-    return best, losses, start
+    dof = int(prob.y.size - 4 * len(assignments[best]) - prob.onehot.shape[1])
+    ranking = Ranking(best, [float(x) for x in losses], sorted(int(k) for k in top), dof)
+    return ranking, _winner_start(fits.get(best), quick.coarse_step_mm)
 
 
 def _ranking_problem(views: list[FitView], lines: list[Line3D], t_ranges: list[tuple[float, float]],
