@@ -4,10 +4,10 @@
 import numpy as np
 import pytest
 
-from scatterscan.beam.line import Beam, lateral_covariance, two_view_line
+from scatterscan.beam.line import Beam, beam_from_trails, lateral_covariance, two_view_line
 from scatterscan.detect.trail import Trail2D
-from scatterscan.geometry.lines import Line3D
-from scatterscan.io.scan import load_scan
+from scatterscan.geometry.lines import Line3D, line_covariance_at
+from scatterscan.io.scan import Laser, load_scan
 
 RMS_PX, N_SAMPLES = 0.3, 150
 
@@ -55,3 +55,22 @@ def test_lateral_covariance_matches_the_scatter_of_redrawn_lines(small_scan):
     # and the manifest's beam has no trail error
     known = Beam(Line3D(a, d), "manifest", trails, {}, {}, names)
     assert np.all(lateral_covariance(known, cams, P) == 0)
+
+
+def test_a_lasers_covariance_whichever_way_the_manifest_points_it(small_scan):
+    cams = {c.name: c for c in load_scan(small_scan).cameras()}
+    names = list(cams)[:2]
+    a, b = np.array([40.0, 60.0, -30.0]), np.array([-10.0, -40.0, 20.0])
+    trails = {n: _trail(cams[n], a, b) for n in names}
+    d = (b - a) / np.linalg.norm(b - a)
+    rng = np.random.default_rng(2)
+    A = rng.normal(size=(6, 6)) * np.r_[0.05, 0.05, 0.05, 1e-4, 1e-4, 1e-4]
+    C = A @ A.T  # with cross terms between the origin and the direction
+    P = 0.3 * a + 0.7 * b
+    expected = line_covariance_at(Line3D(a, d), C, P)
+    flip = np.diag([1.0, 1.0, 1.0, -1.0, -1.0, -1.0])
+    for direction, cov in ((d, C), (-d, flip @ C @ flip)):  # the same beam, pointed either way
+        laser = Laser(origin=tuple(a), direction=tuple(direction), covariance=tuple(map(tuple, cov)))
+        beam = beam_from_trails(cams, trails, laser, "s1", 0.1)
+        assert beam.source == "manifest" and beam.line.direction @ d > 0  # oriented along the travel
+        np.testing.assert_allclose(lateral_covariance(beam, cams, P), expected, rtol=1e-9, atol=1e-15)

@@ -72,3 +72,36 @@ def test_model_round_trip():
     assert GalvoModel.from_dict(TRUE.to_dict()).to_dict() == TRUE.to_dict()
     with pytest.raises(CalibrationError, match="galvo.scale: missing required key"):
         GalvoModel.from_dict({k: v for k, v in TRUE.to_dict().items() if k != "scale"})
+
+
+def test_sweep_lasers_covariance_matches_the_scatter_of_refits():
+    """Each sweep beam's covariance (from the fit's parameter covariance) against the
+    scatter of the same beam over fits to re-noised calibration shots."""
+    from scatterscan.geometry.lines import line_covariance_at
+
+    test = np.array([[4.0, -6.0], [-7.0, 2.0]])
+    box = ([-300.0] * 3, [300.0] * 3)
+    rng = np.random.default_rng(11)
+    fits = [fit_galvo(*_shots(rng), initial=TRUE) for _ in range(60)]
+    ref = sweep_lasers(TRUE, test, box)
+    for k, las in enumerate(ref):
+        line = Line3D(np.asarray(las["origin"]), np.asarray(las["direction"]))
+        P = line.at(300.0)  # in the tank, 300 mm past where the beam enters it
+        shifts = []
+        for f in fits:
+            o, d = f.model.beams(test[k])
+            moved = Line3D(o[0], d[0])
+            shifts.append(moved.at(float(moved.param(P))) - P)
+        scatter = float(np.trace(np.cov(np.array(shifts).T)))
+        predicted = [float(np.trace(line_covariance_at(line, np.array(sweep_lasers(f.model, test, box, f.covariance)[k]
+                                                                      ["covariance"]), P))) for f in fits[:10]]
+        assert np.sqrt(np.median(predicted) / scatter) == pytest.approx(1.0, abs=0.2)  # observed 0.89-1.10
+
+
+def test_sweep_lasers_without_a_finite_covariance_have_none():
+    th = np.array([[0.0, 0.0]])
+    assert "covariance" not in sweep_lasers(TRUE, th)[0]
+    assert "covariance" not in sweep_lasers(TRUE, th, covariance=np.full((11, 11), np.nan))[0]
+    las = sweep_lasers(TRUE, th, covariance=np.eye(11) * 1e-6)[0]
+    C = np.array(las["covariance"])
+    assert C.shape == (6, 6) and np.allclose(C, C.T) and np.linalg.eigvalsh(C)[0] > -1e-15

@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 
 from scatterscan.cli.calibrate import calibrate_app
 from scatterscan.io.imageio import write_png
+from scatterscan.io.scan import dumps_toml
 
 app = typer.Typer()
 app.add_typer(calibrate_app, name="calibrate")
@@ -100,6 +101,17 @@ def test_beam_and_galvo_commands(sim_scan, tmp_path):
     assert r.exit_code == 0, r.stderr
     rows = list(csv.DictReader(out.open()))
     assert [row["shot"] for row in rows] == ["p01"]
+    assert 0 < float(rows[0]["sigma_lateral_mm"]) < 0.1 and 0 < float(rows[0]["sigma_angle_mrad"]) < 5
+    # the beams as manifest laser entries with their covariance
+    from scatterscan.io.scan import Laser
+
+    beam_lasers = tmp_path / "beam-lasers.toml"
+    r = runner.invoke(app, ["calibrate", "beam", str(sim_scan), "--lasers", str(beam_lasers), "-o", str(out)])
+    assert r.exit_code == 0, r.stderr
+    entry = tomllib.loads(beam_lasers.read_text())["shots"][0]
+    laser = Laser(**entry["laser"])
+    assert entry["id"] == "p01" and np.array(laser.covariance).shape == (6, 6)
+    assert float(rows[0]["px"]) == pytest.approx(laser.origin[0])
     r = runner.invoke(app, ["calibrate", "beam", str(sim_scan), "--shot", "zz"])
     _one_error_line(r, "no shot 'zz'")
     # galvo: fit from a CSV of synthetic shots, then a sweep
@@ -122,6 +134,15 @@ def test_beam_and_galvo_commands(sim_scan, tmp_path):
     assert r.exit_code == 0, r.stderr
     shots_out = tomllib.loads(lasers.read_text())["shots"]
     assert [s["id"] for s in shots_out] == ["s1", "s2"] and len(shots_out[0]["laser"]["origin"]) == 3
+    # the fit's covariance travels with the model to the sweep's lasers
+    fitted = tomllib.loads(model.read_text())
+    assert np.array(fitted["fit"]["covariance"]).shape == (11, 11) and len(fitted["fit"]["parameters"]) == 11
+    assert np.array(Laser(**shots_out[1]["laser"]).covariance).shape == (6, 6)
+    fitted["fit"]["covariance"] = [[0.0] * 11] * 10
+    bad_model = tmp_path / "bad-galvo.toml"
+    bad_model.write_text(dumps_toml(fitted))
+    r = runner.invoke(app, ["calibrate", "galvo", "--model", str(bad_model), "--sweep", str(sweep)])
+    _one_error_line(r, "bad-galvo.toml: fit.covariance: must be 11 x 11 finite numbers")
     sweep.write_text("shot,theta1\ns1,0\n")
     r = runner.invoke(app, ["calibrate", "galvo", "--model", str(model), "--sweep", str(sweep)])
     _one_error_line(r, "sweep.csv: missing column 'theta2'")

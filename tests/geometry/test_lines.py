@@ -15,6 +15,7 @@ from scatterscan.geometry.lines import (
     closest_point_on_line,
     closest_points,
     intersect_planes,
+    line_covariance_at,
     ray_line_closest,
 )
 
@@ -231,3 +232,42 @@ def test_ray_line_closest(cam):
     Y, gap = ray_line_closest(L, cam, uv)
     assert gap > 0.1
     assert L.distance(Y) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_line_covariance_at_a_point():
+    d = np.array([0.0, 0.6, 0.8])
+    line = Line3D(np.array([1.0, 2.0, 3.0]), d)
+    across = np.eye(3) - np.outer(d, d)
+    # the origin's error alone passes unchanged, less its part along the line
+    C = np.zeros((6, 6))
+    C[:3, :3] = 0.04 * np.eye(3)
+    np.testing.assert_allclose(line_covariance_at(line, C, line.at(7.0)), 0.04 * across, atol=1e-15)
+    # the direction's error grows with the distance from the origin: (s sigma)^2
+    C = np.zeros((6, 6))
+    C[3:, 3:] = 1e-6 * np.eye(3)
+    np.testing.assert_allclose(line_covariance_at(line, C, line.at(-50.0)), 2500e-6 * across, atol=1e-15)
+    # a point off the line is taken at its parameter
+    np.testing.assert_allclose(line_covariance_at(line, C, line.at(-50.0) + 3.0 * across[0]),
+                               2500e-6 * across, atol=1e-15)
+
+
+@SETTINGS
+@given(st.lists(st.floats(-1, 1), min_size=36, max_size=36), st.floats(-200, 200), st.floats(-200, 200),
+       st.lists(st.floats(-1, 1), min_size=3, max_size=3))
+def test_line_covariance_does_not_depend_on_where_the_origin_sits(a, slide, t, dv):
+    d = np.asarray(dv, float)
+    assume(np.linalg.norm(d) > 0.1)
+    d /= np.linalg.norm(d)
+    A = np.array(a).reshape(6, 6)
+    C = A @ A.T
+    line = Line3D(np.array([5.0, -3.0, 10.0]), d)
+    P = line.at(t)
+    out = line_covariance_at(line, C, P)
+    assert abs(d @ out @ d) <= 1e-9 * (1.0 + np.trace(out))  # across the line only
+    assert np.linalg.eigvalsh(out)[0] >= -1e-9 * (1.0 + np.trace(out))
+    # the same line with its origin slid along it: the origin's error becomes dp + u dd
+    M = np.eye(6)
+    M[:3, 3:] = slide * np.eye(3)
+    moved = Line3D(line.at(slide), d)
+    np.testing.assert_allclose(line_covariance_at(moved, M @ C @ M.T, P), out, atol=1e-9 * (1.0 + np.abs(out).max()),
+                               rtol=1e-7)

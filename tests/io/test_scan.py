@@ -153,6 +153,14 @@ def test_shot_files(scan_dir: Path) -> None:
         scan.shot_files("p99")
 
 
+def test_laser_covariance_read(tmp_path: Path) -> None:
+    cov = [[0.01 * (i == j) + 0.001 * (i + j == 5) for j in range(6)] for i in range(6)]
+    cov[0][0] = 1  # an integer is a number too
+    laser = _load_modified(tmp_path, _set(("shots", 2, "laser", "covariance"), cov)).shot("p03").laser
+    assert laser is not None and laser.covariance is not None
+    assert np.array_equal(np.array(laser.covariance), np.array(cov, float))
+
+
 def test_laser_normalised(scan_dir: Path) -> None:
     laser = load_scan(scan_dir).shot("p03").laser
     assert laser is not None
@@ -386,6 +394,25 @@ BAD = [
     (
         _set(("shots", 2, "laser", "direction"), [0.0, 0.0, 0.0]),
         "shots[2].laser.direction: must be a non-zero vector",
+    ),
+    (
+        _set(("shots", 2, "laser", "covariance"), [[0.0] * 6] * 5),
+        "shots[2].laser.covariance: must be 6x6 (the origin's and the direction's covariance, stacked)",
+    ),
+    (
+        _set(("shots", 2, "laser", "covariance"), [[1.0 if i == j else 0.5 * (i == 0 and j == 1)
+                                                     for j in range(6)] for i in range(6)]),
+        "shots[2].laser.covariance: must be symmetric",
+    ),
+    (
+        _set(("shots", 2, "laser", "covariance"), [[(-1.0 if i == 5 else 1.0) * (i == j)
+                                                     for j in range(6)] for i in range(6)]),
+        "shots[2].laser.covariance: must be positive semi-definite (smallest eigenvalue -1)",
+    ),
+    (
+        _set(("shots", 2, "laser", "covariance"), [[float("nan") if i == j == 0 else 0.0 for j in range(6)]
+                                                    for i in range(6)]),
+        "shots[2].laser.covariance[0][0]: input should be a finite number (got nan)",
     ),
     (
         _set(("shots", 0, "images", "left"), "../x.tif"),

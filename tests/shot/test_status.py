@@ -108,3 +108,39 @@ def test_a_calibration_covariance_widens_the_point_and_gets_its_column(scan_copy
         b /= np.linalg.norm(b)
         assert float(row["sigma_mm"]) == pytest.approx(np.sqrt(b @ cov @ b))
         assert float(row["sigma_mm"]) >= np.hypot(sig.stat_mm, sig.model_mm) - 1e-12
+
+
+def test_a_calibrated_lasers_covariance_reaches_the_point(sim_scan, tmp_path):
+    """A manifest ``laser`` with a ``covariance`` (``calibrate beam --lasers`` / ``galvo``)
+    gives the point its across-beam part: ``line_covariance_at`` of the laser at the point."""
+    import shutil
+    import tomllib
+
+    from scatterscan.geometry.lines import Line3D, line_covariance_at
+    from scatterscan.io.scan import dumps_toml
+
+    scan = tmp_path / "scan"
+    shutil.copytree(sim_scan, scan)
+    data = tomllib.loads((scan / "scan.toml").read_text())
+    laser = data["shots"][0]["laser"]
+    C = np.zeros((6, 6))
+    C[:3, :3] = 0.05**2 * np.eye(3)
+    C[3:, 3:] = 2e-4**2 * np.eye(3)
+    C[0, 3] = C[3, 0] = 0.5 * 0.05 * 2e-4
+    laser["covariance"] = C.tolist()
+    (scan / "scan.toml").write_text(dumps_toml(data))
+    exact_res = reconstruct_scan(sim_scan, tmp_path / "exact")
+    exact = exact_res.report.shots[0].beams[0]
+    res = reconstruct_scan(scan, tmp_path / "out")
+    beam = res.report.shots[0].beams[0]
+    point = np.asarray(res.rows[0].xyz, float)
+    assert exact.sigma.beam_mm == 0.0 and beam.status == exact.status == "ok"
+    d = np.asarray(laser["direction"], float)
+    line = Line3D(np.asarray(laser["origin"], float), d / np.linalg.norm(d))
+    expected = line_covariance_at(line, C, point)
+    assert beam.sigma.beam_mm == pytest.approx(np.sqrt(np.trace(expected)), rel=1e-9)
+    assert float(_rows(tmp_path / "out" / "points.csv")[0]["sigma_beam_mm"]) == pytest.approx(beam.sigma.beam_mm)
+    # across the beam only: the point and its sigma along the beam are the exact laser's
+    assert np.array_equal(point, exact_res.rows[0].xyz) and beam.sigma.total_mm == pytest.approx(exact.sigma.total_mm)
+    np.testing.assert_allclose(np.array(beam.sigma.covariance) - np.array(exact.sigma.covariance), expected,
+                               atol=1e-12)

@@ -24,12 +24,14 @@ from ..geometry.lines import (
     closest_point_on_line,
     fit_line_to_rays,
     intersect_planes,
+    line_covariance_at,
     ray_line_closest,
 )
 from ..io.report import LineInfo
 from ..io.scan import Laser
 
-__all__ = ["Beam", "beam_from_trails", "beam_line", "lateral_covariance", "two_view_line", "MANIFEST_GAP_PX"]
+__all__ = ["Beam", "beam_from_trails", "beam_line", "lateral_covariance", "trail_sigmas", "two_view_covariance",
+           "two_view_line", "MANIFEST_GAP_PX"]
 
 #: A known beam's trail may lie at most this many pixels (at the beam's point) from the
 #: manifest's ``laser``: else the laser or the cameras are wrong (``beam_mismatch``).
@@ -56,6 +58,10 @@ class Beam:
         Two-view through rays that are no plane: the residual of the refined line.
     end_gap_mm : float, optional
         Several unknown beams: how far apart the two trails' ends lie along the line.
+    covariance : (6, 6) ndarray, optional
+        A manifest's laser's ``covariance`` of ``line``'s point and direction (as
+        oriented here); None for a two-view line (:func:`two_view_covariance`) or an
+        exact laser.
     """
 
     line: Line3D
@@ -66,6 +72,7 @@ class Beam:
     cameras: list[str] = field(default_factory=list)
     ray_fit_rms_px: float | None = None
     end_gap_mm: float | None = None
+    covariance: NDArray[np.float64] | None = None
 
     def info(self) -> LineInfo:
         """The line as ``report.json`` gives it."""
@@ -173,8 +180,12 @@ def beam_from_trails(cams: dict[str, Camera], trails: dict[str, Trail2D], laser:
     line, source, names, rms = beam_line(cams, trails, laser, shot_id)
     n0 = next(iter(trails))
     a, b = cams[n0].project(line.at(np.array([0.0, 100.0])))
+    cov = None if laser is None or laser.covariance is None else np.array(laser.covariance, float)
     if np.dot(b - a, trails[n0].direction) < 0:
         line = Line3D(line.point, -line.direction)
+        if cov is not None:  # the direction's sign flips: so do its cross terms with the point
+            flip = np.diag([1.0, 1.0, 1.0, -1.0, -1.0, -1.0])
+            cov = flip @ cov @ flip
     spans, gaps = {}, {}
     for n, tr in trails.items():
         X, gap = ray_line_closest(line, cams[n], np.array([tr.start, tr.end]))
@@ -194,7 +205,7 @@ def beam_from_trails(cams: dict[str, Camera], trails: dict[str, Trail2D], laser:
             if g * px > MANIFEST_GAP_PX:
                 raise ShotError("beam_mismatch", f"shot {shot_id}: the trail in {n} is "
                                 f"{g:.1f} mm from the manifest's laser")
-    return Beam(line, source, dict(trails), spans, gaps, names, rms)
+    return Beam(line, source, dict(trails), spans, gaps, names, rms, covariance=cov)
 
 
 def _shifted(tr: Trail2D, offset_px: float, angle_rad: float) -> Trail2D:
@@ -211,32 +222,53 @@ def _shifted(tr: Trail2D, offset_px: float, angle_rad: float) -> Trail2D:
     return replace(tr, point=p, direction=d, normal=n, start=moved(tr.start), end=moved(tr.end))
 
 
-def lateral_covariance(beam: Beam, cams: dict[str, Camera], point: NDArray) -> NDArray[np.float64]:
-    """The 3 x 3 covariance (mm^2) of where the beam passes ``point``, from its trails' fits.
+def trail_sigmas(tr: Trail2D) -> tuple[float, float]:
+    """A trail line's 1-sigma offset (px) and angle (rad) from its fit:
+    ``rms / sqrt(n)`` and ``rms sqrt(12 / n) / L``
+    (:func:`~scatterscan.detect.trail.line_sigma_px`'s model)."""
+    m = max(int(tr.n_samples), 2)
+    rms = max(float(tr.residual_rms_px), 1e-3)
+    return rms / np.sqrt(m), rms * np.sqrt(12.0 / m) / max(tr.length_px, 1.0)
 
-    Each of the two cameras' trail lines has a 1-sigma offset ``rms / sqrt(n)`` and slope
-    ``rms sqrt(12 / n) / L`` (:func:`~scatterscan.detect.trail.line_sigma_px`'s model); the
-    line is recomputed with each moved by a small step, and the covariance is the sum of
-    the squared shifts of its closest point to ``point``, scaled to the 1-sigma of each
-    parameter (first order). A manifest's beam has no trail error: zeros.
-    """
-    P = np.asarray(point, float)
-    out = np.zeros((3, 3))
-    if beam.source != "two-view" or len(beam.cameras) < 2:
-        return out
-    for n in beam.cameras[:2]:
-        tr = beam.trails[n]
-        m = max(int(tr.n_samples), 2)
-        rms = max(float(tr.residual_rms_px), 1e-3)
-        for offset, angle, sigma in ((0.1, 0.0, rms / np.sqrt(m)),
-                                     (0.0, 1e-4, rms * np.sqrt(12.0 / m) / max(tr.length_px, 1.0))):
-            moved = dict(beam.trails)
+
+def two_view_covariance(cams: dict[str, Camera], trails: dict[str, Trail2D], names: list[str],
+                        line: Line3D) -> NDArray[np.float64]:
+    """The 6 x 6 covariance of ``line``'s point and unit direction (the line of the first
+    two of ``names``' trails), from its trails' fits (:func:`trail_sigmas`).
+
+    Each trail line is moved by a small step of its offset and of its angle, the line
+    recomputed (:func:`two_view_line`), and the moved line's point taken nearest to
+    ``line.point`` and its direction on ``line``'s side; the covariance is the sum of
+    the outer products of those changes per unit step, scaled to each parameter's
+    1-sigma (first order)."""
+    out = np.zeros((6, 6))
+    for n in names[:2]:
+        tr = trails[n]
+        sig_offset, sig_angle = trail_sigmas(tr)
+        for offset, angle, sigma in ((0.1, 0.0, sig_offset), (0.0, 1e-4, sig_angle)):
+            moved = dict(trails)
             moved[n] = _shifted(tr, offset, angle)
             try:
-                line, _ = two_view_line(cams, moved, beam.cameras[:2])
+                other, _ = two_view_line(cams, moved, names[:2])
             except ValueError:
                 continue
-            X = line.at(float(line.param(P)))
-            step = (np.asarray(X, float).reshape(3) - P) / (offset + angle)
+            d = other.direction if float(other.direction @ line.direction) >= 0 else -other.direction
+            p = other.at(float(other.param(line.point)))
+            step = np.concatenate([p - line.point, d - line.direction]) / (offset + angle)
             out += sigma**2 * np.outer(step, step)
     return out
+
+
+def lateral_covariance(beam: Beam, cams: dict[str, Camera], point: NDArray) -> NDArray[np.float64]:
+    """The 3 x 3 covariance (mm^2) of where the beam passes ``point``, across it
+    (:func:`~scatterscan.geometry.lines.line_covariance_at`): a two-view line's from its
+    trails' fits (:func:`two_view_covariance`), a manifest's laser's from its
+    ``covariance`` (zeros for a laser without one)."""
+    P = np.asarray(point, float)
+    if beam.source == "manifest":
+        if beam.covariance is None:
+            return np.zeros((3, 3))
+        return line_covariance_at(beam.line, beam.covariance, P)
+    if len(beam.cameras) < 2:
+        return np.zeros((3, 3))
+    return line_covariance_at(beam.line, two_view_covariance(cams, beam.trails, beam.cameras, beam.line), P)

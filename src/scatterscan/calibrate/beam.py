@@ -25,11 +25,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..beam.line import two_view_line
+from ..beam.line import two_view_covariance, two_view_line
 from ..detect.mask import scan_masks, spot_mask
 from ..detect.trail import Trail2D, TrailError, detect_trail
 from ..geometry.camera import Camera
-from ..geometry.lines import Line3D, ray_line_closest
+from ..geometry.lines import Line3D, line_covariance_at, ray_line_closest
 from ..io.hdr import HDRError
 from ..io.imageio import ImageError
 from ..io.scan import Scan, ScanError
@@ -57,6 +57,10 @@ class BeamMeasurement:
         (0 for the two cameras that define it; a check for further cameras), mm.
     info : dict
         Anything else worth reporting.
+    covariance : (6, 6) ndarray
+        The covariance of ``line``'s point and unit direction stacked (mm^2, mm, 1), from
+        the two trails' fits (:func:`~scatterscan.beam.line.two_view_covariance`, as the
+        reconstruction's own two-view beams); a manifest ``laser``'s ``covariance``.
     """
 
     line: Line3D
@@ -64,13 +68,33 @@ class BeamMeasurement:
     spans_mm: dict[str, tuple[float, float]]
     ray_gap_mm: dict[str, float]
     info: dict[str, Any] = field(default_factory=dict)
+    covariance: NDArray[np.float64] = field(default_factory=lambda: np.zeros((6, 6)))
+
+    @property
+    def sigma_lateral_mm(self) -> float:
+        """The RMS (``sqrt`` of the trace) of where the beam passes its point, across it."""
+        return float(np.sqrt(max(np.trace(line_covariance_at(self.line, self.covariance, self.line.point)), 0.0)))
+
+    @property
+    def sigma_angle_mrad(self) -> float:
+        """The RMS of the direction's error (``sqrt`` of the trace of its block), mrad."""
+        return 1e3 * float(np.sqrt(max(np.trace(self.covariance[3:, 3:]), 0.0)))
 
     def row(self) -> dict[str, float]:
-        """``px, py, pz, dx, dy, dz`` and the length seen, for CSV output."""
+        """``px, py, pz, dx, dy, dz``, the length seen and the 1-sigma across the beam and
+        of its direction, for CSV output."""
         p, d = self.line.point, self.line.direction
         lengths = [b - a for a, b in self.spans_mm.values()]
         return {"px": float(p[0]), "py": float(p[1]), "pz": float(p[2]), "dx": float(d[0]),
-                "dy": float(d[1]), "dz": float(d[2]), "seen_mm": float(min(lengths))}
+                "dy": float(d[1]), "dz": float(d[2]), "seen_mm": float(min(lengths)),
+                "sigma_lateral_mm": self.sigma_lateral_mm, "sigma_angle_mrad": self.sigma_angle_mrad}
+
+    def laser(self) -> dict[str, Any]:
+        """The beam as a manifest ``laser`` entry: ``origin``, ``direction`` and (extension)
+        ``covariance``."""
+        return {"origin": [float(x) for x in self.line.point],
+                "direction": [float(x) for x in self.line.direction],
+                "covariance": [[float(x) for x in row] for row in self.covariance]}
 
 
 def beam_from_views(images: Mapping[str, ArrayLike], cameras: Mapping[str, Camera],
@@ -135,7 +159,8 @@ def beam_from_views(images: Mapping[str, ArrayLike], cameras: Mapping[str, Camer
     ta = spans[a]
     line = Line3D(line.at(0.5 * (ta[0] + ta[1])), line.direction)
     spans = {n: (s0 - 0.5 * (ta[0] + ta[1]), s1 - 0.5 * (ta[0] + ta[1])) for n, (s0, s1) in spans.items()}
-    return BeamMeasurement(line, trails, spans, gaps, {"cameras": [a, b]})
+    cov = two_view_covariance(dict(cameras), trails, [a, b], line)
+    return BeamMeasurement(line, trails, spans, gaps, {"cameras": [a, b]}, cov)
 
 
 def beam_from_scan(scan_dir: str | Path, shot_id: str, *, use: Sequence[str] | None = None

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -43,10 +43,14 @@ from ..geometry.primitives import box_intervals
 from .csvfile import number, read_csv
 from .errors import CalibrationError
 
-__all__ = ["GalvoModel", "GalvoFit", "fit_galvo", "sweep_lasers", "read_galvo_shots", "read_angles", "beam_angle_deg",
-           "line_gap_mm"]
+__all__ = ["GalvoModel", "GalvoFit", "PARAMETERS", "fit_galvo", "laser_covariances", "read_covariance",
+           "sweep_lasers", "read_galvo_shots", "read_angles", "beam_angle_deg", "line_gap_mm"]
 
 _S2 = 1.0 / math.sqrt(2.0)
+
+#: The names of :meth:`GalvoModel.vector`'s entries, in order
+PARAMETERS = ("rvec_x", "rvec_y", "rvec_z", "T_x", "T_y", "T_z", "mirror_distance_mm", "k1", "k2", "o1", "o2")
+N_PARAMETERS = len(PARAMETERS)
 
 
 @dataclass(frozen=True)
@@ -169,6 +173,10 @@ class GalvoFit:
         RMS offset per shot, mm.
     cost : float
         Final least-squares cost.
+    covariance : (11, 11) ndarray
+        The covariance of ``model.vector()``, the fit linearised at its result, with each
+        measured beam's errors of point and direction measured from the residuals
+        (:func:`_parameter_covariance`; NaN with no degree of freedom left).
     """
 
     model: GalvoModel
@@ -176,6 +184,7 @@ class GalvoFit:
     angle_rms_deg: float
     per_shot_mm: NDArray[np.float64]
     cost: float
+    covariance: NDArray[np.float64] = field(default_factory=lambda: np.full((N_PARAMETERS, N_PARAMETERS), np.nan))
 
 
 def _rodrigues(rv: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -274,7 +283,43 @@ def fit_galvo(angles: ArrayLike, beams: Sequence[Line3D] | Sequence[tuple[ArrayL
     per = np.sqrt(np.mean(np.sum(res**2, axis=-1), axis=-1))
     _, d = model.beams(th)
     ang = np.degrees(np.arccos(np.clip(np.sum(d * D, axis=-1), -1.0, 1.0)))
-    return GalvoFit(model, float(np.sqrt(np.mean(per**2))), float(np.sqrt(np.mean(ang**2))), per, float(best.cost))
+    return GalvoFit(model, float(np.sqrt(np.mean(per**2))), float(np.sqrt(np.mean(ang**2))), per, float(best.cost),
+                    _parameter_covariance(best.jac, _residuals(best.x, *args), D, 0.5 * span_mm, 0.05 * span_mm))
+
+
+def _parameter_covariance(jac: NDArray[np.float64], resid: NDArray[np.float64], D: NDArray[np.float64],
+                          half_span: float, w_dir: float) -> NDArray[np.float64]:
+    """The covariance of the fitted parameters, ``B J^T S J B`` with ``B = (J^T J)^+``.
+
+    Each measured beam is taken to be off by an error ``dp`` of its point and ``dd`` of
+    its direction, independent, of variances ``s_p^2`` and ``s_d^2`` per axis across the
+    beam. Its 9 residuals share them (the two points ``p -/+ h d`` move by
+    ``dp -/+ h dd`` across the beam, the direction term by ``w dd``), which gives ``S``
+    shot by shot; ``s_p^2`` and ``s_d^2`` are the mean squares of the residuals' middle
+    ``(r_a + r_b) / 2`` and slope ``(r_b - r_a) / 2h`` per degree of freedom (4 per shot
+    less the parameters). NaN where no degree of freedom is left."""
+    J = np.asarray(jac, dtype=np.float64)
+    n_shots, n = D.shape[0], J.shape[1]
+    r = np.asarray(resid, dtype=np.float64).reshape(n_shots, 3, 3)
+    dof = 4 * n_shots - n
+    if dof <= 0:
+        return np.full((n, n), np.nan)
+    share = 4 * n_shots / dof  # each of the 4 error components' share of the lost dof
+    s_p2 = share * float(np.sum((0.5 * (r[:, 0] + r[:, 1])) ** 2)) / (2 * n_shots)
+    s_d2 = share * float(np.sum((0.5 * (r[:, 1] - r[:, 0]) / half_span) ** 2)) / (2 * n_shots)
+    B = np.linalg.pinv(J.T @ J)
+    meat = np.zeros((n, n))
+    for k, d in enumerate(D):
+        across = np.eye(3) - np.outer(d, d)
+        # residuals of shot k per unit error of its point (columns 0-2) and direction (3-5)
+        L = np.zeros((9, 6))
+        L[0:3, :3], L[0:3, 3:] = across, -half_span * across
+        L[3:6, :3], L[3:6, 3:] = across, half_span * across
+        L[6:9, 3:] = -w_dir * across
+        Jk = J[9 * k: 9 * k + 9]
+        S = L @ np.diag([s_p2] * 3 + [s_d2] * 3) @ L.T
+        meat += Jk.T @ S @ Jk
+    return B @ meat @ B
 
 
 def _starts(th: NDArray[np.float64], P: NDArray[np.float64], D: NDArray[np.float64], e: float
@@ -309,8 +354,8 @@ def _starts(th: NDArray[np.float64], P: NDArray[np.float64], D: NDArray[np.float
     return out
 
 
-def sweep_lasers(model: GalvoModel, angles: ArrayLike, box: tuple[ArrayLike, ArrayLike] | None = None
-                 ) -> list[dict[str, list[float]]]:
+def sweep_lasers(model: GalvoModel, angles: ArrayLike, box: tuple[ArrayLike, ArrayLike] | None = None,
+                 covariance: ArrayLike | None = None) -> list[dict[str, Any]]:
     """The manifest ``laser`` entries of a sweep.
 
     Parameters
@@ -321,20 +366,73 @@ def sweep_lasers(model: GalvoModel, angles: ArrayLike, box: tuple[ArrayLike, Arr
     box : (min, max), optional
         The tank's medium box; each origin is then moved along its beam to where the
         beam enters the box (when it does).
+    covariance : (11, 11) array_like, optional
+        The model's parameter covariance (:attr:`GalvoFit.covariance`): each entry then
+        gets the ``covariance`` of its origin and direction (:func:`laser_covariances`).
 
     Returns
     -------
     list of dict
-        ``{"origin": [x, y, z], "direction": [dx, dy, dz]}`` per shot.
+        ``{"origin": [x, y, z], "direction": [dx, dy, dz]}`` per shot (and
+        ``"covariance"``, 6 x 6, with ``covariance`` given and finite).
     """
+    o, d = _entry_beams(model, angles, box)
+    out: list[dict[str, Any]] = [{"origin": [float(x) for x in oi], "direction": [float(x) for x in di]}
+                                 for oi, di in zip(o, d, strict=True)]
+    if covariance is not None and np.all(np.isfinite(covariance)):
+        for entry, c in zip(out, laser_covariances(model, angles, covariance, box), strict=True):
+            entry["covariance"] = [[float(x) for x in row] for row in c]
+    return out
+
+
+def _entry_beams(model: GalvoModel, angles: ArrayLike, box: tuple[ArrayLike, ArrayLike] | None
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:meth:`GalvoModel.beams`, each origin moved to where its beam enters ``box``."""
     o, d = model.beams(angles)
     if box is not None:
         lo, hi = (np.asarray(b, dtype=np.float64) for b in box)
         t0, t1 = box_intervals(o, d, lo, hi)
         enter = t1 > t0
         o = np.where(enter[:, None], o + t0[:, None] * d, o)
-    return [{"origin": [float(x) for x in oi], "direction": [float(x) for x in di]}
-            for oi, di in zip(o, d, strict=True)]
+    return o, d
+
+
+def laser_covariances(model: GalvoModel, angles: ArrayLike, covariance: ArrayLike,
+                      box: tuple[ArrayLike, ArrayLike] | None = None) -> NDArray[np.float64]:
+    """The ``(N, 6, 6)`` covariance of each sweep beam's origin (as :func:`sweep_lasers`
+    places it) and unit direction, ``J C J^T`` with ``C`` the parameter covariance and
+    ``J`` the central differences of the beam over :meth:`GalvoModel.vector` (each moved
+    beam's origin taken nearest to the unmoved one: a slide along the beam is no error)."""
+    p = model.vector()
+    C = np.asarray(covariance, dtype=np.float64).reshape(p.size, p.size)
+    o0, _ = _entry_beams(model, angles, box)
+    J = np.zeros((o0.shape[0], 6, p.size))
+    for k in range(p.size):
+        h = 1e-6 * max(1.0, abs(float(p[k])))
+        sides = []
+        for sign in (1.0, -1.0):
+            q = p.copy()
+            q[k] += sign * h
+            o, d = GalvoModel.from_vector(q).beams(angles)
+            o = o + np.sum((o0 - o) * d, axis=-1, keepdims=True) * d
+            sides.append(np.concatenate([o, d], axis=-1))
+        J[:, :, k] = (sides[0] - sides[1]) / (2.0 * h)
+    return J @ C @ np.swapaxes(J, 1, 2)
+
+
+def read_covariance(table: Mapping[str, Any], where: str) -> NDArray[np.float64]:
+    """A galvo TOML's ``[fit] covariance`` (11 x 11 over :data:`PARAMETERS`); errors name
+    the key."""
+    if "covariance" not in table:
+        raise CalibrationError(f"{where}.covariance: missing required key")
+    try:
+        C = np.asarray(table["covariance"], dtype=np.float64)
+    except (TypeError, ValueError):
+        C = np.zeros(0)
+    if C.shape != (N_PARAMETERS, N_PARAMETERS) or not np.all(np.isfinite(C)):
+        raise CalibrationError(f"{where}.covariance: must be {N_PARAMETERS} x {N_PARAMETERS} finite numbers "
+                               f"(over {', '.join(PARAMETERS)})")
+    return C
 
 
 def beam_angle_deg(a: Line3D, b: Line3D) -> float:

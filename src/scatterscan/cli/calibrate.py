@@ -286,38 +286,42 @@ def beam(
     scan: Annotated[Path, typer.Argument(help="Scan folder with calibrated cameras.")],
     shot: Annotated[list[str] | None, typer.Option(help="Shot id (repeatable; default every shot).")] = None,
     output: Annotated[Path | None, typer.Option("-o", "--output", help="Write the beams as CSV.")] = None,
+    lasers: Annotated[Path | None, typer.Option(
+        help="Write each shot's beam as [[shots]] laser entries with their covariance (TOML).")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
-    """Measure each calibration shot's 3D beam from two views (CSV shot,px,py,pz,dx,dy,dz,seen_mm)."""
+    """Measure each calibration shot's 3D beam from two views (CSV shot,px,py,pz,dx,dy,dz,seen_mm,
+    sigma_lateral_mm,sigma_angle_mrad)."""
     from ..calibrate.beam import beam_from_scan
-    from ..io.scan import ScanError, load_scan
+    from ..fileutil import atomic_write_text
+    from ..io.scan import ScanError, dumps_toml, load_scan
 
     try:
         ids = list(shot) if shot else load_scan(scan).shot_ids
-        rows = []
-        for sid in ids:
-            m = beam_from_scan(scan, sid)
-            rows.append({"shot": sid, **m.row()})
+        beams = {sid: beam_from_scan(scan, sid) for sid in ids}
     except (CalibrationError, ScanError) as e:
         _fail(str(e))
+    rows = [{"shot": sid, **m.row()} for sid, m in beams.items()]
     buf = io.StringIO()
-    w = csv.DictWriter(buf, ["shot", "px", "py", "pz", "dx", "dy", "dz", "seen_mm"], lineterminator="\n")
+    w = csv.DictWriter(buf, list(rows[0]) if rows else ["shot"], lineterminator="\n")
     w.writeheader()
     for r in rows:
         w.writerow({k: (f"{v:.9g}" if isinstance(v, float) else v) for k, v in r.items()})
-    if output is not None:
-        from ..fileutil import atomic_write_text
-
-        try:
-            atomic_write_text(output, buf.getvalue())
-        except OSError as e:
-            _fail(f"{output}: cannot write: {e.strerror or e}")
+    for path, text in ((output, buf.getvalue()),
+                       (lasers, dumps_toml({"shots": [{"id": sid, "laser": m.laser()} for sid, m in beams.items()]}))):
+        if path is not None:
+            try:
+                atomic_write_text(path, text)
+            except OSError as e:
+                _fail(f"{path}: cannot write: {e.strerror or e}")
     if json_out:
-        _print_json(rows)
+        _print_json([{**r, "covariance": beams[r["shot"]].laser()["covariance"]} for r in rows])
     elif output is None:
         typer.echo(buf.getvalue(), nl=False)
     else:
         typer.echo(f"wrote {output} ({len(rows)} beams)")
+    if lasers is not None and not json_out:
+        typer.echo(f"wrote {lasers} ({len(rows)} laser entries)")
 
 
 @calibrate_app.command()
@@ -332,8 +336,17 @@ def galvo(
     span_mm: Annotated[float, typer.Option(help="Residual points this far apart on each beam, mm.")] = 300.0,
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
-    """Fit the galvanometer model to shots with measured beams; make a sweep's `laser` entries."""
-    from ..calibrate.galvo import GalvoModel, fit_galvo, read_angles, read_galvo_shots, sweep_lasers
+    """Fit the galvanometer model to shots with measured beams; make a sweep's `laser` entries
+    (with each beam's covariance from the fit's)."""
+    from ..calibrate.galvo import (
+        PARAMETERS,
+        GalvoModel,
+        fit_galvo,
+        read_angles,
+        read_covariance,
+        read_galvo_shots,
+        sweep_lasers,
+    )
     from ..fileutil import atomic_write_text
     from ..io.scan import ScanError, dumps_toml, load_scan
 
@@ -344,11 +357,12 @@ def galvo(
         if shots is not None:
             _, th, lines = read_galvo_shots(shots)
             fit = fit_galvo(th, lines, span_mm=span_mm)
-            gm = fit.model
+            gm, cov = fit.model, fit.covariance
             report = {"rms_mm": fit.rms_mm, "angle_rms_deg": fit.angle_rms_deg,
                       "per_shot_mm": fit.per_shot_mm.tolist(), "galvo": gm.to_dict()}
+            model_toml = dumps_toml({"galvo": gm.to_dict(), **_fit_table(PARAMETERS, cov, fit.rms_mm)})
             if output is not None:
-                atomic_write_text(output, dumps_toml({"galvo": gm.to_dict()}))
+                atomic_write_text(output, model_toml)
         else:
             assert model is not None
             try:
@@ -358,6 +372,8 @@ def galvo(
             if "galvo" not in data:
                 raise CalibrationError(f"{model}: galvo: missing required table")
             gm = GalvoModel.from_dict(data["galvo"], f"{model}: galvo")
+            fit_table = data.get("fit", {})
+            cov = read_covariance(fit_table, f"{model}: fit") if "covariance" in fit_table else None
         if sweep is not None:
             ids, th_s = read_angles(sweep)
             box = None
@@ -365,7 +381,7 @@ def galvo(
                 s = load_scan(scan)
                 if s.tank is not None:
                     box = (s.tank.min, s.tank.max)
-            lasers = sweep_lasers(gm, th_s, box)
+            lasers = sweep_lasers(gm, th_s, box, cov)
             text = dumps_toml({"shots": [{"id": i, "laser": las} for i, las in zip(ids, lasers, strict=True)]})
             if sweep_out is not None:
                 atomic_write_text(sweep_out, text)
@@ -379,9 +395,17 @@ def galvo(
     elif shots is not None:
         typer.echo(f"galvo fit: {report['rms_mm']:.3f} mm RMS, {report['angle_rms_deg']:.4f} deg RMS")
         if output is None:
-            typer.echo(dumps_toml({"galvo": gm.to_dict()}), nl=False)
+            typer.echo(model_toml, nl=False)
         else:
             typer.echo(f"wrote {output}")
+
+
+def _fit_table(names: tuple[str, ...], cov: Any, rms_mm: float) -> dict[str, Any]:
+    """The galvo TOML's ``[fit]`` table: the parameters' covariance (when finite) and the RMS."""
+    if not np.all(np.isfinite(cov)):
+        return {"fit": {"rms_mm": float(rms_mm)}}
+    return {"fit": {"rms_mm": float(rms_mm), "parameters": list(names),
+                    "covariance": [[float(x) for x in row] for row in cov]}}
 
 
 @calibrate_app.command()

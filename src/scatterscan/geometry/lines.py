@@ -11,7 +11,7 @@ from .camera import Camera
 
 __all__ = ["Line3D", "Plane", "backproject_line", "intersect_planes", "closest_points",
            "closest_point_on_line", "closest_point_to_lines", "ray_line_closest", "ray_line_distance",
-           "fit_line_to_rays"]
+           "fit_line_to_rays", "line_covariance_at"]
 
 
 @dataclass(frozen=True)
@@ -223,3 +223,21 @@ def closest_point_to_lines(points: ArrayLike, dirs: ArrayLike) -> NDArray[np.flo
         A += M
         b += M @ p
     return np.linalg.lstsq(A, b, rcond=None)[0]
+
+
+def line_covariance_at(line: Line3D, covariance: ArrayLike, point: ArrayLike) -> NDArray[np.float64]:
+    """The 3 x 3 covariance (mm^2) of where ``line`` passes ``point``, across the line.
+
+    ``covariance`` is the 6 x 6 covariance of the line's ``point`` (mm) and unit
+    ``direction`` stacked. To first order the line's crossing of the plane through
+    ``point`` across it moves by ``Pi (dp + s dd)``, with ``s`` the point's parameter
+    on the line and ``Pi = I - d d^T`` (a slide of ``point`` along the line and a change
+    of the direction's length move nothing); the result is ``J C J^T`` with
+    ``J = Pi [I, s I]``.
+    """
+    C = np.asarray(covariance, dtype=np.float64).reshape(6, 6)
+    d = np.asarray(line.direction, dtype=np.float64)
+    s = float(line.param(np.asarray(point, dtype=np.float64)))
+    pi = np.eye(3) - np.outer(d, d)
+    J = np.hstack([pi, s * pi])
+    return J @ C @ J.T

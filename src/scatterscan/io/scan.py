@@ -163,11 +163,25 @@ def _check_3x3(v: tuple[tuple[float, ...], ...]) -> tuple[tuple[float, ...], ...
     return v
 
 
+def _check_covariance6(v: tuple[tuple[float, ...], ...]) -> tuple[tuple[float, ...], ...]:
+    if len(v) != 6 or any(len(row) != 6 for row in v):
+        raise ValueError("must be 6x6 (the origin's and the direction's covariance, stacked)")
+    C = np.array(v, dtype=np.float64)
+    scale = float(np.max(np.abs(C))) or 1.0
+    if not np.allclose(C, C.T, rtol=0.0, atol=1e-9 * scale):
+        raise ValueError("must be symmetric")
+    low = float(np.linalg.eigvalsh(0.5 * (C + C.T))[0])
+    if low < -1e-9 * scale:
+        raise ValueError(f"must be positive semi-definite (smallest eigenvalue {low:.3g})")
+    return v
+
+
 Float = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Name = Annotated[str, Field(strict=True), AfterValidator(_check_name)]
 RelPath = Annotated[str, Field(strict=True), AfterValidator(_check_relpath)]
 Vec3 = Annotated[tuple[Float, ...], AfterValidator(_check_vec3)]
 Matrix3 = Annotated[tuple[tuple[Float, ...], ...], AfterValidator(_check_3x3)]
+Covariance6 = Annotated[tuple[tuple[Float, ...], ...], AfterValidator(_check_covariance6)]
 ResponseKey = Annotated[str, Field(strict=True), AfterValidator(_check_response)]
 
 
@@ -289,10 +303,13 @@ class Exposure(_Model):
 
 
 class Laser(_Model):
-    """A known beam: ``origin`` (mm) and unit ``direction`` (normalised on load)."""
+    """A known beam: ``origin`` (mm) and unit ``direction`` (normalised on load), and
+    (extension) the ``covariance`` of both stacked (6 x 6: mm^2, mm, 1), as
+    ``scatterscan calibrate beam`` / ``galvo`` write it; None: an exact beam."""
 
     origin: Vec3
     direction: Vec3
+    covariance: Covariance6 | None = None
 
     @field_validator("direction")
     @classmethod
