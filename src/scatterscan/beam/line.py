@@ -15,7 +15,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from ..detect.trail import Trail2D
+from ..detect.trail import Trail2D, line_fit_sigmas
 from ..errors import ShotError
 from ..geometry.camera import Camera
 from ..geometry.lines import (
@@ -30,7 +30,7 @@ from ..geometry.lines import (
 from ..io.report import LineInfo
 from ..io.scan import Laser
 
-__all__ = ["Beam", "beam_from_trails", "beam_line", "lateral_covariance", "trail_sigmas", "two_view_covariance",
+__all__ = ["Beam", "beam_from_trails", "beam_line", "lateral_covariance", "two_view_covariance",
            "two_view_line", "MANIFEST_GAP_PX"]
 
 #: A known beam's trail may lie at most this many pixels (at the beam's point) from the
@@ -222,19 +222,11 @@ def _shifted(tr: Trail2D, offset_px: float, angle_rad: float) -> Trail2D:
     return replace(tr, point=p, direction=d, normal=n, start=moved(tr.start), end=moved(tr.end))
 
 
-def trail_sigmas(tr: Trail2D) -> tuple[float, float]:
-    """A trail line's 1-sigma offset (px) and angle (rad) from its fit:
-    ``rms / sqrt(n)`` and ``rms sqrt(12 / n) / L``
-    (:func:`~scatterscan.detect.trail.line_sigma_px`'s model)."""
-    m = max(int(tr.n_samples), 2)
-    rms = max(float(tr.residual_rms_px), 1e-3)
-    return rms / np.sqrt(m), rms * np.sqrt(12.0 / m) / max(tr.length_px, 1.0)
-
-
 def two_view_covariance(cams: dict[str, Camera], trails: dict[str, Trail2D], names: list[str],
                         line: Line3D) -> NDArray[np.float64]:
     """The 6 x 6 covariance of ``line``'s point and unit direction (the line of the first
-    two of ``names``' trails), from its trails' fits (:func:`trail_sigmas`).
+    two of ``names``' trails), from its trails' fits
+    (:func:`~scatterscan.detect.trail.line_fit_sigmas`).
 
     Each trail line is moved by a small step of its offset and of its angle, the line
     recomputed (:func:`two_view_line`), and the moved line's point taken nearest to
@@ -244,7 +236,7 @@ def two_view_covariance(cams: dict[str, Camera], trails: dict[str, Trail2D], nam
     out = np.zeros((6, 6))
     for n in names[:2]:
         tr = trails[n]
-        sig_offset, sig_angle = trail_sigmas(tr)
+        sig_offset, sig_angle = line_fit_sigmas(tr.residual_rms_px, tr.n_samples, tr.length_px)
         for offset, angle, sigma in ((0.1, 0.0, sig_offset), (0.0, 1e-4, sig_angle)):
             moved = dict(trails)
             moved[n] = _shifted(tr, offset, angle)

@@ -74,8 +74,8 @@ from scipy import ndimage, optimize, special
 from ..io.hdr import as_radiance
 
 __all__ = ["Trail2D", "TrailError", "TrailReason", "TrailSettings", "band_and_box", "block_any", "detect_trail",
-           "dilate", "first_hit", "float32_values", "line_sigma_px", "pyramid_factor", "reduce_image",
-           "refine_coarse_trail"]
+           "dilate", "first_hit", "float32_values", "line_fit_sigmas", "line_sigma_px", "pyramid_factor",
+           "reduce_image", "refine_coarse_trail"]
 
 TrailReason = Literal["no_trail", "trail_misses_mask"]
 
@@ -103,15 +103,20 @@ class TrailError(ValueError):
         self.reason: TrailReason = reason
 
 
-def line_sigma_px(along: ArrayLike, rms_px: float, n_samples: int, length_px: float) -> FloatArray:
-    """1-sigma perpendicular error (px) of a line fitted to ``n_samples`` ridge samples
-    spread evenly over ``length_px`` with RMS residual ``rms_px``, at ``along`` px from the
-    samples' centroid: offset ``rms / sqrt(n)`` and slope ``rms sqrt(12 / n) / L``
-    combined (least squares of evenly spaced samples)."""
+def line_fit_sigmas(rms_px: float, n_samples: int, length_px: float) -> tuple[float, float]:
+    """1-sigma errors of a line fitted to ``n_samples`` ridge samples spread evenly over
+    ``length_px`` with RMS residual ``rms_px``: its offset at the samples' centroid (px),
+    ``rms / sqrt(n)``, and its slope (rad), ``rms sqrt(12 / n) / L`` (least squares of
+    evenly spaced samples)."""
     n = max(int(n_samples), 2)
     rms = max(float(rms_px), 1e-3)
-    s_off = rms / np.sqrt(n)
-    s_ang = rms * np.sqrt(12.0 / n) / max(float(length_px), 1.0)
+    return float(rms / np.sqrt(n)), float(rms * np.sqrt(12.0 / n) / max(float(length_px), 1.0))
+
+
+def line_sigma_px(along: ArrayLike, rms_px: float, n_samples: int, length_px: float) -> FloatArray:
+    """1-sigma perpendicular error (px) of such a line (:func:`line_fit_sigmas`) at
+    ``along`` px from the samples' centroid: offset and slope combined."""
+    s_off, s_ang = line_fit_sigmas(rms_px, n_samples, length_px)
     return np.hypot(s_off, np.asarray(along, dtype=np.float64) * s_ang)
 
 
