@@ -327,6 +327,9 @@ class JointFitInfo(_Model):
     rounds: int
     moves_mm: list[Real]
     independent_t_mm: list[Real]
+    #: whether the rounds stopped on the tolerance (or on the searches' own fixed point),
+    #: not on their number; None where the report does not say
+    converged: bool | None = None
     newton_mm: list[Real] = []
     sigma_inflation: list[Real] = []
     n_pixels: dict[str, int] = {}

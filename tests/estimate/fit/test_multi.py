@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
+import pytest
 
 from scatterscan.estimate.fit import FitProblem, FitResult, FitSettings, multi
 from scatterscan.geometry.lines import Line3D
@@ -169,6 +172,53 @@ def test_descent_takes_newton_steps_only_near_the_points(monkeypatch):
     _, info = multi.descent(prob, beams, [(0.0, 200.0)] * 2, FitSettings(), rounds=8,
                                 tol_mm=0.02)
     assert steps == [] and "newton_mm" not in info
+
+
+def _cycling(monkeypatch, newton_mm):
+    """Searches that always put beam k at ``50 + k`` mm, and Newton steps that move every
+    point ``newton_mm`` away from there (their expansion disagrees with the searches)."""
+    def fake_search(prob, beam, lo, hi, settings):
+        t = 50.0 + float(beam.point[0])
+        m = np.array([1.0, 0.0, 0.0])
+        return FitResult(t, beam.at(t), m, m, 1.0, 10, np.zeros(1), np.zeros(1))
+
+    def fake_newton(prob, beams, ranges, results, h, max_step):
+        out = [replace(r, t=r.t + newton_mm) for r in results]
+        return out, newton_mm
+
+    monkeypatch.setattr(multi, "search", fake_search)
+    monkeypatch.setattr(multi, "newton_step", fake_newton)
+    monkeypatch.setattr(FitProblem, "basis", lambda self, P, clamp: np.zeros((1, 3)))
+    prob = object.__new__(FitProblem)
+    prob.extra = None
+    return prob, [Line3D(np.array([float(k), 0.0, 0.0]), np.array([0.0, 0.0, 1.0])) for k in range(2)]
+
+
+def test_descent_stops_where_the_searches_undo_the_newton_step(monkeypatch):
+    """Searches that return to the last round's points after a Newton step have reached
+    their own fixed point: the descent stops there (converged), with the searches' points,
+    instead of alternating with the step until the rounds run out."""
+    prob, beams = _cycling(monkeypatch, 0.1)
+    start = [FitResult(t, b.at(t), np.array([1.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]), 1.0, 10,
+                       np.zeros(1), np.zeros(1)) for t, b in zip((52.0, 53.0), beams, strict=True)]
+    res, info = multi.descent(prob, beams, [(0.0, 200.0)] * 2, FitSettings(), rounds=8, tol_mm=0.02,
+                              start=start, start_move_mm=1.0, newton=True)
+    # round 1 moved 2 mm (a step follows), round 2 came back 0.1 mm from the step to round
+    # 1's points: stop
+    assert info["moves_mm"] == pytest.approx([2.0, 0.1]) and info["newton_mm"] == [0.1]
+    assert info["converged"] and [r.t for r in res] == [50.0, 51.0]
+
+
+def test_no_newton_step_after_the_last_round(monkeypatch):
+    """The rounds run out: the points are the last searches' (a step would have no round
+    of searches after it), and the fit says it did not converge."""
+    prob, beams = _cycling(monkeypatch, 0.1)
+    start = [FitResult(t, b.at(t), np.array([1.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]), 1.0, 10,
+                       np.zeros(1), np.zeros(1)) for t, b in zip((52.0, 53.0), beams, strict=True)]
+    res, info = multi.descent(prob, beams, [(0.0, 200.0)] * 2, FitSettings(), rounds=1, tol_mm=0.02,
+                              start=start, start_move_mm=1.0, newton=True)
+    assert info["moves_mm"] == [2.0] and info["newton_mm"] == [] and not info["converged"]
+    assert [r.t for r in res] == [50.0, 51.0]
 
 
 def test_joint_inflation_is_the_marginal_over_the_conditional_width():

@@ -170,7 +170,10 @@ def descent(prob: FitProblem, beams: list[Line3D], ranges: list[tuple[float, flo
     independent = [float(r.t) for r in results]  # type: ignore[union-attr]
     moves: list[float] = []
     steps: list[float] = []
-    for _ in range(rounds if len(beams) > 1 else 0):
+    searched: list[float] | None = None  # where the last round's searches put the points
+    converged = False
+    n_rounds = rounds if len(beams) > 1 else 0
+    for k in range(n_rounds):
         moved = 0.0
         last = moves[-1] if moves else float(start_move_mm)
         for b, (t0, t1) in enumerate(ranges):
@@ -184,16 +187,28 @@ def descent(prob: FitProblem, beams: list[Line3D], ranges: list[tuple[float, flo
             moved = max(moved, abs(new.t - t))
             results[b] = new
         moves.append(moved)
-        if moved <= tol_mm:
+        now = [float(r.t) for r in results]  # type: ignore[union-attr]
+        # the searches back where the last round's put the points, a Newton step between:
+        # the searches' own fixed point (the step's expansion holds each beam's clamp, the
+        # searches re-solve it, so the two can disagree by more than the tolerance and
+        # the rounds alternate between them)
+        back = (searched is not None and bool(steps) and steps[-1] > 0
+                and max(abs(a - b) for a, b in zip(now, searched, strict=True)) <= tol_mm)
+        searched = now
+        if moved <= tol_mm or back:
+            converged = True
             break
         # a Newton step where the searches moved more than their own resolution (a
         # quarter of the fine step: below it, the step and the next round's searches
-        # differ by 0.02-0.03 mm on the 4-beam shot and the rounds alternate)
-        if newton and last <= 2 * settings.coarse_step_mm and moved > settings.fine_step_mm / 4:
+        # differ by 0.02-0.03 mm on the 4-beam shot and the rounds alternate), and a
+        # round of searches is left to follow it (they give each beam's result)
+        if newton and k < n_rounds - 1 and last <= 2 * settings.coarse_step_mm \
+                and moved > settings.fine_step_mm / 4:
             results, step = newton_step(prob, beams, ranges, results,  # type: ignore[arg-type]
                                          settings.fine_step_mm, 3 * moved)
             steps.append(step)
-    info = {"rounds": len(moves), "moves_mm": moves, "independent_t_mm": independent}
+    info = {"rounds": len(moves), "moves_mm": moves, "independent_t_mm": independent,
+            "converged": converged or n_rounds == 0}
     if newton:
         info["newton_mm"] = steps
     return [r for r in results if r is not None], info
