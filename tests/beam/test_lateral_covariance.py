@@ -52,6 +52,11 @@ def test_lateral_covariance_matches_the_scatter_of_redrawn_lines(small_scan):
         shifts.append(np.asarray(X, float).reshape(3) - P)
     scatter = np.cov(np.array(shifts).T)
     assert np.trace(cov) == pytest.approx(np.trace(scatter), rel=0.2)
+    # a point off the beam (a mirror's crossing, a jointly refined point) gets the
+    # covariance of where the beam passes it: its distance from the line is no error
+    across = np.cross(d, [0.0, 0.0, 1.0])
+    off = P + 0.01 * across / np.linalg.norm(across)
+    np.testing.assert_allclose(lateral_covariance(beam, cams, off), cov, rtol=1e-6, atol=1e-15)
     # and the manifest's beam has no trail error
     known = Beam(Line3D(a, d), "manifest", trails, {}, {}, names)
     assert np.all(lateral_covariance(known, cams, P) == 0)
