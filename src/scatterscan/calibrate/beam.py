@@ -94,7 +94,7 @@ class BeamMeasurement:
         ``covariance``."""
         return {"origin": [float(x) for x in self.line.point],
                 "direction": [float(x) for x in self.line.direction],
-                "covariance": [[float(x) for x in row] for row in self.covariance]}
+                "covariance": self.covariance.tolist()}
 
 
 def beam_from_views(images: Mapping[str, ArrayLike], cameras: Mapping[str, Camera],

@@ -43,7 +43,7 @@ from ..geometry.primitives import box_intervals
 from .csvfile import number, read_csv
 from .errors import CalibrationError
 
-__all__ = ["GalvoModel", "GalvoFit", "PARAMETERS", "fit_galvo", "laser_covariances", "read_covariance",
+__all__ = ["GalvoModel", "GalvoFit", "PARAMETERS", "fit_galvo", "fit_table", "laser_covariances", "read_covariance",
            "sweep_lasers", "read_galvo_shots", "read_angles", "beam_angle_deg", "line_gap_mm"]
 
 _S2 = 1.0 / math.sqrt(2.0)
@@ -381,7 +381,7 @@ def sweep_lasers(model: GalvoModel, angles: ArrayLike, box: tuple[ArrayLike, Arr
                                  for oi, di in zip(o, d, strict=True)]
     if covariance is not None and np.all(np.isfinite(covariance)):
         for entry, c in zip(out, laser_covariances(model, angles, covariance, box), strict=True):
-            entry["covariance"] = [[float(x) for x in row] for row in c]
+            entry["covariance"] = c.tolist()
     return out
 
 
@@ -420,11 +420,20 @@ def laser_covariances(model: GalvoModel, angles: ArrayLike, covariance: ArrayLik
     return J @ C @ np.swapaxes(J, 1, 2)
 
 
-def read_covariance(table: Mapping[str, Any], where: str) -> NDArray[np.float64]:
-    """A galvo TOML's ``[fit] covariance`` (11 x 11 over :data:`PARAMETERS`); errors name
-    the key."""
+def fit_table(fit: GalvoFit) -> dict[str, Any]:
+    """The galvo TOML's ``[fit]`` table: ``rms_mm`` and, when finite, ``parameters``
+    (:data:`PARAMETERS`) and ``covariance`` (what :func:`read_covariance` reads back)."""
+    table: dict[str, Any] = {"rms_mm": float(fit.rms_mm)}
+    if np.all(np.isfinite(fit.covariance)):
+        table |= {"parameters": list(PARAMETERS), "covariance": fit.covariance.tolist()}
+    return table
+
+
+def read_covariance(table: Mapping[str, Any], where: str) -> NDArray[np.float64] | None:
+    """A galvo TOML's ``[fit] covariance`` (11 x 11 over :data:`PARAMETERS`), None without
+    one; errors name the key."""
     if "covariance" not in table:
-        raise CalibrationError(f"{where}.covariance: missing required key")
+        return None
     try:
         C = np.asarray(table["covariance"], dtype=np.float64)
     except (TypeError, ValueError):

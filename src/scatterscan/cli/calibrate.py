@@ -315,7 +315,7 @@ def beam(
             except OSError as e:
                 _fail(f"{path}: cannot write: {e.strerror or e}")
     if json_out:
-        _print_json([{**r, "covariance": beams[r["shot"]].laser()["covariance"]} for r in rows])
+        _print_json([{**r, "covariance": beams[r["shot"]].covariance.tolist()} for r in rows])
     elif output is None:
         typer.echo(buf.getvalue(), nl=False)
     else:
@@ -339,9 +339,9 @@ def galvo(
     """Fit the galvanometer model to shots with measured beams; make a sweep's `laser` entries
     (with each beam's covariance from the fit's)."""
     from ..calibrate.galvo import (
-        PARAMETERS,
         GalvoModel,
         fit_galvo,
+        fit_table,
         read_angles,
         read_covariance,
         read_galvo_shots,
@@ -360,7 +360,7 @@ def galvo(
             gm, cov = fit.model, fit.covariance
             report = {"rms_mm": fit.rms_mm, "angle_rms_deg": fit.angle_rms_deg,
                       "per_shot_mm": fit.per_shot_mm.tolist(), "galvo": gm.to_dict()}
-            model_toml = dumps_toml({"galvo": gm.to_dict(), **_fit_table(PARAMETERS, cov, fit.rms_mm)})
+            model_toml = dumps_toml({"galvo": gm.to_dict(), "fit": fit_table(fit)})
             if output is not None:
                 atomic_write_text(output, model_toml)
         else:
@@ -372,8 +372,7 @@ def galvo(
             if "galvo" not in data:
                 raise CalibrationError(f"{model}: galvo: missing required table")
             gm = GalvoModel.from_dict(data["galvo"], f"{model}: galvo")
-            fit_table = data.get("fit", {})
-            cov = read_covariance(fit_table, f"{model}: fit") if "covariance" in fit_table else None
+            cov = read_covariance(data.get("fit", {}), f"{model}: fit")
         if sweep is not None:
             ids, th_s = read_angles(sweep)
             box = None
@@ -398,14 +397,6 @@ def galvo(
             typer.echo(model_toml, nl=False)
         else:
             typer.echo(f"wrote {output}")
-
-
-def _fit_table(names: tuple[str, ...], cov: Any, rms_mm: float) -> dict[str, Any]:
-    """The galvo TOML's ``[fit]`` table: the parameters' covariance (when finite) and the RMS."""
-    if not np.all(np.isfinite(cov)):
-        return {"fit": {"rms_mm": float(rms_mm)}}
-    return {"fit": {"rms_mm": float(rms_mm), "parameters": list(names),
-                    "covariance": [[float(x) for x in row] for row in cov]}}
 
 
 @calibrate_app.command()
