@@ -45,9 +45,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--work", type=Path, default=Path("bench-multibeam"))
     ap.add_argument("--resolution", default="512x384")
-    ap.add_argument("--beams", default="1,2,4", help="which scenes: beams per shot")
+    ap.add_argument("--beams", default="1,2,4,16", help="which scenes: beams per shot")
     ap.add_argument("--shots", type=int, default=None, help="the first N shots of each scene")
     ap.add_argument("--mitsuba", action="store_true", help="also the 4-beam scene rendered by Mitsuba 3")
+    ap.add_argument("--shots16", type=int, default=1,
+                    help="shots of the 16-beam scene (sweep-16beams, beams known) with --beams 16")
     args = ap.parse_args()
     wanted = {int(b) for b in args.beams.split(",")}
     w, h = (int(x) for x in args.resolution.lower().split("x"))
@@ -56,15 +58,19 @@ def main() -> None:
     scenes = [("white-plate", 1, "own"), ("white-plate-2beams", 2, "own"), ("white-plate-4beams", 4, "own")]
     if args.mitsuba:
         scenes.append(("white-plate-4beams", 4, "mitsuba"))
+    scenes.append(("sweep-16beams", 16, "own"))
+    per_beam = []
     for name, beams, renderer in scenes:
         if beams not in wanted:
             continue
         folder = name if renderer == "own" else f"{renderer}-{name}"
-        scan = args.work / (folder if args.shots is None else f"{folder}-{args.shots}")
+        shots = args.shots16 if beams == 16 else args.shots
+        scan = args.work / (folder if shots is None else f"{folder}-{shots}")
         if not scan.exists():
             t = time.perf_counter()
-            simulate_scan(builtin_scene(name, w, h, shots=args.shots), scan, seed=0, renderer=renderer,
-                          mitsuba=_mitsuba_settings() if renderer == "mitsuba" else None)
+            simulate_scan(builtin_scene(name, w, h, shots=shots), scan, seed=0, renderer=renderer,
+                          mitsuba=_mitsuba_settings() if renderer == "mitsuba" else None,
+                          known_beam=beams == 16)
             print(f"simulated {folder} in {time.perf_counter() - t:.0f} s", flush=True)
         truth = scan.parent / f"{scan.name}.truth.csv"
         for joint in ((True,) if beams != 2 else (True, False)):
@@ -73,13 +79,17 @@ def main() -> None:
             res = reconstruct_scan(scan, out, settings=ReconstructSettings(joint_rounds=8 if joint else 0))
             wall = time.perf_counter() - t
             rep = res.report
-            s = evaluate(out / "points.csv", truth).summary
+            ev = evaluate(out / "points.csv", truth)
+            s = ev.summary
+            if beams == 16:
+                per_beam = _per_beam(ev, rep, wall)
 
             def fmt(v):
                 return "–" if v is None else f"{v:.3f}"
 
             d2 = " / ".join(fmt(v) for v in s.median_2d_px.values()) or "–"
             how = "–" if beams == 1 else ("joint" if joint else "independent")
+            how += " (beams known)" if beams == 16 else ""
             how += "" if renderer == "own" else f" ({renderer} render)"
             by_model = [sh.matching for sh in rep.shots if sh.matching is not None and sh.matching.by == "model fit"]
             matched = len(by_model)
@@ -96,10 +106,32 @@ def main() -> None:
             "| median 2D (px, per camera) | 1σ coverage | shots matched by the model | smallest lead "
             "| in doubt | s/shot |\n"
             "|---|---|---|---|---|---|---|---|---|---|---|---|")
-    table = f"Resolution {w}x{h}, beams unknown (two views).\n\n" + head + "\n" + "\n".join(rows)
-    if wanted == {1, 2, 4} and args.shots is None and args.mitsuba:
+    table = (f"Resolution {w}x{h}, beams unknown (two views) but for the 16-beam scene's (`lasers`).\n\n"
+             + head + "\n" + "\n".join(rows))
+    if per_beam:
+        table += "\n\n" + "\n".join(per_beam)
+    if wanted == {1, 2, 4, 16} and args.shots is None and args.mitsuba:
         (HERE / "multibeam.md").write_text(table + "\n")
     print(table)
+
+
+def _per_beam(ev, rep, wall: float) -> list[str]:
+    """The 16-beam scene's table: each beam's status, 3D error, sigma and trails."""
+    reports = {sh.shot: sh for sh in rep.shots}
+    n_points = sum(len(sh.beams) for sh in rep.shots)
+    out = [f"`sweep-16beams`, each beam ({wall / max(n_points, 1):.1f} s per point, "
+           f"{wall / max(len(rep.shots), 1):.0f} s per shot; `predicted`: the cameras whose trail of the "
+           "beam the search did not find, its band taken from the known beam's projection):", "",
+           "| shot | beam | status | 3D error (mm) | sigma (mm) | predicted |", "|---|---|---|---|---|---|"]
+    for e in ev.shots:
+        shot, beam = e.shot.split(":")
+        sh = reports[shot]
+        idx = sh.beam_trails[int(beam) - 1] if sh.beam_trails else {}
+        pred = [n for n, i in idx.items() if sh.trails[n][i].predicted]
+        err = "–" if e.error_3d_mm is None else f"{e.error_3d_mm:.3f}"
+        sig = "–" if e.sigma_mm is None else f"{e.sigma_mm:.3f}"
+        out.append(f"| {shot} | {beam} | {e.status} | {err} | {sig} | {', '.join(pred) or '–'} |")
+    return out
 
 
 def _mitsuba_settings():

@@ -283,6 +283,67 @@ def test_known_beams_pick_their_trails(two_beams):
     assert scan.shot("m01").n_beams == 2
 
 
+def _known_setup(two_beams):
+    from scatterscan.detect.mask import scan_masks
+    from scatterscan.detect.trails import detect_trails
+    from scatterscan.medium.shot import scan_box
+    from scatterscan.shot.images import load_shot_images
+
+    d, _ = two_beams
+    scan = load_scan(d / "scan")
+    masks = scan_masks(scan).masks
+    cams = {c.name: c for c in scan.cameras()}
+    images = load_shot_images(scan, "m01").radiance
+    lines = [Line3D(np.asarray(las.origin), np.asarray(las.direction) / np.linalg.norm(las.direction))
+             for las in scan.shot("m01").known_beams()]
+    found = {n: detect_trails(img, masks[n], 3) for n, img in images.items()}
+    return cams, masks, lines, found, scan_box(scan)[0]
+
+
+def test_known_trails_are_one_to_one_and_projected_where_missing(two_beams):
+    """Each found trail goes to one known beam; a beam whose trail was not found gets its
+    projection, a band on the trail that the search missed."""
+    from scatterscan.beam.pairing import known_match, known_trails
+
+    cams, masks, lines, found, box = _known_setup(two_beams)
+    for n, trails in found.items():
+        both = known_trails(lines, cams[n], trails, masks[n], box)
+        truth = [trails[known_match(line, cams[n], trails)[0]] for line in lines]
+        assert [t is u for t, u in zip(both, truth, strict=True)] == [True, True], n
+        # the same trail offered twice (e.g. a search that found one trail of two beams
+        # lying close): the nearer beam keeps it, the other gets its projection
+        first = truth[0]
+        one = known_trails(lines, cams[n], [first, first], masks[n], box)
+        assert one[0] is first and one[1] is not first and one[1].predicted
+        pred, real = one[1], truth[1]
+        assert not real.predicted and pred.n_samples == 0 and pred.hough_votes == 0
+        assert pred.width_px == first.width_px
+        # it lies on the trail that was not offered: its line within 1 px of the found one
+        # along the found one's visible part, the same way along, and its band holds it
+        assert np.max(np.abs(pred.distance(np.array([real.start, real.end])))) < 1.0, n
+        assert float(pred.direction @ real.direction) > 0.999
+        assert pred.trail_mask[real.trail_mask].mean() > 0.8
+        # it ends where it meets the object mask
+        r, c = np.rint(pred.mask_hit[::-1]).astype(int)
+        assert masks[n][r, c]
+
+
+def test_projected_trail_of_a_beam_outside_the_image_is_none(two_beams):
+    from scatterscan.beam.pairing import projected_trail
+
+    cams, masks, lines, found, box = _known_setup(two_beams)
+    n = "front"
+    away = Line3D(np.array([0.0, 5000.0, 0.0]), np.array([1.0, 0.0, 0.0]))  # outside the tank
+    assert projected_trail(away, cams[n], masks[n], box, found[n][0]) is None
+    # in the image but clear of the object: it never meets the mask
+    clear = Line3D(np.array([-290.0, 50.0, 0.0]), np.array([1.0, 0.0, 0.0]))
+    uv = cams[n].project(clear.at(np.linspace(180.0, 440.0, 5)))
+    h, w = masks[n].shape
+    assert np.all((uv[:, 0] > 0) & (uv[:, 0] < w - 1) & (uv[:, 1] > 0) & (uv[:, 1] < h - 1))
+    assert projected_trail(clear, cams[n], masks[n], box, found[n][0]) is None
+    assert projected_trail(lines[0], cams[n], masks[n], box, found[n][0]) is not None
+
+
 def test_paper_model_refuses_several_beams(two_beams, tmp_path):
     d, _ = two_beams
     res = reconstruct_scan(d / "unknown", tmp_path / "out", settings=ReconstructSettings(model="paper"))

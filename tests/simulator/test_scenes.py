@@ -16,12 +16,12 @@ RESOLUTIONS = [(1024, 768), (160, 120), (4948, 3280)]
 
 
 def test_the_built_in_scenes():
-    assert sorted(BUILTIN_SCENES) == sorted([*NAMES, *MULTI, "sweep"])  # sweep: test_surface.py
+    assert sorted(BUILTIN_SCENES) == sorted([*NAMES, *MULTI, "sweep", "sweep-16beams"])  # sweep: test_surface.py
     with pytest.raises(KeyError):
         builtin_scene("teapot")
 
 
-@pytest.mark.parametrize("name", [*NAMES, *MULTI, "sweep"])
+@pytest.mark.parametrize("name", [*NAMES, *MULTI, "sweep", "sweep-16beams"])
 def test_builtin_scene_validates_and_round_trips(name):
     sc = builtin_scene(name)
     assert isinstance(sc, Scene) and sc.name == name
@@ -114,3 +114,34 @@ def test_mirror_targets_send_a_reflected_beam(name):
                                atol=1e-12)
     assert refl.power == pytest.approx(geo.power_at_spot * geo.body.material.rho_m)
     assert refl.length > 0
+
+
+def test_sweep_16beams_lights_the_sweep_raster_16_beams_at_a_time():
+    """16 shots of a 4 x 4 grid of beams, four raster steps apart: together the sweep's
+    256 directions, each once, every beam on the sphere and in both images."""
+    sc = builtin_scene("sweep-16beams", 256, 192)
+    sweep = builtin_scene("sweep")
+    surfaces, prim_body, medium, cams = check_scene(sc)
+    assert len(sc.shots) == 16 and [s.id for s in sc.shots[:2]] == ["b01", "b02"]
+    dirs = []
+    for shot in sc.shots:
+        beams = shot.beam_list()
+        assert len(beams) == 16
+        for b, spec in enumerate(beams):
+            np.testing.assert_array_equal(spec.origin, sweep.shots[0].origin)
+            geo = trace_shot(sc, shot, surfaces, prim_body, medium, b)
+            assert geo.body.role == "target"
+            for cam in cams:
+                u, v = cam.project(geo.spot)
+                assert 0 <= u <= cam.width - 1 and 0 <= v <= cam.height - 1
+            dirs.append(spec.unit_direction())
+    # each of the sweep's directions is one beam's (to the scene files' 1e-9 rounding)
+    raster = np.array([np.asarray(s.direction) / np.linalg.norm(s.direction) for s in sweep.shots])
+    gaps = np.linalg.norm(np.array(dirs)[:, None, :] - raster[None], axis=2)
+    assert len(dirs) == 256 and np.all(gaps.min(axis=1) < 1e-8)
+    assert sorted(np.argmin(gaps, axis=1).tolist()) == list(range(256))
+    # within a shot, neighbouring beams are four raster steps apart
+    first = [np.asarray(b.unit_direction()) for b in sc.shots[0].beam_list()]
+    step = np.degrees(np.arccos(np.clip(raster[0] @ raster[1], -1, 1)))
+    gap = np.degrees(np.arccos(np.clip(first[0] @ first[1], -1, 1)))
+    assert gap == pytest.approx(4 * step, rel=0.02)

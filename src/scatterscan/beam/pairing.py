@@ -25,16 +25,19 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from ..detect.trail import Trail2D
+from ..detect.trail import Trail2D, TrailSettings, band_and_box, first_hit
 from ..errors import ShotError
 from ..geometry.camera import Camera
 from ..geometry.lines import Line3D, backproject_line, intersect_planes, ray_line_closest
+from ..geometry.primitives import box_intervals
 from ..io.report import MatchingInfo
 from .line import Beam, beam_from_trails
 
 __all__ = ["MATCH_DOUBT", "MATCH_EVIDENCE", "MATCH_PX", "MAX_ASSIGNMENTS", "MAX_RANKED", "Ranking",
-           "doubted_pairs", "known_match", "match_two_views", "pair_trails", "span_overlap"]
+           "doubted_pairs", "known_match", "known_trails", "match_two_views", "pair_trails", "projected_trail",
+           "span_overlap"]
 
 #: A known beam's image must lie within this many px (plus the trail's width) of its trail.
 MATCH_PX = 10.0
@@ -174,6 +177,66 @@ def known_match(beam: Line3D, cam: Camera, trails: list[Trail2D]) -> tuple[int, 
         if d < best_d:
             best, best_d = i, d
     return best, best_d
+
+
+def known_trails(beams: list[Line3D], cam: Camera, trails: list[Trail2D], mask: NDArray[np.bool_],
+                 box: tuple[NDArray, NDArray]) -> list[Trail2D | None]:
+    """Each known beam's trail in one camera: a found trail that its projection lies on
+    (within :data:`MATCH_PX` plus the trail's width), each found trail given to one beam
+    only (the nearest first), else the beam's projection (:func:`projected_trail`, as wide
+    as the camera's found trails; None where the camera found none, or the projection
+    meets no object mask).
+
+    Beams from one unit converge in the images toward it: where their trails lie a few px
+    apart, the search finds only some of them, and a found trail lies within the
+    tolerance of several beams' projections."""
+    dist = np.full((len(beams), len(trails)), np.inf)
+    for k, line in enumerate(beams):
+        for i, tr in enumerate(trails):
+            d = known_match(line, cam, [tr])[1]
+            if d <= MATCH_PX + tr.width_px:
+                dist[k, i] = d
+    out: list[Trail2D | None] = [None] * len(beams)
+    for flat in np.argsort(dist, axis=None):
+        k, i = np.unravel_index(flat, dist.shape)
+        if not np.isfinite(dist[k, i]):
+            break
+        if out[k] is None and not any(o is trails[i] for o in out):
+            out[k] = trails[i]
+    if trails:
+        width = float(np.median([tr.width_px for tr in trails]))
+        for k, line in enumerate(beams):
+            if out[k] is None:
+                out[k] = projected_trail(line, cam, mask, box, replace(trails[0], width_px=width))
+    return out
+
+
+def projected_trail(line: Line3D, cam: Camera, mask: NDArray[np.bool_], box: tuple[NDArray, NDArray],
+                    like: Trail2D) -> Trail2D | None:
+    """A known beam's trail from its projection: from where the beam, inside the tank
+    ``box``, enters the image to where its image meets the object ``mask``, as wide as
+    ``like`` (a trail of the same image), with ``predicted`` set; None where it meets no
+    mask pixel or stays outside the image."""
+    t0, t1 = box_intervals(line.point, line.direction, np.asarray(box[0]), np.asarray(box[1]))
+    if not t1 > t0:
+        return None
+    uv = cam.project(line.at(np.linspace(float(t0), float(t1), 512)))
+    h, w = mask.shape
+    ok = np.isfinite(uv).all(axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
+    if ok.sum() < 2:
+        return None
+    first, last = uv[np.flatnonzero(ok)[[0, -1]]]
+    d = (last - first) / max(float(np.linalg.norm(last - first)), 1e-12)
+    hit = first_hit(mask, first, d)
+    if hit is None:
+        return None
+    end = hit[1]
+    n = np.array([-d[1], d[0]])
+    half = 0.5 * TrailSettings().trail_mask_width * like.width_px + 1.0  # as a found trail's band
+    band, mbox = band_and_box(mask.shape, first, end, d, n, half)
+    return replace(like, point=first.copy(), direction=d, normal=n, start=first.copy(), end=end.copy(),
+                   mask_hit=end.copy(), trail_mask=band, mask_box=mbox, hough_votes=0, residual_rms_px=0.0,
+                   n_samples=0, predicted=True)
 
 
 def _pair_beam(cams: dict[str, Camera], a: str, b: str, ta: Trail2D, tb: Trail2D, shot_id: str,

@@ -157,6 +157,9 @@ class Trail2D:
     mask_box : (int, int, int, int) or None
         Rows ``r0:r1`` and columns ``c0:c1`` (half-open) that hold every pixel of
         ``trail_mask``; None: not known (the whole image).
+    predicted : bool
+        Not found in the image but a known beam's projection
+        (:func:`scatterscan.beam.pairing.projected_trail`): no fit, ``n_samples`` 0.
     """
 
     point: FloatArray
@@ -173,6 +176,7 @@ class Trail2D:
     residual_rms_px: float
     n_samples: int
     mask_box: tuple[int, int, int, int] | None = None
+    predicted: bool = False
 
     @property
     def mask_slices(self) -> tuple[slice, slice]:

@@ -79,7 +79,8 @@ def trail_info(tr: Trail2D) -> TrailInfo:
     """A trail as ``report.json`` gives it."""
     return TrailInfo(point=tr.point.tolist(), direction=tr.direction.tolist(),
                      start=tr.start.tolist(), end=tr.end.tolist(), width_px=tr.width_px,
-                     hough_votes=tr.hough_votes, residual_rms_px=tr.residual_rms_px)
+                     hough_votes=tr.hough_votes, residual_rms_px=tr.residual_rms_px,
+                     predicted=tr.predicted)
 
 
 def trail_level(img: NDArray, tr: Trail2D) -> float:

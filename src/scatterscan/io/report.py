@@ -98,6 +98,8 @@ class TrailInfo(_Model):
     width_px: Real
     hough_votes: int
     residual_rms_px: Real
+    #: not found in the image: a known beam's projection (its band left out of the fit)
+    predicted: bool = False
 
 
 class LineInfo(_Model):

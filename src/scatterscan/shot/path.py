@@ -22,7 +22,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 
 from ..beam.line import Beam, beam_from_trails, laser_line, lateral_covariance
-from ..beam.pairing import MATCH_PX, known_match, match_two_views, pair_trails
+from ..beam.pairing import known_trails, match_two_views, pair_trails
 from ..beam.range import candidate_range
 from ..detect.mask import ObjectMasks
 from ..detect.trail import Trail2D
@@ -216,14 +216,16 @@ def _several_beams(data: ShotData, shot: Shot, settings: ReconstructSettings, ti
     estimator = FitEstimator(settings.fit, settings.mask_margin_px, settings.max_reduced_chi2,
                              settings.joint_rounds)
     with timer("beam"):
+        trails = data.trails
         if shot.known_beams() is not None:
-            targets, start = _known_targets(data, shot, settings), None
+            (targets, trails), start = _known_targets(data, shot, settings), None
             report.matching = MatchingInfo(by="known beams (lasers)")
+            report.trails = trails.report()
         else:
             targets, report.matching, start = _matched_targets(data, shot, settings, estimator)
     report.beams = [_beam_entry(k, tg) for k, tg in enumerate(targets)]
-    report.beam_trails = [_trail_indices(data.trails, tg.beam.trails) if tg.beam else {} for tg in targets]
-    return ShotData(data.shot, data.cameras, data.images, data.saturated, data.masks, data.trails, targets,
+    report.beam_trails = [_trail_indices(trails, tg.beam.trails) if tg.beam else {} for tg in targets]
+    return ShotData(data.shot, data.cameras, data.images, data.saturated, data.masks, trails, targets,
                     data.medium, data.box, start=start), estimator
 
 
@@ -245,16 +247,23 @@ def _target(data: ShotData, beam: Beam | None, settings: ReconstructSettings) ->
     return BeamTarget(beam, rng, None if rng is not None else _NO_CANDIDATE)
 
 
-def _known_targets(data: ShotData, shot: Shot, settings: ReconstructSettings) -> list[BeamTarget]:
-    """Each known beam (``lasers``) with the trail its projection lies on in each camera."""
+def _known_targets(data: ShotData, shot: Shot, settings: ReconstructSettings
+                   ) -> tuple[list[BeamTarget], TrailSearch]:
+    """Each known beam (``lasers``) with its trail in each camera: the found trail its
+    projection lies on, else its projection (:func:`~scatterscan.beam.pairing.known_trails`).
+    The search comes back with the projected trails added (their bands are left out of
+    the fit like the found ones')."""
+    lasers = shot.known_beams() or []
+    lines = [laser_line(las) for las in lasers]
+    per_cam = {n: known_trails(lines, data.cameras[n], v, data.masks.masks[n], data.box)
+               for n, v in data.trails.found.items()}
+    found = {n: list(v) for n, v in data.trails.found.items()}
     out = []
-    for las in shot.known_beams() or []:
-        line = laser_line(las)
-        trails = {}
-        for n, v in data.trails.found.items():
-            i, dist = known_match(line, data.cameras[n], v)
-            if i >= 0 and dist <= MATCH_PX + v[i].width_px:
-                trails[n] = v[i]
+    for k, las in enumerate(lasers):
+        trails = {n: v[k] for n, v in per_cam.items() if v[k] is not None}
+        for n, tr in trails.items():
+            if tr.predicted:
+                found[n].append(tr)
         try:
             if not trails:
                 raise _NO_TRAIL
@@ -263,7 +272,7 @@ def _known_targets(data: ShotData, shot: Shot, settings: ReconstructSettings) ->
             out.append(_target(data, None, settings))
             continue
         out.append(_target(data, beam, settings))
-    return out
+    return out, TrailSearch(found, data.trails.fails)
 
 
 def _matched_targets(data: ShotData, shot: Shot, settings: ReconstructSettings, estimator: FitEstimator

@@ -28,6 +28,9 @@ keep the same horizontal field (``4948x3280`` is the paper's DSLR size).
 * ``sweep``: a galvanometer sweeping the beam over a white sphere (r = 70 mm) in a
   16 x 16 raster of mirror angles (256 shots), masked like ``white-plate``; its
   points make a point cloud, evaluated against ``NAME.surface.ply``.
+* ``sweep-16beams``: the same raster lit 16 beams at a time, a 4 x 4 grid of beams four
+  raster steps apart (as a diffractive beam splitter would make) stepped by the
+  galvanometer (16 shots of ``beams = 16``).
 """
 
 from __future__ import annotations
@@ -285,6 +288,25 @@ def sweep(width=1024, height=768, shots=None, n=16, half_angle=5.0):
     return _base("sweep", [sphere], sh[: shots or len(sh)], "mask", width, height)
 
 
+def sweep_16beams(width=1024, height=768, shots=None, n=16, half_angle=5.0, k=4):
+    """The ``sweep`` raster lit ``k x k`` beams at a time: shot ``(i, j)`` holds the raster's
+    directions ``(i + k p, j + k q)`` (a grid of beams ``k`` raster steps apart, as a
+    diffractive beam splitter would make, stepped by the galvanometer)."""
+    sphere = dict(name="sphere", role="target",
+                  geometry=dict(shape="sphere", center=SWEEP_CENTER.tolist(), radius=SWEEP_RADIUS),
+                  material=dict(rho_d=0.8))
+    a = np.linspace(-half_angle, half_angle, n)
+    sh = []
+    for i0 in range(k):
+        for j0 in range(k):
+            angles = [(a[i0 + k * p], a[j0 + k * q]) for q in range(n // k) for p in range(n // k)]
+            dirs = galvo_directions(LASER_ORIGIN, SWEEP_CENTER, angles)
+            sh.append(dict(id=f"b{len(sh) + 1:02d}",
+                           beams=[dict(origin=list(LASER_ORIGIN), direction=np.round(d, 9).tolist())
+                                  for d in dirs]))
+    return _base("sweep-16beams", [sphere], sh[: shots or len(sh)], "mask", width, height)
+
+
 BUILTIN_SCENES = {
     "white-plate": white_plate,
     "glossy-plate": glossy_plate,
@@ -296,6 +318,7 @@ BUILTIN_SCENES = {
     "spoon": spoon,
     "cd-r": cd_r,
     "sweep": sweep,
+    "sweep-16beams": sweep_16beams,
 }
 
 

@@ -443,3 +443,37 @@ def test_problem_has_pixel_footprints_only_with_polygon_blockers():
     many = Surfaces(np.repeat(sheet.polys, n, axis=0), np.full(n, 4), np.full(n, -1), e.groups,
                     e.disks, e.spheres)
     assert FitProblem(views, beam, seg, Medium(), box, many, FitSettings(n_pixels=300)).o_sub is None
+
+
+def test_union_keeps_each_pixels_footprint():
+    """The union of two beams' problems keeps each pixel's sub-pixel rays with it (a pixel
+    drawn for both kept once), so that its subsets and halo bases see one ray set; with
+    one problem lacking footprints, the union has the centre rays only."""
+    from scatterscan.estimate.fit.problem import FOOTPRINT_SS
+    from scatterscan.geometry.lines import Line3D
+    from scatterscan.geometry.primitives import Surfaces, empty_surfaces
+    from scatterscan.physics.medium import Medium
+
+    img, excluded = _image(0)
+    views = [FitView(_RayCam("front"), img, excluded), FitView(_RayCam("side"), img, excluded)]
+    box = (np.zeros(3), np.full(3, 1000.0))
+    e = empty_surfaces()
+    sheet = Surfaces(np.array([[[0, 0, 500.0], [900, 0, 500], [900, 50, 500], [0, 50, 500]]]),
+                     np.array([4]), np.array([-1]), e.groups, e.disks, e.spheres)
+    beams = [Line3D(np.array([100.0, 80.0, 50.0]), np.array([0.6, 0.8, 0.0])),
+             Line3D(np.array([300.0, 80.0, 50.0]), np.array([0.6, 0.8, 0.0]))]
+    probs = [FitProblem(views, b, b.at(np.array([0.0, 100.0])), Medium(), box, sheet, FitSettings(n_pixels=300))
+             for b in beams]
+    both = FitProblem.union(probs)
+    k = FOOTPRINT_SS**2
+    assert 600 < both.y.size <= 1200 and both.o_sub.shape == (both.y.size, k, 3)
+    for name in ("o", "sn", "sf"):
+        np.testing.assert_array_equal(getattr(both, f"{name}_sub")[:, k // 2], getattr(both, name))
+    sub = both.subset(200)
+    assert sub.o_sub.shape == (400, k, 3)
+    np.testing.assert_array_equal(sub.o_sub[:, k // 2], sub.o)
+    plain = FitProblem(views, beams[1], beams[1].at(np.array([0.0, 100.0])), Medium(), box, e,
+                       FitSettings(n_pixels=300))
+    mixed = FitProblem.union([probs[0], plain])
+    assert mixed.o_sub is None and mixed.sf_sub is None
+    assert mixed.subset(200).y.size == 400

@@ -219,7 +219,8 @@ class FitProblem:
     @classmethod
     def union(cls, probs: list[FitProblem]) -> FitProblem:
         """One problem over the union of the pixels of ``probs`` (a pixel drawn for two of
-        them is kept once), with the first one's settings, beam and medium."""
+        them is kept once), with the first one's settings, beam and medium; the pixels'
+        footprints where every one of them has footprints."""
         base = copy.copy(probs[0])
         keys = ("o", "d", "sn", "sf", "y", "gain")
         cat = {k: np.concatenate([getattr(p, k) for p in probs]) for k in keys}
@@ -240,6 +241,12 @@ class FitProblem:
         first = np.sort(first)
         for k in keys:
             setattr(base, k, cat[k][first])
+        # each pixel's footprint rays with it, where every problem has them (else the
+        # centre rays only)
+        feet = ("o_sub", "d_sub", "sn_sub", "sf_sub")
+        with_feet = all(p.o_sub is not None for p in probs)
+        for k in feet:
+            setattr(base, k, np.concatenate([getattr(p, k) for p in probs])[first] if with_feet else None)
         base.cam = cam[first]
         base.names = names
         by_name = {c.name: c for p in probs for c in p.cameras}
