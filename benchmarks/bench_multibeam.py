@@ -1,9 +1,10 @@
-"""Several beams per shot (issue 5, item 5): accuracy with 1, 2 and 4 beams per shot.
+"""Several beams per shot (issue 5, item 5; issue 26): accuracy and time with 1, 2, 4 and 16
+beams per shot.
 
 Usage::
 
-    python benchmarks/bench_multibeam.py [--work DIR] [--resolution 512x384] [--beams 1,2,4]
-                                         [--shots N] [--mitsuba]
+    python benchmarks/bench_multibeam.py [--work DIR] [--resolution 512x384] [--beams 1,2,4[,16]]
+                                         [--shots N] [--shots16 N] [--mitsuba]
 
 Simulates (seed 0, default noise) the white plate's 12 points lit one at a time
 (``white-plate``), two at a time (``white-plate-2beams``, 6 shots) and four at a time
@@ -11,7 +12,10 @@ Simulates (seed 0, default noise) the white plate's 12 points lit one at a time
 views: trails matched across the cameras), and reconstructs each with the joint fit of
 the superposed halos and, for comparison (two beams), with independent fits (each
 beam's model lacking the other beams' halos, ``joint_rounds=0``; the trails are still
-matched with the joint model). Prints a Markdown table and writes
+matched with the joint model). ``--beams 1,2,4,16`` adds the first ``--shots16`` shots (default 1)
+of ``sweep-16beams`` (16 beams per shot on a sphere, a 4 x 4 grid from one unit), with
+the beams known (``lasers``: 16 unknown beams have 16! pairings), and a second table of
+each beam's error and how its trails were had. Prints a Markdown table and writes
 ``benchmarks/multibeam.md`` (only when every scene runs in full, ``--mitsuba`` included:
 ``--beams`` and ``--shots``, a subset or the first N shots of each scene, print the table
 only). The
@@ -45,7 +49,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--work", type=Path, default=Path("bench-multibeam"))
     ap.add_argument("--resolution", default="512x384")
-    ap.add_argument("--beams", default="1,2,4,16", help="which scenes: beams per shot")
+    ap.add_argument("--beams", default="1,2,4", help="which scenes: beams per shot (1, 2, 4, 16)")
     ap.add_argument("--shots", type=int, default=None, help="the first N shots of each scene")
     ap.add_argument("--mitsuba", action="store_true", help="also the 4-beam scene rendered by Mitsuba 3")
     ap.add_argument("--shots16", type=int, default=1,
@@ -110,7 +114,7 @@ def main() -> None:
              + head + "\n" + "\n".join(rows))
     if per_beam:
         table += "\n\n" + "\n".join(per_beam)
-    if wanted == {1, 2, 4, 16} and args.shots is None and args.mitsuba:
+    if {1, 2, 4} <= wanted and args.shots is None and args.mitsuba:
         (HERE / "multibeam.md").write_text(table + "\n")
     print(table)
 
