@@ -257,33 +257,8 @@ def test_a_pairing_in_doubt_makes_its_points_suspect(two_beams, monkeypatch):
         assert f"beam {k + 1}: the trails&#x27; pairing is in doubt: pairing " in page
 
 
-def test_known_beams_pick_their_trails(two_beams):
-    """With ``lasers``, each camera's trail of a beam is the one the beam projects onto."""
-    from scatterscan.beam.pairing import MATCH_PX, known_match
-    from scatterscan.detect.mask import scan_masks
-    from scatterscan.detect.trails import detect_trails
-    from scatterscan.shot.images import load_shot_images
-
-    d, _ = two_beams
-    scan = load_scan(d / "scan")
-    masks = scan_masks(scan).masks
-    cams = {c.name: c for c in scan.cameras()}
-    images = load_shot_images(scan, "m01").radiance
-    lasers = scan.shot("m01").known_beams()
-    assert len(lasers) == 2
-    for n, img in images.items():
-        trails = detect_trails(img, masks[n], 3)
-        picks = []
-        for las in lasers:
-            line = Line3D(np.asarray(las.origin), np.asarray(las.direction))
-            i, dist = known_match(line, cams[n], trails)
-            assert dist < MATCH_PX
-            picks.append(i)
-        assert sorted(picks) == [0, 1], n  # one trail each, both found
-    assert scan.shot("m01").n_beams == 2
-
-
 def _known_setup(two_beams):
+    from scatterscan.beam.line import laser_line
     from scatterscan.detect.mask import scan_masks
     from scatterscan.detect.trails import detect_trails
     from scatterscan.medium.shot import scan_box
@@ -294,10 +269,25 @@ def _known_setup(two_beams):
     masks = scan_masks(scan).masks
     cams = {c.name: c for c in scan.cameras()}
     images = load_shot_images(scan, "m01").radiance
-    lines = [Line3D(np.asarray(las.origin), np.asarray(las.direction) / np.linalg.norm(las.direction))
-             for las in scan.shot("m01").known_beams()]
+    lines = [laser_line(las) for las in scan.shot("m01").known_beams()]
     found = {n: detect_trails(img, masks[n], 3) for n, img in images.items()}
-    return cams, masks, lines, found, scan_box(scan)[0]
+    return scan, cams, masks, lines, found, scan_box(scan)[0]
+
+
+def test_known_beams_pick_their_trails(two_beams):
+    """With ``lasers``, each camera's trail of a beam is the one the beam projects onto."""
+    from scatterscan.beam.pairing import MATCH_PX, known_match
+
+    scan, cams, masks, lines, found, _ = _known_setup(two_beams)
+    assert len(lines) == 2
+    for n, trails in found.items():
+        picks = []
+        for line in lines:
+            i, dist = known_match(line, cams[n], trails)
+            assert dist < MATCH_PX
+            picks.append(i)
+        assert sorted(picks) == [0, 1], n  # one trail each, both found
+    assert scan.shot("m01").n_beams == 2
 
 
 def test_known_trails_are_one_to_one_and_projected_where_missing(two_beams):
@@ -305,7 +295,7 @@ def test_known_trails_are_one_to_one_and_projected_where_missing(two_beams):
     projection, a band on the trail that the search missed."""
     from scatterscan.beam.pairing import known_match, known_trails
 
-    cams, masks, lines, found, box = _known_setup(two_beams)
+    _, cams, masks, lines, found, box = _known_setup(two_beams)
     for n, trails in found.items():
         both = known_trails(lines, cams[n], trails, masks[n], box)
         truth = [trails[known_match(line, cams[n], trails)[0]] for line in lines]
@@ -331,7 +321,7 @@ def test_known_trails_are_one_to_one_and_projected_where_missing(two_beams):
 def test_projected_trail_of_a_beam_outside_the_image_is_none(two_beams):
     from scatterscan.beam.pairing import projected_trail
 
-    cams, masks, lines, found, box = _known_setup(two_beams)
+    _, cams, masks, lines, found, box = _known_setup(two_beams)
     n = "front"
     away = Line3D(np.array([0.0, 5000.0, 0.0]), np.array([1.0, 0.0, 0.0]))  # outside the tank
     assert projected_trail(away, cams[n], masks[n], box, found[n][0]) is None

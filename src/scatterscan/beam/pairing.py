@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..detect.trail import Trail2D, TrailSettings, band_and_box, first_hit
+from ..detect.trail import Trail2D, TrailSettings, band_and_box, band_half_px, first_hit
 from ..errors import ShotError
 from ..geometry.camera import Camera
 from ..geometry.lines import Line3D, backproject_line, intersect_planes, ray_line_closest
@@ -232,7 +232,7 @@ def projected_trail(line: Line3D, cam: Camera, mask: NDArray[np.bool_], box: tup
         return None
     end = hit[1]
     n = np.array([-d[1], d[0]])
-    half = 0.5 * TrailSettings().trail_mask_width * like.width_px + 1.0  # as a found trail's band
+    half = band_half_px(like.width_px, TrailSettings().trail_mask_width)  # as a found trail's band
     band, mbox = band_and_box(mask.shape, first, end, d, n, half)
     return replace(like, point=first.copy(), direction=d, normal=n, start=first.copy(), end=end.copy(),
                    mask_hit=end.copy(), trail_mask=band, mask_box=mbox, hough_votes=0, residual_rms_px=0.0,

@@ -73,7 +73,8 @@ from scipy import ndimage, optimize, special
 
 from ..io.hdr import as_radiance
 
-__all__ = ["Trail2D", "TrailError", "TrailReason", "TrailSettings", "band_and_box", "block_any", "detect_trail",
+__all__ = ["Trail2D", "TrailError", "TrailReason", "TrailSettings", "band_and_box", "band_half_px", "block_any",
+           "detect_trail",
            "dilate", "first_hit", "float32_values", "line_fit_sigmas", "line_sigma_px", "pyramid_factor",
            "reduce_image", "refine_coarse_trail"]
 
@@ -304,6 +305,12 @@ class TrailSettings:
             background_sigma_px=None if self.background_sigma_px is None else self.background_sigma_px / f,
             min_length_px=None if self.min_length_px is None else self.min_length_px / f,
             max_side_px=None)
+
+
+def band_half_px(width_px: float, fwhms: float) -> float:
+    """Half-width (px) of a trail's band (:attr:`Trail2D.trail_mask`): ``fwhms`` of the
+    trail's FWHM ``width_px``, plus 1 px each side."""
+    return 0.5 * fwhms * width_px + 1.0
 
 
 def detect_trail(
@@ -1331,8 +1338,7 @@ def _orient(fit: _Fit, mask: BoolArray, k: float, noise: float, band_fwhm: float
         d, start, end, hit = -line.d, ends[1], ends[0], hit_back
     assert hit is not None
     normal = np.array([-d[1], d[0]])
-    half = 0.5 * band_fwhm * fit.width + 1.0
-    band, box = band_and_box(mask.shape, start, hit[1], d, normal, half)
+    band, box = band_and_box(mask.shape, start, hit[1], d, normal, band_half_px(fit.width, band_fwhm))
     return Trail2D(
         point=line.p0.copy(),
         direction=d.copy(),

@@ -20,6 +20,7 @@ from .trail import (
     Trail2D,
     TrailError,
     TrailSettings,
+    band_half_px,
     block_any,
     detect_trail,
     float32_values,
@@ -40,7 +41,7 @@ def band_half_width_px(width_px: float) -> float:
     """Half-width (px) of a found trail's band as the next search sees it: ``trail_mask``
     (:class:`~scatterscan.detect.trail.TrailSettings`' 3 FWHMs, plus 1 px each side),
     dilated 2 px by :func:`inpaint_bands`: ``1.5 w + 3`` for a trail ``w`` px wide."""
-    return 1.5 * width_px + 3.0
+    return band_half_px(width_px, TrailSettings().trail_mask_width) + 2.0
 
 
 @dataclass(frozen=True)

@@ -276,25 +276,25 @@ def galvo_directions(origin, target, angles_deg) -> list[np.ndarray]:
     return [_unit(d0 + np.tan(np.radians(a)) * u + np.tan(np.radians(b)) * v) for a, b in angles_deg]
 
 
+def _sweep_sphere():
+    return dict(name="sphere", role="target",
+                geometry=dict(shape="sphere", center=SWEEP_CENTER.tolist(), radius=SWEEP_RADIUS),
+                material=dict(rho_d=0.8))
+
+
 def sweep(width=1024, height=768, shots=None, n=16, half_angle=5.0):
-    sphere = dict(name="sphere", role="target",
-                  geometry=dict(shape="sphere", center=SWEEP_CENTER.tolist(), radius=SWEEP_RADIUS),
-                  material=dict(rho_d=0.8))
     a = np.linspace(-half_angle, half_angle, n)
     angles = [(x, y) for y in a for x in a]
     dirs = galvo_directions(LASER_ORIGIN, SWEEP_CENTER, angles)
     sh = [dict(id=f"g{i + 1:03d}", origin=list(LASER_ORIGIN), direction=np.round(d, 9).tolist())
           for i, d in enumerate(dirs)]
-    return _base("sweep", [sphere], sh[: shots or len(sh)], "mask", width, height)
+    return _base("sweep", [_sweep_sphere()], sh[: shots or len(sh)], "mask", width, height)
 
 
 def sweep_16beams(width=1024, height=768, shots=None, n=16, half_angle=5.0, k=4):
     """The ``sweep`` raster lit ``k x k`` beams at a time: shot ``(i, j)`` holds the raster's
     directions ``(i + k p, j + k q)`` (a grid of beams ``k`` raster steps apart, as a
     diffractive beam splitter would make, stepped by the galvanometer)."""
-    sphere = dict(name="sphere", role="target",
-                  geometry=dict(shape="sphere", center=SWEEP_CENTER.tolist(), radius=SWEEP_RADIUS),
-                  material=dict(rho_d=0.8))
     a = np.linspace(-half_angle, half_angle, n)
     sh = []
     for i0 in range(k):
@@ -304,7 +304,7 @@ def sweep_16beams(width=1024, height=768, shots=None, n=16, half_angle=5.0, k=4)
             sh.append(dict(id=f"b{len(sh) + 1:02d}",
                            beams=[dict(origin=list(LASER_ORIGIN), direction=np.round(d, 9).tolist())
                                   for d in dirs]))
-    return _base("sweep-16beams", [sphere], sh[: shots or len(sh)], "mask", width, height)
+    return _base("sweep-16beams", [_sweep_sphere()], sh[: shots or len(sh)], "mask", width, height)
 
 
 BUILTIN_SCENES = {
